@@ -70,3 +70,137 @@ stages:
         - data.A
       outs:
         - data/gt/${item}.zarr
+
+  train:
+    foreach: ${folds}
+    do:
+      cmd: python -m pipeline.train ${item} data/features data/gt data/models/${item} --checkpoints data/checkpoints/${item}
+      deps:
+        - pipeline/train.py
+        - meshedup/train.py
+        - meshedup/model.py
+        - meshedup/losses.py
+        - meshedup/data.py
+        - meshedup/predict.py
+        - data/features
+        - data/gt
+      params:
+        - data.features
+        - data.sequences
+        - data.A
+        - model
+        - train
+        - profile
+        - profiles
+      outs:
+        - data/models/${item}/model.pt
+      metrics:
+        - data/models/${item}/live/metrics.json:
+            cache: false
+      plots:
+        - data/models/${item}/live/plots/metrics:
+            cache: false
+            x: step
+
+  evaluate:
+    foreach: ${folds}
+    do:
+      cmd: python -m pipeline.evaluate ${item} data/models/${item} data/features data/gt data/eval/${item}
+      deps:
+        - pipeline/evaluate.py
+        - meshedup/evaluate.py
+        - meshedup/metrics.py
+        - meshedup/viz.py
+        - meshedup/predict.py
+        - meshedup/model.py
+        - meshedup/data.py
+        - data/models/${item}/model.pt
+        - data/features/${item}.zarr
+        - data/gt/${item}.zarr
+      params:
+        - evaluate
+        - data.A
+        - data.features
+        - render.zfar
+        - train.scale
+        - train.threads
+        - train.device
+        - profile
+        - profiles
+      outs:
+        - data/eval/${item}/pred.zarr
+        - data/eval/${item}/figures
+        - data/eval/${item}/details.json:
+            cache: false
+      metrics:
+        - data/eval/${item}/metrics.json:
+            cache: false
+        - data/eval/${item}/timing.json:
+            cache: false
+      plots:
+        - data/eval/${item}/plots:
+            cache: false
+            x: depth_m
+            y: corrected_rmse
+            x_label: laser depth (m), bin centre
+            y_label: inverse-depth RMSE after correction (1/m)
+
+  finetune:
+    foreach: ${folds}
+    do:
+      cmd: python -m pipeline.finetune ${item} data/models/${item} data/features data/gt data/models/${item}_reduced data/eval/${item}_reduced
+      deps:
+        - pipeline/finetune.py
+        - pipeline/evaluate.py
+        - meshedup/train.py
+        - meshedup/model.py
+        - meshedup/losses.py
+        - meshedup/data.py
+        - meshedup/predict.py
+        - meshedup/evaluate.py
+        - meshedup/metrics.py
+        - data/models/${item}/model.pt
+        - data/features
+        - data/gt
+      params:
+        - evaluate
+        - data
+        - model
+        - train
+        - render.zfar
+        - profile
+        - profiles
+      outs:
+        - data/models/${item}_reduced/model.pt
+        - data/eval/${item}_reduced/details.json:
+            cache: false
+      metrics:
+        - data/eval/${item}_reduced/metrics.json:
+            cache: false
+
+  report:
+    cmd: python -m pipeline.report data/eval data/report
+    deps:
+      - pipeline/report.py
+      - meshedup/report.py
+      - meshedup/viz.py
+      - data/eval
+    params:
+      - folds
+      - evaluate
+      - data.A
+      - data.source
+      - data.features
+      - model
+      - train.scale
+      - profile
+      - profiles
+    outs:
+      - data/report/figures
+      - data/report/report.md:
+          cache: false
+      - data/report/details.json:
+          cache: false
+    metrics:
+      - data/report/metrics.json:
+          cache: false

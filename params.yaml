@@ -39,20 +39,99 @@ synth:
   cx: 607.1928
   cy: 185.2157
   baseline: 0.54
+  grey_baseline: 0.537
   cam2_offset: 0.06
+  znear: 0.1
+  zfar: 300.0
   step: 1.0
   frame_rate: 10.0
   image_noise: 2.0
   texture_strength: 1.0
   moving_cars: 1
   calib_error_deg: 0.1
-  lidar_rings: 64
-  lidar_fov_up: 2.0
-  lidar_fov_down: -24.9
-  lidar_azimuth_steps: 2048
-  lidar_max_range: 120.0
-  lidar_range_noise: 0.02
-  lidar_dropout: 0.05
+  png_compression: 1
+  lidar:
+    rings: 64
+    fov_up: 2.0
+    fov_down: -24.9
+    azimuth_steps: 2048
+    min_range: 2.0
+    max_range: 120.0
+    range_noise: 0.02
+    dropout: 0.05
+    offset: [0.0, -0.08, -0.27]
+  vehicle:
+    cam0_height: 1.65
+    step_jitter: 0.05
+    lateral_wobble: 0.15
+    yaw_wobble: 1.0
+    pitch_roll: 0.3
+    wobble_period: [20.0, 60.0]
+    segment_length: [25.0, 70.0]
+    curve_radius: [60.0, 200.0]
+    straight_prob: 0.35
+  scene:
+    margin_behind: 25.0
+    margin_ahead: 90.0
+    lanes: 2
+    lane_width: 3.5
+    parking_width: 2.2
+    curb_height: 0.15
+    curb_width: 0.2
+    sidewalk_width: [2.0, 4.0]
+    yard_depth: 30.0
+    setback: [0.0, 7.0]
+    building_length: [8.0, 22.0]
+    building_height: [6.0, 20.0]
+    building_depth: [8.0, 14.0]
+    building_gap: [0.0, 8.0]
+    floor_height: [2.8, 3.6]
+    window_width: [0.9, 1.6]
+    window_height: [1.2, 1.8]
+    pier_min: 0.6
+    sill_height: 0.9
+    door_width: 1.2
+    door_height: 2.2
+    relief_depth: 0.2
+    cornice: 0.3
+    fence_prob: 0.4
+    fence_height: [0.9, 1.6]
+    fence_post_spacing: 2.5
+    slat_width: 0.08
+    slat_gap: 0.07
+    slat_depth: 0.02
+    car_spacing: [0.8, 12.0]
+    car_length: [3.8, 4.9]
+    car_width: [1.65, 1.9]
+    car_height: [1.4, 1.6]
+    wheel_radius: 0.32
+    moving_car_speed: [0.5, 1.2]
+    moving_car_start: [15.0, 50.0]
+    pole_spacing: [15.0, 35.0]
+    pole_height: [4.0, 8.0]
+    pole_radius: 0.08
+    tree_spacing: [7.0, 25.0]
+    trunk_height: [1.5, 3.0]
+    trunk_radius: [0.1, 0.25]
+    crown_radius: [1.2, 3.0]
+    bush_prob: 0.5
+    bush_radius: [0.4, 1.0]
+    blob_roughness: 0.25
+    blob_subdivisions: 2
+    cylinder_segments: 10
+    strip_step: 1.0
+    texture_px: 256
+    texture_tile: 3.0
+    road_texel: 0.02
+    dash_length: 3.0
+    dash_period: 12.0
+    line_width: 0.12
+  lighting:
+    sun_elevation: [20.0, 65.0]
+    sun_intensity: [0.45, 0.75]
+    ambient: [0.3, 0.5]
+    sky_rgb: [0.55, 0.7, 0.9]
+    sky_jitter: 0.08
 
 stereo:
   num_disparities: 128
@@ -67,17 +146,37 @@ stereo:
   min_depth: 1.0
   max_depth: 60.0
   workers: 1
+  mode: sgbm_3way
+  shard_frames: 16
 
 fusion:
   voxel_length: 0.2
   sdf_trunc: 0.6
   depth_max: 40.0
   laser_depth_max: 80.0
-  laser_image_width: 1024
-  laser_image_height: 128
-  laser_views: 4
+  laser_min_depth: 2.0
+  laser_views: 6
+  laser_view_fov_deg: 60.0
+  laser_fov_up_deg: 2.0
+  laser_fov_down_deg: -24.9
+  laser_pixel_deg_x: 0.25
+  laser_pixel_deg_y: 0.5
   laser_stride: 1
   camera_stride: 4
+  volume_unit_resolution: 16
+  quality_pixel_stride: 2
+  quality_sample_voxel: 0.1
+  completeness_tol: 0.2
+  ratio_threshold: 1.25
+  preview_platform: egl
+  preview_frame: 0.3
+  preview_back: 6.0
+  preview_up: 5.0
+  preview_pitch_deg: 20.0
+  preview_width: 960
+  preview_height: 540
+  preview_focal: 500.0
+  preview_zfar: 150.0
 
 render:
   backend: pyrender
@@ -109,6 +208,11 @@ train:
   seed: 0
   num_workers: 0
   threads: 2
+  val_fraction: 0.1
+  hflip: true
+  cache_mb: 2048.0
+  infer_batch: 4
+  device: auto
 
 evaluate:
   scales: [0.25, 0.5]
@@ -118,3 +222,11 @@ evaluate:
   ablation: [rgb, invdepth, area, normal, edge_ratio, view_angle]
   reduced_features: [rgb, invdepth, normal]
   finetune_epochs: 2
+  range_edges: [0.0, 5.0, 10.0, 20.0, 40.0, 80.0]
+  batch_frames: 4
+  shard_frames: 16
+  figure_frames: 3
+  timing_repeats: 5
+  timing_scale: 0.5
+  realism_delta1: [0.70, 0.90]
+  target_rmse_gain: 0.10

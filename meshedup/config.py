@@ -43,6 +43,190 @@ class DataConfig:
 
 
 @dataclass
+class SynthLidarConfig:
+    """Velodyne HDL-64E-like lidar of the synthetic generator (meshedup.synth.lidar)."""
+
+    rings: int = 64
+    """Lidar rings (HDL-64E: 64), evenly spaced in elevation between fov_down and fov_up."""
+    fov_up: float = 2.0
+    """Upper elevation of the lidar, degrees."""
+    fov_down: float = -24.9
+    """Lower elevation of the lidar, degrees."""
+    azimuth_steps: int = 2048
+    """Lidar samples per revolution (full 360 degrees)."""
+    min_range: float = 2.0
+    """Returns closer than this are discarded (the car itself), metres."""
+    max_range: float = 120.0
+    """Lidar maximum range, metres."""
+    range_noise: float = 0.02
+    """Standard deviation of Gaussian lidar range noise, metres."""
+    dropout: float = 0.05
+    """Fraction of lidar returns dropped at random."""
+    offset: list[float] = field(default_factory=lambda: [0.0, -0.08, -0.27])
+    """Position of the velodyne origin in the cam0 frame (x right, y down, z forward), metres
+    (KITTI: about 8 cm above and 27 cm behind cam0). Axes: velodyne x forward, y left, z up."""
+
+
+@dataclass
+class SynthVehicleConfig:
+    """Ego-vehicle trajectory along the street (meshedup.synth.trajectory)."""
+
+    cam0_height: float = 1.65
+    """Height of cam0 above the road, metres (KITTI: 1.65)."""
+    step_jitter: float = 0.05
+    """Relative standard deviation of the travel per frame (fraction of synth.step)."""
+    lateral_wobble: float = 0.15
+    """Amplitude of the slow lateral drift inside the lane, metres."""
+    yaw_wobble: float = 1.0
+    """Amplitude of the slow heading wobble about the road tangent, degrees."""
+    pitch_roll: float = 0.3
+    """Amplitude of slow pitch and roll oscillations (suspension), degrees."""
+    wobble_period: list[float] = field(default_factory=lambda: [20.0, 60.0])
+    """[min, max] period of the wobbles along the road, metres."""
+    segment_length: list[float] = field(default_factory=lambda: [25.0, 70.0])
+    """[min, max] length of a road segment of constant curvature, metres."""
+    curve_radius: list[float] = field(default_factory=lambda: [60.0, 200.0])
+    """[min, max] radius of a curved segment, metres."""
+    straight_prob: float = 0.35
+    """Probability that a road segment is straight."""
+
+
+@dataclass
+class SynthSceneConfig:
+    """Street layout and procedural textures (meshedup.synth.scene, meshedup.synth.textures).
+
+    ``[min, max]`` pairs are ranges that each object draws uniformly from (per sequence seed).
+    """
+
+    margin_behind: float = 25.0
+    """Street built this far behind the first pose, metres."""
+    margin_ahead: float = 90.0
+    """Street built this far beyond the last pose, metres."""
+    lanes: int = 2
+    """Driving lanes (the ego vehicle drives in the right one)."""
+    lane_width: float = 3.5
+    """Width of one driving lane, metres."""
+    parking_width: float = 2.2
+    """Parking strip on each side between the outer lane line and the curb, metres."""
+    curb_height: float = 0.15
+    """Curb (and sidewalk) height above the road, metres."""
+    curb_width: float = 0.2
+    """Curb stone width, metres."""
+    sidewalk_width: list[float] = field(default_factory=lambda: [2.0, 4.0])
+    """[min, max] sidewalk width per side, metres."""
+    yard_depth: float = 30.0
+    """Ground (yard) built from the sidewalk's outer edge outwards, metres."""
+    setback: list[float] = field(default_factory=lambda: [0.0, 7.0])
+    """[min, max] distance of a facade behind the sidewalk's outer edge, metres."""
+    building_length: list[float] = field(default_factory=lambda: [8.0, 22.0])
+    """[min, max] facade length along the street, metres."""
+    building_height: list[float] = field(default_factory=lambda: [6.0, 20.0])
+    """[min, max] building height, metres."""
+    building_depth: list[float] = field(default_factory=lambda: [8.0, 14.0])
+    """[min, max] building depth away from the street, metres."""
+    building_gap: list[float] = field(default_factory=lambda: [0.0, 8.0])
+    """[min, max] gap between neighbouring buildings, metres."""
+    floor_height: list[float] = field(default_factory=lambda: [2.8, 3.6])
+    """[min, max] storey height, metres."""
+    window_width: list[float] = field(default_factory=lambda: [0.9, 1.6])
+    """[min, max] window width, metres."""
+    window_height: list[float] = field(default_factory=lambda: [1.2, 1.8])
+    """[min, max] window height, metres."""
+    pier_min: float = 0.6
+    """Minimum wall width between two windows, metres."""
+    sill_height: float = 0.9
+    """Window sill height above a storey's floor, metres."""
+    door_width: float = 1.2
+    """Door width, metres."""
+    door_height: float = 2.2
+    """Door height, metres."""
+    relief_depth: float = 0.2
+    """Depth of window and door recesses behind the facade, metres."""
+    cornice: float = 0.3
+    """Cornice protrusion and height at the roof line, metres."""
+    fence_prob: float = 0.4
+    """Probability that a building's yard has a slatted fence along the sidewalk."""
+    fence_height: list[float] = field(default_factory=lambda: [0.9, 1.6])
+    """[min, max] fence height, metres."""
+    fence_post_spacing: float = 2.5
+    """Distance between fence posts, metres."""
+    slat_width: float = 0.08
+    """Width of one fence slat, metres."""
+    slat_gap: float = 0.07
+    """Gap between fence slats, metres."""
+    slat_depth: float = 0.02
+    """Thickness of a fence slat, metres."""
+    car_spacing: list[float] = field(default_factory=lambda: [0.8, 12.0])
+    """[min, max] free space between parked cars, metres."""
+    car_length: list[float] = field(default_factory=lambda: [3.8, 4.9])
+    """[min, max] car length, metres."""
+    car_width: list[float] = field(default_factory=lambda: [1.65, 1.9])
+    """[min, max] car width, metres."""
+    car_height: list[float] = field(default_factory=lambda: [1.4, 1.6])
+    """[min, max] car height, metres."""
+    wheel_radius: float = 0.32
+    """Car wheel radius, metres."""
+    moving_car_speed: list[float] = field(default_factory=lambda: [0.5, 1.2])
+    """[min, max] speed of a moving car, metres per frame."""
+    moving_car_start: list[float] = field(default_factory=lambda: [15.0, 50.0])
+    """[min, max] distance ahead of the first pose where a moving car starts, metres."""
+    pole_spacing: list[float] = field(default_factory=lambda: [15.0, 35.0])
+    """[min, max] distance between street-light poles along one side, metres."""
+    pole_height: list[float] = field(default_factory=lambda: [4.0, 8.0])
+    """[min, max] pole height, metres."""
+    pole_radius: float = 0.08
+    """Pole radius, metres."""
+    tree_spacing: list[float] = field(default_factory=lambda: [7.0, 25.0])
+    """[min, max] distance between trees along one side, metres."""
+    trunk_height: list[float] = field(default_factory=lambda: [1.5, 3.0])
+    """[min, max] tree trunk height below the crown, metres."""
+    trunk_radius: list[float] = field(default_factory=lambda: [0.1, 0.25])
+    """[min, max] tree trunk radius, metres."""
+    crown_radius: list[float] = field(default_factory=lambda: [1.2, 3.0])
+    """[min, max] tree crown radius, metres."""
+    bush_prob: float = 0.5
+    """Probability of bushes in a building's yard."""
+    bush_radius: list[float] = field(default_factory=lambda: [0.4, 1.0])
+    """[min, max] bush radius, metres."""
+    blob_roughness: float = 0.25
+    """Radial noise of tree crowns and bushes, fraction of the radius."""
+    blob_subdivisions: int = 2
+    """Icosphere subdivisions of crowns and bushes."""
+    cylinder_segments: int = 10
+    """Segments around poles, trunks and wheels."""
+    strip_step: float = 1.0
+    """Sampling step of road, curb and sidewalk strips along the street, metres."""
+    texture_px: int = 256
+    """Side of the square texture images, pixels."""
+    texture_tile: float = 3.0
+    """Side of one texture tile on a surface, metres."""
+    road_texel: float = 0.02
+    """Road texture resolution, metres per texel."""
+    dash_length: float = 3.0
+    """Length of a centre-line dash, metres."""
+    dash_period: float = 12.0
+    """Centre-line dash period along the street (dash + gap), metres."""
+    line_width: float = 0.12
+    """Lane-marking width, metres."""
+
+
+@dataclass
+class SynthLightingConfig:
+    """Sun, ambient light and sky of the synthetic cameras (meshedup.synth.camera)."""
+
+    sun_elevation: list[float] = field(default_factory=lambda: [20.0, 65.0])
+    """[min, max] sun elevation, degrees (azimuth uniform)."""
+    sun_intensity: list[float] = field(default_factory=lambda: [0.45, 0.75])
+    """[min, max] sun irradiance on a surface facing it, linear fraction of full white."""
+    ambient: list[float] = field(default_factory=lambda: [0.3, 0.5])
+    """[min, max] ambient (sky) irradiance, linear fraction of full white."""
+    sky_rgb: list[float] = field(default_factory=lambda: [0.55, 0.7, 0.9])
+    """Mean sky (background) colour, linear 0..1 RGB."""
+    sky_jitter: float = 0.08
+    """Uniform jitter of each sky channel per sequence, 0..1."""
+
+
+@dataclass
 class SynthConfig:
     """Synthetic street generator (meshedup.synth). Distances in metres, angles in degrees."""
 
@@ -57,13 +241,19 @@ class SynthConfig:
     focal: float = 718.856
     """Focal length fx = fy in pixels (KITTI 00)."""
     cx: float = 607.1928
-    """Principal point x in pixels."""
+    """Principal point x in pixels (pixel centres at integers)."""
     cy: float = 185.2157
-    """Principal point y in pixels."""
+    """Principal point y in pixels (pixel centres at integers)."""
     baseline: float = 0.54
     """Stereo baseline between the colour cameras cam2 and cam3, metres."""
+    grey_baseline: float = 0.537
+    """Stereo baseline between the grey cameras cam0 and cam1, metres (cam1 right of cam0)."""
     cam2_offset: float = 0.06
-    """x offset of cam2 from cam0 (P2[0,3]/fx), metres."""
+    """x offset of cam2 from cam0 (P2[0,3]/fx), metres; cam2's centre is at -cam2_offset."""
+    znear: float = 0.1
+    """Near clipping plane of the camera renders, metres."""
+    zfar: float = 300.0
+    """Far clipping plane of the camera renders, metres."""
     step: float = 1.0
     """Vehicle travel per frame, metres."""
     frame_rate: float = 10.0
@@ -76,20 +266,12 @@ class SynthConfig:
     """Number of cars that move during the sequence (break the static-world assumption)."""
     calib_error_deg: float = 0.1
     """Rotation error, degrees, between the Tr written to calib.txt and the true lidar mount."""
-    lidar_rings: int = 64
-    """Lidar rings (HDL-64E: 64)."""
-    lidar_fov_up: float = 2.0
-    """Upper elevation of the lidar, degrees."""
-    lidar_fov_down: float = -24.9
-    """Lower elevation of the lidar, degrees."""
-    lidar_azimuth_steps: int = 2048
-    """Lidar samples per revolution."""
-    lidar_max_range: float = 120.0
-    """Lidar maximum range, metres."""
-    lidar_range_noise: float = 0.02
-    """Standard deviation of lidar range noise, metres."""
-    lidar_dropout: float = 0.05
-    """Fraction of lidar returns dropped at random."""
+    png_compression: int = 1
+    """zlib level (0-9) of the written PNGs: 1 encodes ~3x faster than 6, files ~15% larger."""
+    lidar: SynthLidarConfig = field(default_factory=SynthLidarConfig)
+    vehicle: SynthVehicleConfig = field(default_factory=SynthVehicleConfig)
+    scene: SynthSceneConfig = field(default_factory=SynthSceneConfig)
+    lighting: SynthLightingConfig = field(default_factory=SynthLightingConfig)
 
 
 @dataclass
@@ -120,6 +302,10 @@ class StereoConfig:
     """Depths beyond this are invalid, metres."""
     workers: int = 1
     """Frame-level worker processes (results do not depend on it)."""
+    mode: str = "sgbm_3way"
+    """OpenCV SGBM mode: ``sgbm`` (5 paths), ``sgbm_3way`` (3 paths, faster) or ``hh`` (8 paths)."""
+    shard_frames: int = 16
+    """Frames per zarr shard of the output depth array."""
 
 
 @dataclass
@@ -134,16 +320,57 @@ class FusionConfig:
     """Camera depth integrated up to this distance, metres."""
     laser_depth_max: float = 80.0
     """Laser depth integrated up to this distance, metres."""
-    laser_image_width: int = 1024
-    """Width of each virtual laser depth image, pixels."""
-    laser_image_height: int = 128
-    """Height of each virtual laser depth image, pixels."""
-    laser_views: int = 4
-    """Virtual pinhole views that tile the lidar's azimuth around the sensor origin."""
+    laser_min_depth: float = 2.0
+    """Laser returns closer than this (the vehicle itself) are dropped, metres."""
+    laser_views: int = 6
+    """Virtual pinhole depth images per scan, side by side in azimuth around the sensor's z axis,
+    centred on the sensor's forward (x) axis."""
+    laser_view_fov_deg: float = 60.0
+    """Horizontal field of view of each virtual laser view, degrees (views x fov = 360 covers all)."""
+    laser_fov_up_deg: float = 2.0
+    """Highest lidar elevation the virtual views must cover, degrees (HDL-64E: +2)."""
+    laser_fov_down_deg: float = -24.9
+    """Lowest lidar elevation the virtual views must cover, degrees (HDL-64E: -24.9)."""
+    laser_pixel_deg_x: float = 0.25
+    """Azimuth size of a virtual-view pixel at the view centre, degrees. Coarser than the lidar's
+    azimuth step (HDL-64E 360/2048 = 0.18) also at the view edge (x cos^2 of the half fov), so
+    nearly every pixel holds a return and the TSDF has no stripes."""
+    laser_pixel_deg_y: float = 0.5
+    """Elevation size of a virtual-view pixel at the view centre, degrees; coarser than the ring
+    spacing (HDL-64E 26.9/63 = 0.43) as far as the view edges allow."""
     laser_stride: int = 1
     """open3d depth sampling stride for block allocation (1 so sparse depth allocates)."""
     camera_stride: int = 4
     """open3d depth sampling stride for the camera volume."""
+    volume_unit_resolution: int = 16
+    """Voxels per side of an open3d volume unit (block)."""
+    quality_pixel_stride: int = 2
+    """Quality vs truth: true depth is ray cast at every n-th pixel of cam2 (both axes)."""
+    quality_sample_voxel: float = 0.1
+    """Quality vs truth: camera-visible true surface points are thinned to one per voxel of this
+    size, metres, so near surfaces do not dominate completeness."""
+    completeness_tol: float = 0.2
+    """Quality vs truth: a true surface point is complete when a mesh lies within this, metres."""
+    ratio_threshold: float = 1.25
+    """Quality vs truth: a stereo pixel is an outlier when max(d/d_true, d_true/d) exceeds this."""
+    preview_platform: str = "egl"
+    """PyOpenGL platform for the preview PNGs: ``egl`` (falls back to ``osmesa``) or ``osmesa``."""
+    preview_frame: float = 0.3
+    """Preview PNG viewpoint: the cam2 pose at this fraction of the sequence."""
+    preview_back: float = 6.0
+    """Preview viewpoint moved this far backwards from that cam2 pose, metres."""
+    preview_up: float = 5.0
+    """Preview viewpoint raised this far above that cam2 pose, metres."""
+    preview_pitch_deg: float = 20.0
+    """Preview camera pitched down by this angle, degrees."""
+    preview_width: int = 960
+    """Preview PNG width, pixels."""
+    preview_height: int = 540
+    """Preview PNG height, pixels."""
+    preview_focal: float = 500.0
+    """Preview camera focal length, pixels."""
+    preview_zfar: float = 150.0
+    """Preview camera far plane, metres."""
 
 
 @dataclass
@@ -212,6 +439,16 @@ class TrainConfig:
     """DataLoader worker processes."""
     threads: int = 2
     """torch intra-op threads on CPU."""
+    val_fraction: float = 0.1
+    """Fraction of each training sequence's frames (its last frames) held back for validation."""
+    hflip: bool = True
+    """Random horizontal mirror of training crops (normal.X changes sign)."""
+    cache_mb: float = 2048.0
+    """Read a training sequence into memory when its selected frames need at most this, MiB."""
+    infer_batch: int = 4
+    """Full frames per forward pass at validation and inference."""
+    device: str = "auto"
+    """``auto`` (CUDA if present, else CPU), ``cpu`` or ``cuda``."""
 
 
 @dataclass
@@ -234,6 +471,23 @@ class EvaluateConfig:
     """Features kept by the fine-tuned reduced model (the paper's Table II)."""
     finetune_epochs: int = 2
     """Epochs of fine-tuning for the reduced model."""
+    range_edges: list[float] = field(default_factory=lambda: [0.0, 5.0, 10.0, 20.0, 40.0, 80.0])
+    """Laser-depth bin edges of the per-range error (plot), metres, increasing."""
+    batch_frames: int = 4
+    """Frames per forward pass at evaluation (results do not depend on it)."""
+    shard_frames: int = 16
+    """Frames per zarr shard of the prediction store."""
+    figure_frames: int = 3
+    """Frames drawn as figures, evenly spaced over the held-out sequence (no picking)."""
+    timing_repeats: int = 5
+    """Timed single-frame forward passes after one warm-up; the median is reported."""
+    timing_scale: float = 0.5
+    """Scale of the timed frame (0.5 = the paper's "half-size KITTI image")."""
+    realism_delta1: list[float] = field(default_factory=lambda: [0.70, 0.90])
+    """Band [low, high] the uncorrected baseline δ1 should sit in to be as hard as the paper's KITTI
+    data (report check only; never used to tune anything)."""
+    target_rmse_gain: float = 0.10
+    """Relative RMSE improvement the paper reports (10 %), fraction; report check only."""
 
 
 @dataclass

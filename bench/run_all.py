@@ -1,0 +1,77 @@
+"""Run every benchmark in bench/ and write bench/results.md (figures, ratios, the machine).
+
+    .venv/bin/python bench/run_all.py            # all benchmarks
+    .venv/bin/python bench/run_all.py synth      # only bench_synth.py
+
+Each ``bench_*.py`` prints its own figures (and ratios against a baseline measured in the same
+run); this collects their output verbatim under a header describing the machine.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+
+
+def machine() -> str:
+    cpu = "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    mem = ""
+    try:
+        kb = int(Path("/proc/meminfo").read_text().split()[1])
+        mem = f", {kb / 2**20:.0f} GiB RAM"
+    except (OSError, ValueError, IndexError):
+        pass
+    gpu = "no GPU"
+    try:
+        import torch
+
+        if torch.cuda.is_available():
+            gpu = torch.cuda.get_device_name(0)
+    except ImportError:
+        pass
+    return f"{cpu}, {os.cpu_count()} cores{mem}, {gpu}; {platform.platform()}; Python {platform.python_version()}"
+
+
+def main(argv: list[str]) -> int:
+    only = set(argv)
+    scripts = sorted(p for p in HERE.glob("bench_*.py")
+                     if not only or p.stem.removeprefix("bench_") in only)
+    lines = ["# Benchmark results", "",
+             f"Run {dt.datetime.now(dt.timezone.utc):%Y-%m-%d %H:%M} UTC on: {machine()}", "",
+             "Command: `.venv/bin/python bench/run_all.py`. Every ratio compares against a",
+             "baseline measured in the same run.", ""]
+    failed = 0
+    for script in scripts:
+        print(f"== {script.name}", flush=True)
+        t0 = time.perf_counter()
+        res = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                             cwd=HERE.parent)
+        took = time.perf_counter() - t0
+        print(res.stdout, end="")
+        status = "ok" if res.returncode == 0 else f"FAILED (exit {res.returncode})"
+        failed += res.returncode != 0
+        lines += [f"## {script.stem} ({status}, {took:.0f} s)", "", "```", res.stdout.rstrip()]
+        if res.returncode:
+            lines.append(res.stderr.rstrip()[-3000:])
+        lines += ["```", ""]
+    (HERE / "results.md").write_text("\n".join(lines) + "\n")
+    print(f"wrote {HERE / 'results.md'}")
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))

@@ -1,0 +1,354 @@
+"""Leave-one-out evaluation of one fold: baseline vs corrected, reference correctors, ablation.
+
+:func:`evaluate_fold` runs a predictor over every frame of the held-out sequence at full frame,
+for each scale in ``evaluate.scales`` (the network is fully convolutional, so a model trained at
+``train.scale`` also runs at the other scales), streaming a batch of frames at a time:
+
+- correctors in one harness, all on the same valid set X (see :mod:`meshedup.metrics`):
+  ``baseline`` (d* = d_c), ``corrected`` (A/d_c - Δ*), ``zero`` (Δ = 0 through the correction
+  code path; must equal the baseline) and ``median`` (Δ = A/d_c - median filter of A/d_c,
+  kernel ``evaluate.median_filter``; a non-learned smoother);
+- at ``train.scale`` only, the feature ablation (the paper's Fig. 4): δ1 with each group of
+  ``evaluate.ablation`` disabled in turn (set to its training mean, 0 after normalisation, by
+  the predictor), and with every group outside ``evaluate.reduced_features`` disabled at once
+  (Table II, "no area, angle, edge ratio", not fine-tuned);
+- the per-depth-range error (``evaluate.range_edges``), figures of evenly spaced frames, and the
+  inference time of one frame at ``evaluate.timing_scale`` with the machine it ran on.
+
+Nothing here is tuned on the held-out sequence: it only reads it to score fixed correctors.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import platform
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol, Sequence
+
+import numpy as np
+
+from meshedup import store, viz
+from meshedup.config import Params, to_dict
+from meshedup.metrics import MetricAccumulator, MetricsError, correct, median_reference, nan_to_none
+from meshedup.progress import progress
+from meshedup.render.features import channels_of
+from meshedup.store import StoreError
+
+log = logging.getLogger("meshedup")
+
+CORRECTORS = ("baseline", "corrected", "zero", "median")
+"""Correctors scored at every scale, in report order."""
+
+
+class PredictorLike(Protocol):
+    """What :func:`evaluate_fold` needs of a model (``meshedup.predict.Predictor``)."""
+
+    features: Sequence[str]
+    channels: Sequence[str]
+    scale: float
+
+    def predict(self, features: np.ndarray, channels: Sequence[str],
+                disabled: Sequence[str] = ()) -> np.ndarray:
+        """``(N, C_store, H, W)`` float32 features -> Δ* ``(N, H, W)`` float32 (A/m)."""
+        ...
+
+
+@dataclass
+class FrameData:
+    """One frame kept for figures (all ``(H, W)`` except rgb ``(H, W, 3)``)."""
+
+    index: int
+    rgb: np.ndarray
+    inv_c: np.ndarray
+    delta_pred: np.ndarray
+    inv_corr: np.ndarray
+    delta_gt: np.ndarray
+    inv_l: np.ndarray
+    mask: np.ndarray
+    features: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+@dataclass
+class ScaleInputs:
+    """Open arrays of one scale of a fold."""
+
+    features: Any
+    delta: Any
+    mask: Any
+    channels: list[str]
+    n: int
+    h: int
+    w: int
+
+
+def open_scale(features_store: Path, gt_store: Path, scale: float) -> ScaleInputs:
+    """Open and check the feature and ground-truth arrays of one scale; StoreError naming files."""
+    grp = store.scale_group(scale)
+    fg = store.open_group(features_store, grp)
+    gg = store.open_group(gt_store, grp)
+    for g, path, names in ((fg, features_store, ("features",)), (gg, gt_store, ("delta", "mask"))):
+        missing = [k for k in names if k not in g]
+        if missing:
+            raise StoreError(f"{path}/{grp}: missing array(s) {missing}")
+    feats, delta, mask = fg["features"], gg["delta"], gg["mask"]
+    if feats.ndim != 4:
+        raise StoreError(f"{features_store}/{grp}/features: expected (frame, channel, y, x), got {feats.shape}")
+    n, _, h, w = feats.shape
+    for name, a in (("delta", delta), ("mask", mask)):
+        if tuple(a.shape) != (n, h, w):
+            raise StoreError(f"{gt_store}/{grp}/{name}: shape {a.shape} does not match "
+                             f"{features_store}/{grp}/features frames {(n, h, w)}")
+    if n == 0:
+        raise StoreError(f"{features_store}/{grp}/features: no frames")
+    channels = list(feats.attrs.get("channels", []))
+    store.channel_index(feats, ["invdepth", "laser_invdepth"], features_store)
+    return ScaleInputs(feats, delta, mask, channels, n, h, w)
+
+
+def figure_indices(n: int, k: int) -> list[int]:
+    """``k`` evenly spaced frame indices of ``n`` (first and last included), no picking."""
+    if k <= 0:
+        return []
+    return sorted({int(round(i)) for i in np.linspace(0, n - 1, min(k, n))})
+
+
+def machine_info() -> dict[str, Any]:
+    """CPU model, core count and torch threads of this machine (for the timing record)."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    info: dict[str, Any] = {"cpu": cpu, "logical_cores": os.cpu_count(), "platform": platform.platform(),
+                            "python": platform.python_version()}
+    try:
+        import torch
+
+        info.update(torch=torch.__version__, torch_threads=torch.get_num_threads(),
+                    cuda=bool(torch.cuda.is_available()))
+        if torch.cuda.is_available():
+            info["gpu"] = torch.cuda.get_device_name(0)
+    except ImportError:
+        pass
+    return info
+
+
+def time_inference(predictor: PredictorLike, inputs: ScaleInputs, features_store: Path,
+                   repeats: int) -> dict[str, Any]:
+    """Median wall time of ``repeats`` single-frame predictions (after one warm-up), ms."""
+    frame = store.read_frames(inputs.features, slice(0, 1), features_store).astype(np.float32)
+    predictor.predict(frame, inputs.channels)
+    times = []
+    for _ in range(max(1, repeats)):
+        t0 = time.perf_counter()
+        predictor.predict(frame, inputs.channels)
+        times.append((time.perf_counter() - t0) * 1e3)
+    return {"ms_per_frame": float(np.median(times)), "ms_all": [round(t, 3) for t in times],
+            "height": inputs.h, "width": inputs.w, "repeats": len(times), "machine": machine_info(),
+            "device": str(getattr(predictor, "device", "cpu"))}
+
+
+def _check_delta(d: np.ndarray, shape: tuple[int, ...], what: str) -> np.ndarray:
+    d = np.asarray(d, dtype=np.float32)
+    if d.shape != shape:
+        raise MetricsError(f"{what}: predictor returned shape {d.shape}, expected {shape}")
+    if not np.isfinite(d).all():
+        raise MetricsError(f"{what}: predictor returned {int((~np.isfinite(d)).sum())} non-finite values")
+    return d
+
+
+def _rgb(feats: np.ndarray, channels: list[str]) -> np.ndarray:
+    """``(C, H, W)`` frame -> ``(H, W, 3)`` colour in 0..1 (grey zeros if absent)."""
+    names = channels_of(["rgb"])
+    if all(c in channels for c in names):
+        return np.stack([feats[channels.index(c)] for c in names], -1).clip(0, 1)
+    return np.zeros(feats.shape[1:] + (3,), np.float32)
+
+
+def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_store: Path,
+                  params: Params, out_dir: Path, *, write_pred: bool = True, ablation: bool = True,
+                  figures: bool = True, timing: bool = True,
+                  scales: Sequence[float] | None = None) -> dict[str, Any]:
+    """Score the fold's held-out sequence; write outputs under ``out_dir``; return the metrics.
+
+    Writes (each switchable): ``pred.zarr`` (groups ``s<scale>`` with ``delta`` = Δ* and
+    ``invdepth`` = corrected inverse depth, both ``(frame, y, x)`` float32 A/m), ``details.json``
+    (every metric), ``metrics.json`` (the headline subset, :func:`compact`), ``timing.json``, ``plots/per_range_s<scale>.json`` and ``figures/*.png``. ``out_dir`` should
+    be a temporary directory that the caller publishes atomically.
+    """
+    ev, A = params.evaluate, float(params.data.A)
+    min_inv = A / float(params.render.zfar)
+    scales = list(ev.scales if scales is None else scales)
+    train_scale = float(params.train.scale)
+    out_dir = Path(out_dir)
+    metrics: dict[str, Any] = {
+        "fold": fold, "A": A, "far_invdepth": min_inv, "train_scale": train_scale,
+        "model": {"features": list(predictor.features), "scale": float(predictor.scale)},
+        "units": {"rmse": "1/m (inverse depth, A divided out)", "rmse_m": "m", "delta": "fraction"},
+    }
+    pred_root = None
+    if write_pred:
+        pred_root = store.create_group(out_dir / "pred.zarr", {
+            "fold": fold, "A": A, "far_invdepth": min_inv, "units": "A/m", "source": str(features_store),
+            "model_features": list(predictor.features), "params": to_dict(params),
+            "description": "delta = predicted error Δ* = A/d_c - A/d_l; invdepth = A/d_c - Δ* "
+                           "(clamped to far_invdepth, 0 where the camera mesh has no surface)"})
+    plot_dir = out_dir / "plots"
+    plot_dir.mkdir(parents=True, exist_ok=True)
+    fig_scale = max(scales)
+    kept: list[FrameData] = []
+    ablation_out: dict[str, Any] | None = None
+
+    for scale in scales:
+        inp = open_scale(features_store, gt_store, scale)
+        ci = {c: i for i, c in enumerate(inp.channels)}
+        acc = {k: MetricAccumulator(A, ev.thresholds, ev.depth_cap, ev.range_edges) for k in CORRECTORS}
+        abl: dict[str, tuple[list[str], MetricAccumulator]] = {}
+        if ablation and scale == train_scale:
+            model_groups = list(predictor.features)
+            for g in ev.ablation:
+                if g in model_groups:
+                    abl[g] = ([g], MetricAccumulator(A, ev.thresholds, ev.depth_cap))
+            reduced_off = [g for g in model_groups if g not in ev.reduced_features]
+            if reduced_off:
+                abl["reduced_without_finetune"] = (reduced_off, MetricAccumulator(A, ev.thresholds, ev.depth_cap))
+        writers = {}
+        if pred_root is not None:
+            grp = store.create_group(out_dir / "pred.zarr", {"scale": scale, "A": A}, group=store.scale_group(scale))
+            for name, desc in (("delta", "predicted error Δ*, A/m"), ("invdepth", "corrected inverse depth, A/m")):
+                writers[name] = store.FrameWriter(grp, name, inp.n, (inp.h, inp.w), ev.shard_frames,
+                                                  {"units": "A/m", "description": desc})
+        fig_idx = set(figure_indices(inp.n, ev.figure_frames)) if figures and scale == fig_scale else set()
+        clamped_total = 0
+        for start in progress(range(0, inp.n, ev.batch_frames), desc=f"evaluate {fold} s{scale:g}",
+                              total=-(-inp.n // ev.batch_frames), unit="batch"):
+            sl = slice(start, min(start + ev.batch_frames, inp.n))
+            feats = store.read_frames(inp.features, sl, features_store).astype(np.float32)
+            dgt = store.read_frames(inp.delta, sl, gt_store)
+            mask = store.read_frames(inp.mask, sl, gt_store).astype(bool)
+            inv_c, inv_l = feats[:, ci["invdepth"]], feats[:, ci["laser_invdepth"]]
+            if not (np.isfinite(inv_c).all() and np.isfinite(inv_l).all()):
+                raise StoreError(f"{features_store}/{store.scale_group(scale)}/features: non-finite "
+                                 f"inverse depth in frames {sl.start}..{sl.stop - 1}")
+            shape = inv_c.shape
+            d_pred = _check_delta(predictor.predict(feats, inp.channels), shape, f"fold {fold} s{scale:g}")
+            corr, clamped = correct(inv_c, d_pred, min_inv)
+            zero, zclamped = correct(inv_c, np.zeros_like(inv_c), min_inv)
+            med, mclamped = correct(inv_c, median_reference(inv_c, ev.median_filter), min_inv)
+            clamped_total += int(clamped.sum())
+            abl_pred = {}
+            for key, (off, _) in abl.items():
+                d = _check_delta(predictor.predict(feats, inp.channels, disabled=off), shape, f"ablation {key}")
+                abl_pred[key] = correct(inv_c, d, min_inv)
+            for j in range(shape[0]):
+                acc["baseline"].add(inv_c[j], inv_l[j], mask[j], inv_c[j])
+                acc["corrected"].add(corr[j], inv_l[j], mask[j], inv_c[j], clamped[j])
+                acc["zero"].add(zero[j], inv_l[j], mask[j], inv_c[j], zclamped[j])
+                acc["median"].add(med[j], inv_l[j], mask[j], inv_c[j], mclamped[j])
+                for key, (_, a) in abl.items():
+                    a.add(abl_pred[key][0][j], inv_l[j], mask[j], inv_c[j], abl_pred[key][1][j])
+                if writers:
+                    writers["delta"].append(d_pred[j])
+                    writers["invdepth"].append(corr[j])
+                i = sl.start + j
+                if i in fig_idx:
+                    kept.append(FrameData(
+                        i, _rgb(feats[j], inp.channels), inv_c[j], d_pred[j], corr[j], dgt[j], inv_l[j], mask[j],
+                        {c: feats[j, ci[c]] for c in inp.channels if c in ci}))
+        for w in writers.values():
+            w.close()
+        res = {k: a.result() for k, a in acc.items()}
+        per_range = {k: r.pop("per_range") for k, r in res.items()}
+        b, c = res["baseline"]["pooled"], res["corrected"]["pooled"]
+        res["rmse_gain"] = (b["rmse"] - c["rmse"]) / b["rmse"] if b["rmse"] > 0 else float("nan")
+        res["delta1_gain"] = c["delta1"] - b["delta1"]
+        res["frames"] = inp.n
+        res["size"] = [inp.h, inp.w]
+        metrics[store.scale_group(scale)] = res
+        rows = []
+        for i, lo in enumerate(per_range["baseline"]):
+            row = {"depth_m": 0.5 * (lo["lo_m"] + lo["hi_m"]), "range": f"{lo['lo_m']:g}-{lo['hi_m']:g} m",
+                   "pixels": lo["pixels"]}
+            for k in CORRECTORS:
+                row[f"{k}_rmse"] = per_range[k][i]["rmse"]
+                row[f"{k}_delta1"] = per_range[k][i]["delta1"]
+            rows.append(row)
+        store.write_json(plot_dir / f"per_range_{store.scale_group(scale)}.json", nan_to_none(rows))
+        if figures:
+            viz.per_range_figure(rows, out_dir / "figures" / f"per_range_{store.scale_group(scale)}.png",
+                                 title=f"fold {fold}, scale {scale:g}")
+        if abl:
+            ablation_out = {"scale": scale, "all_features": {"delta1": c["delta1"], "rmse": c["rmse"]},
+                            "baseline": {"delta1": b["delta1"], "rmse": b["rmse"]}, "disabled": {}}
+            for key, (off, a) in abl.items():
+                r = a.result()["pooled"]
+                entry = {"delta1": r["delta1"], "rmse": r["rmse"], "groups": off}
+                if key == "reduced_without_finetune":
+                    ablation_out[key] = entry
+                else:
+                    ablation_out["disabled"][key] = entry
+            for g in ev.ablation:
+                if g not in ablation_out["disabled"]:
+                    ablation_out["disabled"][g] = {"skipped": "not an input of this model"}
+        log.info("fold %s s%g: RMSE %.4f -> %.4f, δ1 %.3f -> %.3f (%d frames, %d px, %d clamped)",
+                 fold, scale, b["rmse"], c["rmse"], b["delta1"], c["delta1"], inp.n,
+                 res["corrected"]["pixels"], clamped_total)
+    if ablation_out is not None:
+        metrics["ablation"] = ablation_out
+        if figures:
+            viz.ablation_figure({fold: ablation_out}, out_dir / "figures" / "ablation.png")
+    elif ablation:
+        metrics["ablation"] = {"skipped": f"train.scale {train_scale:g} is not in evaluate.scales"}
+    if figures:
+        fig = out_dir / "figures"
+        for fd in kept:
+            viz.correction_figure(fd, A, fig / f"correction_{fd.index:06d}.png",
+                                  title=f"fold {fold}, frame {fd.index}, scale {fig_scale:g}")
+            viz.features_figure(fd, fig / f"features_{fd.index:06d}.png",
+                                title=f"fold {fold}, frame {fd.index}, scale {fig_scale:g}")
+        if kept:
+            viz.error_grid_figure(kept, fig / "errors.png", A, title=f"fold {fold}, scale {fig_scale:g}")
+    if timing:
+        ts = float(ev.timing_scale)
+        try:
+            tin = open_scale(features_store, gt_store, ts)
+            t = time_inference(predictor, tin, features_store, ev.timing_repeats)
+            t["scale"] = ts
+        except StoreError as exc:
+            t = {"skipped": f"scale {ts:g} not available: {exc}"}
+        store.write_json(out_dir / "timing.json", t)
+    store.write_json(out_dir / "details.json", nan_to_none(metrics))
+    store.write_json(out_dir / "metrics.json", nan_to_none(compact(metrics)))
+    return metrics
+
+
+COMPACT_POOLED = ("rmse", "delta1", "delta2", "delta3", "abs_rel", "rmse_m")
+COMPACT_PER_IMAGE = ("rmse", "delta1")
+
+
+def compact(metrics: dict[str, Any]) -> dict[str, Any]:
+    """The few numbers worth a column in ``dvc metrics show`` / ``dvc exp show`` (``metrics.json``);
+    everything is in ``details.json``."""
+    out: dict[str, Any] = {"fold": metrics["fold"]}
+    for key, res in metrics.items():
+        if not (key.startswith("s") and isinstance(res, dict) and "baseline" in res):
+            continue
+        out[key] = {c: {"pooled": {k: res[c]["pooled"][k] for k in COMPACT_POOLED},
+                        "per_image": {k: res[c]["per_image"][k] for k in COMPACT_PER_IMAGE}}
+                    for c in ("baseline", "corrected", "median")}
+        out[key]["rmse_gain"] = res["rmse_gain"]
+        out[key]["pixels_clamped"] = res["corrected"]["pixels_clamped"]
+    a = metrics.get("ablation")
+    if a and "disabled" in a:
+        out["ablation"] = {"scale": a["scale"], "all_features": a["all_features"]["delta1"],
+                           "baseline": a["baseline"]["delta1"],
+                           "disabled": {g: v.get("delta1") for g, v in a["disabled"].items()}}
+        if "reduced_without_finetune" in a:
+            out["ablation"]["reduced_without_finetune"] = a["reduced_without_finetune"]["delta1"]
+    return out

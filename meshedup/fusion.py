@@ -1,0 +1,391 @@
+"""TSDF fusion of the stereo depth maps (camera mesh) and the velodyne scans (laser mesh).
+
+Both use open3d's legacy ``ScalableTSDFVolume`` (voxel ``fusion.voxel_length``, truncation
+``fusion.sdf_trunc``) and marching cubes. Transforms (world = cam0 of the first pose):
+
+- camera: frame i's depth (metres along cam2's optical axis) and image_2 colour are integrated at
+  ``T_world_cam2 = seq.poses_cam(2)[i]``; open3d wants world -> camera, so the extrinsic is
+  ``inv(T_world_cam2)``.
+- laser: scan i is in the velodyne frame; ``T_world_velo = T_world_cam0[i] @ Tr``. A pinhole
+  volume cannot take a point cloud, so each scan is projected from the sensor origin into
+  ``fusion.laser_views`` virtual pinhole depth images (see :func:`laser_views`), each integrated
+  with extrinsic ``inv(T_world_velo @ T_velo_view)``. Their pixel size is chosen coarser than the
+  lidar's angular step so nearly every pixel holds a return, and the volume is built with depth
+  sampling stride ``fusion.laser_stride`` (1) so that sparse depth still allocates every block it
+  touches (open3d's default stride of 4 skips most returns of a sparse image).
+
+Every function that can be handed bad data raises :class:`FusionError` naming the input.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Iterator
+
+import numpy as np
+
+from meshedup.config import FusionConfig
+from meshedup.kitti import KittiSequence
+from meshedup.progress import progress
+from meshedup.store import StoreError, open_group, read_frames
+
+
+class FusionError(ValueError):
+    """Input that cannot be fused into a mesh (no valid depth, no triangles, wrong shapes)."""
+
+
+def _o3d() -> Any:
+    import open3d as o3d
+
+    return o3d
+
+
+# ----------------------------------------------------------------------------- transforms
+def extrinsic(T_world_cam: np.ndarray) -> np.ndarray:
+    """open3d extrinsic (world -> camera, 4x4) of a camera -> world pose (4x4)."""
+    T = np.asarray(T_world_cam, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise FusionError(f"pose must be 4x4, got {T.shape}")
+    return np.linalg.inv(T)
+
+
+def intrinsic(K: np.ndarray, width: int, height: int) -> Any:
+    """open3d PinholeCameraIntrinsic of a 3x3 ``K`` for (width, height) images."""
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3):
+        raise FusionError(f"K must be 3x3, got {K.shape}")
+    return _o3d().camera.PinholeCameraIntrinsic(int(width), int(height), K[0, 0], K[1, 1],
+                                                K[0, 2], K[1, 2])
+
+
+@dataclass(frozen=True)
+class LaserView:
+    """A virtual pinhole camera at the velodyne origin: ``K`` 3x3, size, view -> velodyne 4x4."""
+
+    K: np.ndarray
+    width: int
+    height: int
+    T_velo_view: np.ndarray
+
+
+def laser_views(cfg: FusionConfig) -> list[LaserView]:
+    """The virtual views that tile the lidar's azimuth (all from the sensor origin).
+
+    View k looks horizontally at yaw ``(k - (n-1)/2) * fov`` about the velodyne z axis (x forward,
+    y left, z up), camera x right, y down. Focal lengths come from the pixel size at the view
+    centre (``fx = 1 / tan(laser_pixel_deg_x)``); the height covers the lidar's elevation range
+    [``laser_fov_down_deg``, ``laser_fov_up_deg``] out to the view edges.
+    """
+    n, fov = cfg.laser_views, np.radians(cfg.laser_view_fov_deg)
+    if n < 1 or not 0 < cfg.laser_view_fov_deg < 180:
+        raise FusionError(f"fusion.laser_views must be >= 1 and laser_view_fov_deg in (0, 180), "
+                          f"got {n}, {cfg.laser_view_fov_deg}")
+    if cfg.laser_pixel_deg_x <= 0 or cfg.laser_pixel_deg_y <= 0:
+        raise FusionError("fusion.laser_pixel_deg_x/_y must be > 0")
+    if not cfg.laser_fov_down_deg < cfg.laser_fov_up_deg:
+        raise FusionError("fusion.laser_fov_down_deg must be below laser_fov_up_deg")
+    fx = 1.0 / np.tan(np.radians(cfg.laser_pixel_deg_x))
+    fy = 1.0 / np.tan(np.radians(cfg.laser_pixel_deg_y))
+    half = np.tan(fov / 2)
+    width = int(np.ceil(2 * fx * half))
+    edge = np.cos(fov / 2)  # rings bend away from the horizon towards the view edge
+    top = fy * np.tan(np.radians(cfg.laser_fov_up_deg)) / edge
+    bottom = fy * np.tan(np.radians(cfg.laser_fov_down_deg)) / edge
+    cy = float(np.ceil(max(top, 0.0)) + 1)
+    height = int(cy + np.ceil(max(-bottom, 0.0)) + 1)
+    K = np.array([[fx, 0, width / 2.0], [0, fy, cy], [0, 0, 1.0]])
+    views = []
+    for k in range(n):
+        yaw = (k - (n - 1) / 2.0) * fov
+        c, s = np.cos(yaw), np.sin(yaw)
+        T = np.eye(4)
+        # Columns: view axes (x right, y down, z forward) in velodyne coordinates.
+        T[:3, 0] = [s, -c, 0.0]
+        T[:3, 1] = [0.0, 0.0, -1.0]
+        T[:3, 2] = [c, s, 0.0]
+        views.append(LaserView(K=K, width=width, height=height, T_velo_view=T))
+    return views
+
+
+def project_points(points: np.ndarray, view: LaserView, min_depth: float,
+                   max_depth: float) -> np.ndarray:
+    """Z-buffer (nearest return per pixel) of velodyne points (N, 3) into ``view``: (H, W) float32
+    depth in metres along the view's axis, 0 = no return. Points closer than ``min_depth`` or
+    farther than ``max_depth`` (range, metres) are dropped."""
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] < 3:
+        raise FusionError(f"laser points must be (N, 3+), got {pts.shape}")
+    pts = pts[:, :3]
+    rng = np.linalg.norm(pts, axis=1)
+    pts = pts[np.isfinite(rng) & (rng >= min_depth) & (rng <= max_depth)]
+    R, t = view.T_velo_view[:3, :3], view.T_velo_view[:3, 3]
+    p = (pts - t) @ R  # velodyne -> view: R^T (p - t)
+    z = p[:, 2]
+    front = z > 1e-6
+    p, z = p[front], z[front]
+    u = np.floor(view.K[0, 0] * p[:, 0] / z + view.K[0, 2]).astype(np.int64)
+    v = np.floor(view.K[1, 1] * p[:, 1] / z + view.K[1, 2]).astype(np.int64)
+    inside = (u >= 0) & (u < view.width) & (v >= 0) & (v < view.height)
+    depth = np.full(view.height * view.width, np.inf)
+    np.minimum.at(depth, v[inside] * view.width + u[inside], z[inside])
+    depth[~np.isfinite(depth)] = 0.0
+    return depth.reshape(view.height, view.width).astype(np.float32)
+
+
+# ----------------------------------------------------------------------------- volumes
+def new_volume(cfg: FusionConfig, color: bool, stride: int) -> Any:
+    """An empty ScalableTSDFVolume (RGB8 colour or none) with depth sampling ``stride``."""
+    o3d = _o3d()
+    if cfg.voxel_length <= 0 or cfg.sdf_trunc <= 0 or stride < 1:
+        raise FusionError("fusion.voxel_length, sdf_trunc must be > 0 and strides >= 1")
+    ct = o3d.pipelines.integration.TSDFVolumeColorType
+    return o3d.pipelines.integration.ScalableTSDFVolume(
+        voxel_length=cfg.voxel_length, sdf_trunc=cfg.sdf_trunc,
+        color_type=ct.RGB8 if color else ct.NoColor,
+        volume_unit_resolution=cfg.volume_unit_resolution, depth_sampling_stride=stride)
+
+
+def rgbd(depth: np.ndarray, color: np.ndarray | None, depth_max: float) -> Any:
+    """open3d RGBDImage of depth (H, W) metres (0 = invalid) and colour (H, W, 3) uint8 or None."""
+    o3d = _o3d()
+    depth = np.ascontiguousarray(depth, dtype=np.float32)
+    if depth.ndim != 2:
+        raise FusionError(f"depth must be (H, W), got {depth.shape}")
+    if color is None:
+        color = np.zeros((*depth.shape, 3), np.uint8)
+    color = np.asarray(color)
+    if color.ndim == 2:
+        color = np.repeat(color[..., None], 3, axis=2)
+    if color.shape[:2] != depth.shape:
+        raise FusionError(f"colour {color.shape} and depth {depth.shape} sizes differ")
+    return o3d.geometry.RGBDImage.create_from_color_and_depth(
+        o3d.geometry.Image(np.ascontiguousarray(color[..., :3], dtype=np.uint8)),
+        o3d.geometry.Image(depth), depth_scale=1.0, depth_trunc=float(depth_max),
+        convert_rgb_to_intensity=False)
+
+
+@dataclass
+class Integration:
+    """One ``volume.integrate`` call's arguments (kept so a bare loop can replay them)."""
+
+    rgbd: Any
+    intrinsic: Any
+    extrinsic: np.ndarray
+    valid: int
+    """Depth pixels inside (0, depth_max]."""
+
+
+@dataclass
+class VolumeStats:
+    """What went into a volume and how long it took (seconds)."""
+
+    frames: int = 0
+    frames_integrated: int = 0
+    images: int = 0
+    valid_pixels: int = 0
+    seconds_prepare: float = 0.0
+    seconds_integrate: float = 0.0
+    seconds_extract: float = 0.0
+    skipped: list[int] = field(default_factory=list)
+
+    def report(self) -> dict[str, Any]:
+        n = max(self.frames_integrated, 1)
+        return {"frames": self.frames, "frames_integrated": self.frames_integrated,
+                "frames_skipped": self.skipped, "depth_images": self.images,
+                "valid_pixels": self.valid_pixels,
+                "seconds_per_frame": (self.seconds_prepare + self.seconds_integrate) / n,
+                "seconds_integrate_per_frame": self.seconds_integrate / n,
+                "seconds_extract": self.seconds_extract}
+
+
+# ----------------------------------------------------------------------------- inputs per frame
+def open_depth(stereo_path: Path, n_frames: int, size: tuple[int, int]) -> Any:
+    """The stereo store's ``depth`` array, checked to be (n_frames, H, W) for size (W, H)."""
+    g = open_group(stereo_path)
+    if "depth" not in g.array_keys():
+        raise StoreError(f"{stereo_path}: no array 'depth' (has {sorted(g.array_keys())})")
+    arr = g["depth"]
+    w, h = size
+    if tuple(arr.shape) != (n_frames, h, w):
+        raise StoreError(f"{stereo_path}/depth: shape {tuple(arr.shape)} does not match the raw "
+                         f"sequence ({n_frames} frames of {w}x{h})")
+    return arr
+
+
+def camera_inputs(seq: KittiSequence, depth: Any, depth_path: Path | str,
+                  cfg: FusionConfig) -> Iterator[tuple[int, Integration]]:
+    """Per frame: the stereo depth (metres, (H, W)) + image_2 colour at the cam2 pose."""
+    poses = seq.poses_cam(2)
+    w, h = seq.image_size
+    intr = intrinsic(seq.calib.K(2), w, h)
+    for i in range(len(seq)):
+        d = read_frames(depth, i, depth_path)
+        if not np.all(np.isfinite(d)):
+            raise FusionError(f"{depth_path}/depth: frame {i} has NaN or infinite depth")
+        valid = int(np.count_nonzero((d > 0) & (d <= cfg.depth_max)))
+        yield i, Integration(rgbd(d, seq.image(2, i), cfg.depth_max), intr, extrinsic(poses[i]), valid)
+
+
+def laser_inputs(seq: KittiSequence, cfg: FusionConfig) -> Iterator[tuple[int, list[Integration]]]:
+    """Per frame: the scan's virtual depth images (see :func:`laser_views`) at the velodyne pose."""
+    views = laser_views(cfg)
+    intr = [intrinsic(v.K, v.width, v.height) for v in views]
+    poses = seq.poses_velo()
+    for i in range(len(seq)):
+        pts = seq.velodyne(i)
+        if not np.all(np.isfinite(pts[:, :3])):
+            raise FusionError(f"{seq.velodyne_path(i)}: NaN or infinite points")
+        out = []
+        for view, K in zip(views, intr):
+            d = project_points(pts, view, cfg.laser_min_depth, cfg.laser_depth_max)
+            valid = int(np.count_nonzero(d))
+            if valid:
+                out.append(Integration(rgbd(d, None, cfg.laser_depth_max), K,
+                                       extrinsic(poses[i] @ view.T_velo_view), valid))
+        yield i, out
+
+
+def integrate_all(volume: Any, frames: Iterable[tuple[int, Integration | list[Integration]]],
+                  stats: VolumeStats, desc: str) -> VolumeStats:
+    """Integrate every frame's image(s) into ``volume``; frames with no valid depth are skipped."""
+    it = iter(frames)
+    bar = progress(desc=desc, total=stats.frames)
+    while True:
+        t0 = time.perf_counter()
+        try:
+            i, item = next(it)
+        except StopIteration:
+            break
+        t1 = time.perf_counter()
+        items = item if isinstance(item, list) else [item]
+        items = [x for x in items if x.valid > 0]
+        for x in items:
+            volume.integrate(x.rgbd, x.intrinsic, x.extrinsic)
+        t2 = time.perf_counter()
+        stats.seconds_prepare += t1 - t0
+        stats.seconds_integrate += t2 - t1
+        if items:
+            stats.frames_integrated += 1
+            stats.images += len(items)
+            stats.valid_pixels += sum(x.valid for x in items)
+        else:
+            stats.skipped.append(i)
+        bar.update(1)
+    bar.close()
+    return stats
+
+
+def extract_mesh(volume: Any, what: str, stats: VolumeStats) -> Any:
+    """Marching cubes; FusionError if nothing was integrated or the mesh has no triangles."""
+    if stats.frames_integrated == 0:
+        raise FusionError(f"{what}: no frame has valid depth within the integration range "
+                          f"(all {stats.frames} frames empty, all-invalid or out of range)")
+    t0 = time.perf_counter()
+    mesh = volume.extract_triangle_mesh()
+    stats.seconds_extract = time.perf_counter() - t0
+    if len(mesh.triangles) == 0:
+        raise FusionError(f"{what}: the TSDF volume yields no triangles "
+                          f"({stats.frames_integrated} frames integrated)")
+    mesh.compute_vertex_normals()
+    return mesh
+
+
+def fuse_camera(seq: KittiSequence, stereo_path: Path, cfg: FusionConfig) -> tuple[Any, VolumeStats]:
+    """The camera mesh (vertex colours) from the stereo store at ``stereo_path``."""
+    depth = open_depth(stereo_path, len(seq), seq.image_size)
+    volume = new_volume(cfg, color=True, stride=cfg.camera_stride)
+    stats = integrate_all(volume, camera_inputs(seq, depth, stereo_path, cfg),
+                          VolumeStats(frames=len(seq)), f"fuse camera {seq.seq}")
+    return extract_mesh(volume, f"camera volume from {stereo_path}", stats), stats
+
+
+def fuse_laser(seq: KittiSequence, cfg: FusionConfig) -> tuple[Any, VolumeStats]:
+    """The laser mesh from the velodyne scans."""
+    volume = new_volume(cfg, color=False, stride=cfg.laser_stride)
+    stats = integrate_all(volume, laser_inputs(seq, cfg), VolumeStats(frames=len(seq)),
+                          f"fuse laser {seq.seq}")
+    return extract_mesh(volume, f"laser volume from {seq.seq_dir / 'velodyne'}", stats), stats
+
+
+def mesh_summary(mesh: Any) -> dict[str, Any]:
+    """Vertices, triangles and axis-aligned bounds (metres, world frame) of an open3d mesh."""
+    v = np.asarray(mesh.vertices)
+    return {"vertices": int(len(v)), "triangles": int(len(mesh.triangles)),
+            "bounds": [v.min(axis=0).tolist(), v.max(axis=0).tolist()],
+            "has_colors": bool(mesh.has_vertex_colors())}
+
+
+def write_mesh(path: Path, mesh: Any) -> None:
+    """Binary PLY (vertex colours when present, normals)."""
+    ok = _o3d().io.write_triangle_mesh(str(path), mesh, write_ascii=False, compressed=False,
+                                       write_vertex_normals=True, write_vertex_colors=True,
+                                       print_progress=False)
+    if not ok:
+        raise FusionError(f"{path}: open3d could not write the mesh")
+
+
+# ----------------------------------------------------------------------------- the stage
+def run(raw_dir: Path, stereo_path: Path, out: Path, params: Any) -> dict[str, Any]:
+    """Fuse both volumes of ``raw_dir`` and write camera.ply, laser.ply, the previews and
+    report.json into ``out`` (a temporary directory; the caller publishes it atomically).
+
+    On synthetic data (``raw_dir/truth.ply``) the report has a ``quality`` section (see
+    meshedup.quality): accuracy/completeness of both meshes and the stereo depth's errors.
+    Returns the report.
+    """
+    from meshedup.config import to_dict
+    from meshedup.kitti import open_raw
+    from meshedup.preview import preview_pose, write_preview
+    from meshedup.store import write_json
+
+    cfg = params.fusion
+    raw_dir, stereo_path, out = Path(raw_dir), Path(stereo_path), Path(out)
+    seq = open_raw(raw_dir).validate(cameras=(2,), velodyne=True)
+    camera, cam_stats = fuse_camera(seq, stereo_path, cfg)
+    laser, las_stats = fuse_laser(seq, cfg)
+    write_mesh(out / "camera.ply", camera)
+    write_mesh(out / "laser.ply", laser)
+    pose = preview_pose(seq.poses_cam(2), cfg)
+    write_preview(out / "camera.png", camera, pose, cfg)
+    write_preview(out / "laser.png", laser, pose, cfg)
+    report: dict[str, Any] = {
+        "sequence": seq.seq, "source": seq.meta, "params": to_dict(params)["fusion"],
+        "camera": {**mesh_summary(camera), **cam_stats.report()},
+        "laser": {**mesh_summary(laser), **las_stats.report()},
+        "laser_views": [{"width": v.width, "height": v.height, "K": v.K} for v in laser_views(cfg)[:1]],
+        "quality": truth_quality(raw_dir, seq, stereo_path, camera, laser, params),
+    }
+    write_json(out / "report.json", report)
+    return report
+
+
+def truth_quality(raw_dir: Path, seq: KittiSequence, stereo_path: Path, camera: Any, laser: Any,
+                  params: Any) -> dict[str, Any]:
+    """The ``quality`` section of report.json, or a note when there is no truth (real KITTI)."""
+    from meshedup import quality as q
+
+    truth_path = Path(raw_dir) / "truth.ply"
+    if not truth_path.is_file():
+        return {"skipped": f"no {truth_path} (real data has no true mesh)"}
+    cfg = params.fusion
+    truth = q.scene_of(q.load_truth(truth_path))
+    w, h = seq.image_size
+    cams = q.CameraGeometry(K=seq.calib.K(2), width=w, height=h, poses=seq.poses_cam(2))
+    t0 = time.perf_counter()
+    visible = q.visible_truth(truth, cams, params.stereo.min_depth, cfg.depth_max,
+                              cfg.quality_pixel_stride, cfg.quality_sample_voxel)
+    depth = open_depth(stereo_path, len(seq), seq.image_size)
+    stereo = q.stereo_quality((read_frames(depth, i, stereo_path) for i in range(len(seq))),
+                              truth, cams, params.stereo.min_depth, params.stereo.max_depth,
+                              cfg.quality_pixel_stride, cfg.ratio_threshold)
+    out = {
+        "truth": str(truth_path),
+        "visible_range": [params.stereo.min_depth, cfg.depth_max],
+        "camera": q.mesh_quality(camera, truth, visible, cfg.completeness_tol),
+        "laser": q.mesh_quality(laser, truth, visible, cfg.completeness_tol),
+        "stereo": stereo,
+    }
+    out["seconds"] = time.perf_counter() - t0
+    return out

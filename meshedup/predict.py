@@ -1,0 +1,137 @@
+"""Inference with a trained model: ``model.pt`` -> Δ* for full feature-store frames.
+
+``model.pt`` (written by :mod:`meshedup.train`) is a plain dict loadable with
+``torch.load(path, weights_only=True)``:
+
+- ``format``: ``"meshedup-fcrn/1"``;
+- ``state_dict``: FCRN weights; ``spec``: :class:`meshedup.model.FCRNSpec` as a dict;
+- ``features``: feature groups (``data.features`` it was trained with); ``channels``: their
+  channel names, in input order; ``norm``: :class:`meshedup.data.NormStats` as a dict;
+- ``scale``: the feature scale it was trained on; ``A``: inverse-depth scale of its data;
+- ``train_sequences``, ``history`` (per-epoch metrics), ``params`` (model/train/data sections).
+
+Example::
+
+    p = Predictor.load(Path("data/models/06/model.pt"))
+    g = meshedup.store.open_group(features_zarr, "s0.5")
+    delta = p.predict(g["features"][:4], g["features"].attrs["channels"], disabled=["area"])
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+
+from meshedup.data import DataError, NormStats, expand_features
+from meshedup.model import FCRN, FCRNSpec, pad_to_stride
+from meshedup.render.features import FEATURES
+
+MODEL_FORMAT = "meshedup-fcrn/1"
+
+
+def load_checkpoint(path: Path) -> dict[str, Any]:
+    """Read ``model.pt``; DataError naming the file if it is missing or not a model."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: model file not found")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise DataError(f"{path}: cannot read model ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(ckpt, dict) or ckpt.get("format") != MODEL_FORMAT:
+        raise DataError(f"{path}: not a {MODEL_FORMAT} model file")
+    return ckpt
+
+
+@dataclass
+class Predictor:
+    """A trained FCRN with its normalisation, in eval mode.
+
+    Attributes:
+        features: feature groups, in order. channels: their channel names (network input).
+        scale: feature scale the model was trained on. stats: normalisation.
+        batch: frames per forward pass.
+    """
+
+    model: FCRN
+    features: list[str]
+    channels: list[str]
+    scale: float
+    stats: NormStats
+    device: torch.device = field(default_factory=lambda: torch.device("cpu"))
+    batch: int = 4
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def load(cls, model_pt: Path, device: str | torch.device = "cpu", batch: int | None = None) -> "Predictor":
+        """Load ``model_pt``; checks that features, channels and normalisation agree."""
+        ckpt = load_checkpoint(model_pt)
+        features = list(ckpt["features"])
+        channels = list(ckpt["channels"])
+        if expand_features(features) != channels:
+            raise DataError(f"{model_pt}: channels {channels} do not match features {features}")
+        stats = NormStats.from_dict(ckpt["norm"])
+        stats.check(channels, f"{model_pt} normalisation")
+        spec = FCRNSpec.from_dict(ckpt["spec"])
+        if spec.in_channels != len(channels):
+            raise DataError(f"{model_pt}: network has {spec.in_channels} inputs, {len(channels)} channels")
+        model = FCRN(spec)
+        model.load_state_dict(ckpt["state_dict"])
+        dev = torch.device(device)
+        model.to(dev).eval()
+        meta = {k: ckpt.get(k) for k in ("train_sequences", "history", "params", "A")}
+        return cls(model, features, channels, float(ckpt["scale"]), stats, dev,
+                   int(batch or ckpt.get("infer_batch", 4)), meta)
+
+    def input_tensor(self, features: np.ndarray, channels: Sequence[str],
+                     disabled: Sequence[str] = ()) -> np.ndarray:
+        """Select and normalise the model's channels: ``(N, C_store, H, W) -> (N, C, H, W)``;
+        channels of ``disabled`` groups are set to 0 (= their training mean)."""
+        if features.ndim != 4 or features.shape[1] != len(channels):
+            raise DataError(f"predict: features must be (N, {len(channels)}, H, W) matching "
+                            f"`channels`, got shape {features.shape}")
+        channels = list(channels)
+        missing = [c for c in self.channels if c not in channels]
+        if missing:
+            raise DataError(f"predict: store channels lack {missing} that the model was "
+                            f"trained on (model: {self.channels}; store: {channels})")
+        bad = [g for g in disabled if g not in FEATURES]
+        if bad:
+            raise DataError(f"predict: unknown feature group(s) to disable {bad}; known {sorted(FEATURES)}")
+        unused = [g for g in disabled if g not in self.features]
+        if unused:
+            raise DataError(f"predict: cannot disable {unused}: the model uses only {self.features}")
+        idx = [channels.index(c) for c in self.channels]
+        x = self.stats.apply(np.asarray(features[:, idx], dtype=np.float32))
+        off = set(expand_features(list(disabled))) if disabled else set()
+        for j, c in enumerate(self.channels):
+            if c in off:
+                x[:, j] = 0.0
+        if not np.isfinite(x).all():
+            raise DataError("predict: non-finite feature values")
+        return x
+
+    def predict(self, features: np.ndarray, channels: Sequence[str],
+                disabled: Sequence[str] = ()) -> np.ndarray:
+        """Δ* for full frames.
+
+        Args:
+            features: ``(N, C_store, H, W)`` float32, a feature store's ``features`` frames.
+            channels: the store's channel names (its ``channels`` attribute), ``C_store`` long.
+            disabled: feature groups to switch off (set to their training mean).
+        Returns:
+            ``(N, H, W)`` float32, predicted inverse-depth error Δ* (A/m, the model's A) on
+            every pixel (mask it yourself); corrected inverse depth = ``invdepth - Δ*``.
+        """
+        x = self.input_tensor(features, channels, disabled)
+        out = np.empty((x.shape[0], *x.shape[2:]), dtype=np.float32)
+        with torch.inference_mode():
+            for s in range(0, x.shape[0], self.batch):
+                xb = torch.from_numpy(x[s:s + self.batch]).to(self.device)
+                xp, (h, w) = pad_to_stride(xb)
+                out[s:s + self.batch] = self.model(xp)[:, 0, :h, :w].float().cpu().numpy()
+        return out

@@ -1,0 +1,161 @@
+"""OpenGL triangle-id backend on pyrender offscreen (EGL, falling back to OSMesa).
+
+Each mesh is uploaded once as an unindexed triangle soup whose three vertices of triangle ``i``
+carry the colour ``i + 1`` packed into 24-bit RGB (0 = background). It is drawn with
+``RenderFlags.FLAT`` (no lighting, colour = vertex colour exactly), double-sided, and with
+``GL_MULTISAMPLE`` disabled for every draw (:func:`_id_renderer_class`): pyrender always draws into a
+4x multisample framebuffer, whose resolve would otherwise blend ids at triangle edges; with
+multisampling off every sample of a pixel gets the pixel-centre fragment, so the resolve is
+exact. Pixel centres: pyrender's projection puts pixel ``u`` at ``[u, u + 1]``, so the principal
+point passed to it is ``cx + 0.5`` (``meshedup.render.camera`` convention: centres at integers).
+"""
+
+from __future__ import annotations
+
+import logging
+from functools import lru_cache
+from typing import Any, Mapping
+
+import numpy as np
+
+from meshedup.render import gl
+from meshedup.render.backends import BackendUnavailable, scene_origin
+from meshedup.render.camera import Camera
+from meshedup.render.triangles import TriangleMesh
+
+log = logging.getLogger("meshedup")
+
+CV_TO_GL = np.diag([1.0, -1.0, -1.0, 1.0])
+"""OpenCV camera axes (x right, y down, z forward) -> OpenGL camera axes (y up, z backward)."""
+
+
+def encode_ids(n: int) -> np.ndarray:
+    """(3 n, 4) uint8 RGBA vertex colours: triangle i's three vertices carry i + 1 in RGB."""
+    code = np.repeat(np.arange(1, n + 1, dtype=np.int64), 3)
+    return np.stack([(code >> 16) & 255, (code >> 8) & 255, code & 255,
+                     np.full_like(code, 255)], axis=1).astype(np.uint8)
+
+
+def decode_ids(rgba: np.ndarray) -> np.ndarray:
+    """(H, W, 3+) uint8 colour image -> (H, W) int32 triangle ids, -1 for background."""
+    c = rgba.astype(np.int32)
+    return ((c[..., 0] << 16) | (c[..., 1] << 8) | c[..., 2]) - 1
+
+
+class PyrenderBackend:
+    """One pyrender scene and offscreen renderer for a sequence, reused for every frame."""
+
+    name = "pyrender"
+
+    def __init__(self, meshes: Mapping[str, TriangleMesh], znear: float, zfar: float,
+                 platform: str = "egl") -> None:
+        try:
+            pyrender = gl.import_pyrender(platform)
+        except (gl.RendererUnavailable, ImportError, OSError) as exc:
+            raise BackendUnavailable(
+                f"render.backend 'pyrender' is unavailable (platform '{platform}'): {exc}; "
+                "use render.backend=raycast for the CPU ray caster") from exc
+        self._pyrender = pyrender
+        self.platform = gl.select_platform(platform)
+        self.znear, self.zfar = float(znear), float(zfar)
+        self.origin = scene_origin(meshes)
+        self.meshes = dict(meshes)
+        self.scene = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 0.0], ambient_light=[0.0, 0.0, 0.0])
+        material = pyrender.MetallicRoughnessMaterial(
+            baseColorFactor=[1.0, 1.0, 1.0, 1.0], doubleSided=True, alphaMode="OPAQUE")
+        self._nodes: dict[str, Any] = {}
+        for key, mesh in self.meshes.items():
+            soup = (mesh.triangle_soup() - self.origin).reshape(-1, 3).astype(np.float32)
+            prim = pyrender.Primitive(positions=soup, color_0=encode_ids(mesh.n_triangles),
+                                      material=material, mode=pyrender.constants.GLTF.TRIANGLES)
+            self._nodes[key] = self.scene.add(pyrender.Mesh([prim]), name=key)
+        self._cam_node = None
+        self._renderer: Any = None
+        self.renderer = ""
+
+    # ------------------------------------------------------------------ internals
+    def _ensure_renderer(self, width: int, height: int) -> Any:
+        if self._renderer is None:
+            try:
+                self._renderer = self._pyrender.OffscreenRenderer(width, height)
+            except Exception as exc:  # EGL/OSMesa failures surface as assorted types
+                raise BackendUnavailable(
+                    f"render.backend 'pyrender': cannot create an offscreen context on "
+                    f"'{self.platform}' ({type(exc).__name__}: {exc}); use render.backend=raycast"
+                ) from exc
+            self._renderer._platform.make_current()
+            self.renderer = gl.gl_renderer_string()
+            log.info("pyrender on %s: %s", self.platform, self.renderer)
+        r = self._renderer
+        if (r.viewport_width, r.viewport_height) != (width, height):
+            r.viewport_width, r.viewport_height = width, height
+        id_cls = _id_renderer_class()
+        if type(r._renderer) is not id_cls:   # pyrender may recreate it on resize
+            r._renderer.__class__ = id_cls
+        return r
+
+    def _set_camera(self, camera: Camera) -> None:
+        K = camera.K
+        if K[0, 1] != 0:
+            raise ValueError(f"pyrender backend needs zero skew, got K[0, 1] = {K[0, 1]}")
+        cam = self._pyrender.IntrinsicsCamera(
+            fx=K[0, 0], fy=K[1, 1], cx=K[0, 2] + 0.5, cy=K[1, 2] + 0.5,
+            znear=self.znear, zfar=self.zfar)
+        T = camera.T_world_cam.copy()
+        T[:3, 3] -= self.origin
+        pose = T @ CV_TO_GL
+        if self._cam_node is None:
+            self._cam_node = self.scene.add(cam, pose=pose)
+        else:
+            self._cam_node.camera = cam
+            self.scene.set_pose(self._cam_node, pose)
+
+    def _show_only(self, key: str) -> None:
+        if key not in self._nodes:
+            raise KeyError(f"no mesh '{key}' in this backend (has {sorted(self._nodes)})")
+        for k, node in self._nodes.items():
+            node.mesh.is_visible = k == key
+
+    # ------------------------------------------------------------------ API
+    def render(self, key: str, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+        """Triangle ids (H, W) int32 and the depth buffer (H, W) float32 metres (0 = none)."""
+        r = self._ensure_renderer(camera.width, camera.height)
+        self._set_camera(camera)
+        self._show_only(key)
+        flags = self._pyrender.RenderFlags
+        color, depth = r.render(self.scene, flags=flags.FLAT | flags.RGBA)
+        ids = decode_ids(color)
+        if ids.max() >= self.meshes[key].n_triangles:
+            raise RuntimeError(f"pyrender returned triangle id {ids.max()} beyond mesh '{key}' "
+                               "(blended colours: multisampling was not disabled?)")
+        return ids, depth
+
+    def ids(self, key: str, camera: Camera) -> np.ndarray:
+        return self.render(key, camera)[0]
+
+    def depth(self, key: str, camera: Camera) -> np.ndarray:
+        """Bare depth-only render (H, W) float32 metres, 0 = none (benchmark baseline)."""
+        r = self._ensure_renderer(camera.width, camera.height)
+        self._set_camera(camera)
+        self._show_only(key)
+        return r.render(self.scene, flags=self._pyrender.RenderFlags.DEPTH_ONLY)
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.delete()
+            self._renderer = None
+
+
+@lru_cache(maxsize=1)
+def _id_renderer_class() -> type:
+    """pyrender's Renderer with multisampling disabled for every draw (defined once pyrender
+    has been imported on the chosen platform)."""
+    pyrender = gl.import_pyrender()
+    from OpenGL import GL
+
+    class IdRenderer(pyrender.Renderer):  # type: ignore[misc, valid-type]
+        def _bind_and_draw_primitive(self, primitive: Any, pose: Any, program: Any, flags: Any) -> None:
+            GL.glDisable(GL.GL_MULTISAMPLE)
+            super()._bind_and_draw_primitive(primitive, pose, program, flags)
+
+    return IdRenderer

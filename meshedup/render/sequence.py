@@ -1,0 +1,307 @@
+"""Render a whole sequence: virtual cam2 views through the camera and laser meshes, all scales.
+
+:func:`render_sequence` reads the meshes and the sequence, and for every scale streams frames
+into group ``s<scale>`` of a zarr store (``features`` (frame, channel, y, x) float32 with
+channels :data:`~meshedup.render.features.CHANNELS`, ``ids`` (frame, id_channel, y, x) int32
+with channels :data:`~meshedup.render.features.ID_CHANNELS`) and, optionally, one EXR per frame
+(``<exr_dir>/s<scale>/NNNNNN.exr``). Writing into temporaries and publishing them is the caller's
+job (``pipeline/render.py`` uses :func:`meshedup.store.atomic_dir`).
+
+Per frame (:func:`render_frame`): triangle ids of both meshes from the backend, features from
+the ids (:mod:`.triangles`), and ``rgb`` = image_2 resampled to the scale (area interpolation of
+``value / 255``), set to 0 where the camera mesh has no surface like every other feature.
+With ``render.workers > 1`` frames are rendered by a process pool (each worker with its own
+backend) and written in order by this process, so the output does not depend on the count.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterator, Mapping, Optional, Sequence
+
+import numpy as np
+
+from meshedup.config import Params, to_dict
+from meshedup.render.backends import Backend, open_backend
+from meshedup.render.camera import Camera, pixel_rays, scale_intrinsics
+from meshedup.render.features import CHANNELS, ID_CHANNELS, unit_of
+from meshedup.render.triangles import TriangleMesh, load_mesh, sha256, surface_features
+
+log = logging.getLogger("meshedup")
+
+MESH_KEYS = ("camera", "laser")
+"""Names of the two meshes, in the order of :data:`ID_CHANNELS`."""
+
+DIMS_IDS = ("frame", "id_channel", "y", "x")
+"""Dimension names of the ``ids`` array (its channel axis differs in length from ``features``,
+so it needs its own dimension name for ``xarray.open_zarr``)."""
+
+
+def resample_rgb(image: np.ndarray, width: int, height: int) -> np.ndarray:
+    """(H0, W0, 3) uint8 image -> (3, height, width) float32 in 0..1 (area interpolation)."""
+    import cv2
+
+    img = np.asarray(image)
+    if img.ndim != 3 or img.shape[2] != 3:
+        raise ValueError(f"colour image must be (H, W, 3), got {img.shape}")
+    f = img.astype(np.float32) / np.float32(255.0)
+    if (img.shape[1], img.shape[0]) != (width, height):
+        f = cv2.resize(f, (width, height), interpolation=cv2.INTER_AREA)
+    return np.ascontiguousarray(f.transpose(2, 0, 1))
+
+
+def render_frame(backend: Backend, meshes: Mapping[str, TriangleMesh], camera: Camera,
+                 image: np.ndarray, A: float,
+                 rays: Optional[np.ndarray] = None) -> tuple[np.ndarray, np.ndarray]:
+    """All channels of one view.
+
+    Args:
+        backend: holds ``meshes`` under the keys ``camera`` and ``laser``.
+        meshes: the two :class:`TriangleMesh` es.
+        camera: the view at its scale.
+        image: (H0, W0, 3) uint8 real image_2 of this frame (any size; resampled to the view).
+        A: inverse-depth scale.
+        rays: optional cached :func:`pixel_rays` of ``camera``.
+
+    Returns:
+        ``(features (C, H, W) float32 in CHANNELS order, ids (2, H, W) int32)``.
+    """
+    if rays is None:
+        rays = pixel_rays(camera.K, camera.width, camera.height)
+    cam_f, cam_ids = surface_features(meshes["camera"], backend.ids("camera", camera), camera, A,
+                                      rays, full=True)
+    las_f, las_ids = surface_features(meshes["laser"], backend.ids("laser", camera), camera, A,
+                                      rays, full=False)
+    rgb = resample_rgb(image, camera.width, camera.height) * cam_f["valid"]
+    chans = dict(cam_f)
+    chans.update({"rgb.R": rgb[0], "rgb.G": rgb[1], "rgb.B": rgb[2],
+                  "laser_invdepth": las_f["invdepth"], "laser_valid": las_f["valid"]})
+    feats = np.stack([chans[c] for c in CHANNELS]).astype(np.float32, copy=False)
+    return feats, np.stack([cam_ids, las_ids])
+
+
+# ----------------------------------------------------------------------------- sequence
+@dataclass
+class SequenceInputs:
+    """What a render needs from the raw and fused stages (paths, so workers can reload them)."""
+
+    raw_dir: Path
+    camera_ply: Path
+    laser_ply: Path
+    poses: np.ndarray
+    """(N, 4, 4) cam2 -> world."""
+    K: np.ndarray
+    """(3, 3) intrinsics of cam2 at full size."""
+    width: int
+    height: int
+    source: dict = field(default_factory=dict)
+    """Provenance of the raw sequence (its meta.json)."""
+
+
+def open_inputs(raw_dir: Path, fused_dir: Path) -> SequenceInputs:
+    """Check and read the raw sequence (cam2 poses, K, image size) and locate the meshes.
+
+    Raises:
+        KittiFormatError / FileNotFoundError naming the file: missing meshes, pose count that
+        does not match the images, unreadable calibration.
+    """
+    from meshedup.kitti import open_raw
+
+    seq = open_raw(Path(raw_dir)).validate(cameras=(2,), velodyne=False)
+    camera_ply, laser_ply = Path(fused_dir) / "camera.ply", Path(fused_dir) / "laser.ply"
+    for p in (camera_ply, laser_ply):
+        if not p.is_file():
+            raise FileNotFoundError(f"{p}: mesh not found (run the fuse stage first)")
+    width, height = seq.image_size
+    return SequenceInputs(raw_dir=Path(raw_dir), camera_ply=camera_ply, laser_ply=laser_ply,
+                          poses=seq.poses_cam(2), K=seq.calib.K(2), width=width, height=height,
+                          source=dict(seq.meta))
+
+
+class _FrameSource:
+    """Renders (scale, frame) items of one sequence; one per process (worker or main)."""
+
+    def __init__(self, inputs: SequenceInputs, params: Params,
+                 exr_dir: Optional[Path]) -> None:
+        from meshedup.kitti import open_raw
+
+        r = params.render
+        self.inputs, self.A, self.exr_dir = inputs, float(params.data.A), exr_dir
+        self.meshes = {"camera": load_mesh(inputs.camera_ply), "laser": load_mesh(inputs.laser_ply)}
+        self.backend = open_backend(r.backend, self.meshes, r.znear, r.zfar, r.platform)
+        self.seq = open_raw(inputs.raw_dir)
+        self._views: dict[float, tuple[np.ndarray, int, int, np.ndarray]] = {}
+
+    def view(self, scale: float) -> tuple[np.ndarray, int, int, np.ndarray]:
+        if scale not in self._views:
+            K, w, h = scale_intrinsics(self.inputs.K, self.inputs.width, self.inputs.height, scale)
+            self._views[scale] = (K, w, h, pixel_rays(K, w, h))
+        return self._views[scale]
+
+    def __call__(self, item: tuple[float, int]) -> tuple[np.ndarray, np.ndarray, str]:
+        scale, i = item
+        K, w, h, rays = self.view(scale)
+        camera = Camera(K, w, h, self.inputs.poses[i])
+        image = self.seq.image(2, i)
+        if (image.shape[1], image.shape[0]) != (self.inputs.width, self.inputs.height):
+            raise ValueError(f"{self.seq.image_path(2, i)}: size {image.shape[1]}x{image.shape[0]} "
+                             f"!= {self.inputs.width}x{self.inputs.height}")
+        feats, ids = render_frame(self.backend, self.meshes, camera, image, self.A, rays)
+        if self.exr_dir is not None:
+            from meshedup.exr import frame_path, write_frame
+
+            write_frame(frame_path(self.exr_dir, scale, i), feats, CHANNELS, K=K,
+                        pose=self.inputs.poses[i], A=self.A, scale=scale, frame=i)
+        return feats, ids, self.backend.renderer
+
+
+_WORKER: Optional[_FrameSource] = None
+
+
+def _worker_init(inputs: SequenceInputs, params: Params, exr_dir: Optional[Path]) -> None:
+    global _WORKER
+    _WORKER = _FrameSource(inputs, params, exr_dir)
+
+
+def _worker_render(item: tuple[float, int]) -> tuple[np.ndarray, np.ndarray, str]:
+    assert _WORKER is not None
+    return _WORKER(item)
+
+
+def _rendered(inputs: SequenceInputs, params: Params, exr_dir: Optional[Path],
+              items: Sequence[tuple[float, int]]) -> Iterator[tuple[np.ndarray, np.ndarray, str]]:
+    """Frames in ``items`` order, in this process or from a pool of ``render.workers``."""
+    workers = max(1, int(params.render.workers))
+    if workers == 1:
+        source = _FrameSource(inputs, params, exr_dir)
+        try:
+            for item in items:
+                yield source(item)
+        finally:
+            source.backend.close()
+        return
+    ctx = multiprocessing.get_context("spawn")   # fresh GL state per worker
+    with ctx.Pool(workers, initializer=_worker_init, initargs=(inputs, params, exr_dir)) as pool:
+        yield from pool.imap(_worker_render, items, chunksize=1)
+
+
+def render_sequence(inputs: SequenceInputs, params: Params, store: Path,
+                    exr_dir: Optional[Path] = None,
+                    on_frame: Optional[Callable[[float, int], None]] = None) -> dict[str, Any]:
+    """Render every frame at every ``render.scales`` into ``store`` (and EXRs into ``exr_dir``).
+
+    Args:
+        inputs: from :func:`open_inputs`.
+        params: the whole params (``render`` and ``data.A`` are used; all are recorded).
+        store: path of the zarr store to create (normally a temporary to be published).
+        exr_dir: folder for ``s<scale>/NNNNNN.exr`` files, or None to skip EXR.
+        on_frame: called after each frame is written (progress, tests).
+
+    Returns:
+        Summary: frames, scales, seconds and frames/s per scale, backend, GL renderer.
+    """
+    from meshedup.progress import progress
+    from meshedup.store import FrameWriter, create_group, scale_group
+
+    r = params.render
+    n = len(inputs.poses)
+    if n == 0:
+        raise ValueError(f"{inputs.raw_dir}: no frames to render")
+    if not r.scales:
+        raise ValueError("render.scales is empty")
+    hashes = {"camera": sha256(inputs.camera_ply), "laser": sha256(inputs.laser_ply)}
+    common = {
+        "A": float(params.data.A), "poses": np.asarray(inputs.poses), "backend": r.backend,
+        "mesh_sha256": hashes, "meshes": {"camera": str(inputs.camera_ply), "laser": str(inputs.laser_ply)},
+        "params": to_dict(params), "source": inputs.source, "channels": list(CHANNELS),
+        "units": {c: unit_of(c) for c in CHANNELS}, "id_channels": list(ID_CHANNELS),
+        "camera_convention": "OpenCV (x right, y down, z forward); pixel centres at integers",
+        "pose_convention": "cam2 -> world 4x4, world = cam0 of the first frame",
+    }
+    root = create_group(store, common)
+    if exr_dir is not None:
+        Path(exr_dir).mkdir(parents=True, exist_ok=True)
+    items = [(float(s), i) for s in r.scales for i in range(n)]
+    writers: dict[float, tuple[Any, Any]] = {}
+    timing: dict[str, float] = {}
+    renderer = ""
+    t_scale = time.perf_counter()
+    frames = _rendered(inputs, params, exr_dir, items)
+    try:
+        for (scale, i), (feats, ids, renderer) in zip(items, progress(frames, desc="render", total=len(items))):
+            if scale not in writers:
+                K, w, h = scale_intrinsics(inputs.K, inputs.width, inputs.height, scale)
+                g = create_group(store, {**common, "K": K, "scale": scale, "width": w, "height": h},
+                                 group=scale_group(scale))
+                writers[scale] = (
+                    FrameWriter(g, "features", n, (len(CHANNELS), h, w), r.shard_frames,
+                                {"channels": list(CHANNELS), "units": [unit_of(c) for c in CHANNELS]}),
+                    _IdWriter(g, n, (len(ID_CHANNELS), h, w), r.shard_frames),
+                )
+                t_scale = time.perf_counter()
+            fw, iw = writers[scale]
+            fw.append(feats)
+            iw.append(ids)
+            if i == n - 1:
+                fw.close()
+                iw.close()
+                dt = time.perf_counter() - t_scale
+                timing[scale_group(scale)] = dt
+                log.info("%s: %d frames in %.1f s (%.1f frames/s)", scale_group(scale), n, dt, n / dt)
+            if on_frame is not None:
+                on_frame(scale, i)
+    finally:
+        close = getattr(frames, "close", None)
+        if close is not None:
+            close()
+    root.attrs.update({"gl_renderer": renderer})
+    for scale in writers:
+        create_group(store, {"gl_renderer": renderer}, group=scale_group(scale))
+    return {"frames": n, "scales": [float(s) for s in r.scales], "seconds": timing,
+            "fps": {k: n / v for k, v in timing.items()}, "backend": r.backend,
+            "gl_renderer": renderer}
+
+
+class _IdWriter:
+    """The int32 ``ids`` array: streamed like :class:`meshedup.store.FrameWriter`, with its own
+    dimension names (:data:`DIMS_IDS`)."""
+
+    def __init__(self, group: Any, n_frames: int, frame_shape: tuple[int, int, int],
+                 shard_frames: int) -> None:
+        import zarr
+        from zarr.codecs import BloscCodec
+
+        shard = max(1, min(int(shard_frames), n_frames))
+        self.array = zarr.create_array(
+            group.store_path.store, name=f"{group.path}/ids".strip("/"),
+            shape=(n_frames, *frame_shape), dtype="int32", chunks=(1, *frame_shape),
+            shards=(shard, *frame_shape), compressors=BloscCodec(cname="zstd", clevel=3),
+            dimension_names=DIMS_IDS, fill_value=-1,
+            attributes={"channels": list(ID_CHANNELS), "units": "triangle index, -1 = none"})
+        self.n_frames, self.shard, self.frame_shape = n_frames, shard, tuple(frame_shape)
+        self._buf: list[np.ndarray] = []
+        self._start = 0
+
+    def append(self, frame: np.ndarray) -> None:
+        if tuple(frame.shape) != self.frame_shape:
+            raise ValueError(f"{self.array.name}: frame shape {frame.shape} != {self.frame_shape}")
+        self._buf.append(np.asarray(frame, dtype=np.int32))
+        if len(self._buf) == self.shard:
+            self._flush()
+
+    def _flush(self) -> None:
+        if self._buf:
+            stop = self._start + len(self._buf)
+            self.array[self._start:stop] = np.stack(self._buf)
+            self._start, self._buf = stop, []
+
+    def close(self) -> None:
+        from meshedup.store import StoreError
+
+        self._flush()
+        if self._start != self.n_frames:
+            raise StoreError(f"{self.array.name}: wrote {self._start} of {self.n_frames} frames")

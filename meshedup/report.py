@@ -1,0 +1,342 @@
+"""Summary over the leave-one-out folds: ``metrics.json``, ``report.md`` and figures.
+
+Reads ``<eval_root>/<fold>/{details.json, timing.json, figures/}`` for every fold in
+``params.folds`` (required) and ``<eval_root>/<fold>_reduced/details.json`` (the fine-tuned
+reduced model of Table II; optional, reported as "not run" when absent). The mean over folds is
+the arithmetic mean of each fold's pooled metric, as the paper's "Mean" rows (e.g. its baseline
+RMSE 0.051 = mean of 0.079, 0.040, 0.033). Split k is the k-th fold of ``params.folds``
+(the paper's split 1, 2, 3 hold out sequence 06, 05, 00).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from meshedup import store, viz
+from meshedup.config import Params
+from meshedup.evaluate import CORRECTORS
+from meshedup.store import StoreError
+
+TABLE_KEYS = ("rmse", "delta1", "delta2", "delta3")
+KITTI_KEYS = ("abs_rel", "sq_rel", "rmse_m", "rmse_log")
+
+PAPER_TABLE1 = {"baseline": (0.051, 0.799, 0.844, 0.870), "corrected": (0.046, 0.815, 0.874, 0.905)}
+"""The paper's Table I on KITTI-VO (RMSE in 1/m, δ1, δ2, δ3): BOR2G baseline and its CNN."""
+
+PAPER_SPLITS = {
+    0.25: {"baseline": [(0.079, 0.682, 0.717, 0.742), (0.040, 0.847, 0.898, 0.926), (0.033, 0.870, 0.918, 0.943),
+                        (0.051, 0.799, 0.844, 0.870)],
+           "corrected": [(0.075, 0.719, 0.773, 0.807), (0.034, 0.859, 0.919, 0.949), (0.029, 0.868, 0.929, 0.959),
+                         (0.046, 0.815, 0.874, 0.905)]},
+    0.5: {"baseline": [(0.080, 0.671, 0.707, 0.733), (0.040, 0.840, 0.894, 0.924), (0.034, 0.866, 0.915, 0.941),
+                       (0.051, 0.792, 0.839, 0.866)],
+          "corrected": [(0.076, 0.710, 0.765, 0.799), (0.034, 0.859, 0.921, 0.953), (0.028, 0.875, 0.934, 0.961),
+                        (0.046, 0.815, 0.873, 0.904)]},
+}
+"""The paper's detailed per-split table (single-view CNN; rows split 1, 2, 3, mean)."""
+
+PAPER_TABLE2 = {"all_features": 0.815, "reduced_without_finetune": 0.806, "reduced_finetuned": 0.807}
+"""The paper's Table II (δ1)."""
+
+PAPER_MS_PER_FRAME = 72.0
+"""The paper's inference time per half-size KITTI frame, ms (TensorFlow, GPU not stated)."""
+
+
+def _load_json(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise StoreError(f"{path}: not found (run stage evaluate for this fold first)")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise StoreError(f"{path}: not valid JSON ({exc})") from exc
+
+
+def _mean(values: Sequence[Any]) -> float | None:
+    vals = [float(v) for v in values if v is not None and not (isinstance(v, float) and math.isnan(v))]
+    return float(np.mean(vals)) if len(vals) == len(values) and vals else None
+
+
+def _scale_keys(m: Mapping[str, Any]) -> list[str]:
+    return sorted((k for k in m if k.startswith("s") and isinstance(m[k], dict) and "baseline" in m[k]),
+                  key=lambda k: float(k[1:]))
+
+
+def summarise(folds: Mapping[str, Mapping[str, Any]], reduced: Mapping[str, Mapping[str, Any] | None],
+              timing: Mapping[str, Mapping[str, Any] | None], params: Params) -> dict[str, Any]:
+    """Per-fold and mean metrics at each scale, ablation, Table II, timing and the checks."""
+    ev = params.evaluate
+    names = list(folds)
+    scales = _scale_keys(folds[names[0]])
+    for f in names[1:]:
+        if _scale_keys(folds[f]) != scales:
+            raise StoreError(f"fold {f}: scales {_scale_keys(folds[f])} differ from fold {names[0]}'s {scales}")
+    out: dict[str, Any] = {"folds": {}, "mean": {}, "splits": {f"split{i + 1}": f for i, f in enumerate(names)}}
+    for f in names:
+        out["folds"][f] = {s: {c: {"pooled": folds[f][s][c]["pooled"], "per_image": folds[f][s][c]["per_image"],
+                                   "pixels": folds[f][s][c]["pixels"]} for c in CORRECTORS}
+                           for s in scales}
+        for s in scales:
+            out["folds"][f][s]["rmse_gain"] = folds[f][s]["rmse_gain"]
+    for s in scales:
+        out["mean"][s] = {}
+        for c in CORRECTORS:
+            out["mean"][s][c] = {kind: {k: _mean([folds[f][s][c][kind].get(k) for f in names])
+                                        for k in folds[names[0]][s][c][kind]}
+                                 for kind in ("pooled", "per_image")}
+        out["mean"][s]["rmse_gain"] = _mean([folds[f][s]["rmse_gain"] for f in names])
+    # ablation (train scale)
+    abl = {f: folds[f]["ablation"] for f in names if "disabled" in folds[f].get("ablation", {})}
+    if abl:
+        groups = [g for g, v in next(iter(abl.values()))["disabled"].items() if "delta1" in v]
+        out["ablation"] = {
+            "scale": next(iter(abl.values()))["scale"],
+            "all_features": _mean([a["all_features"]["delta1"] for a in abl.values()]),
+            "baseline": _mean([a["baseline"]["delta1"] for a in abl.values()]),
+            "disabled": {g: _mean([a["disabled"].get(g, {}).get("delta1") for a in abl.values()]) for g in groups},
+            "folds": {f: {g: a["disabled"][g].get("delta1") for g in groups} for f, a in abl.items()},
+        }
+        t2 = {"all_features": out["ablation"]["all_features"],
+              "reduced_without_finetune": _mean([a.get("reduced_without_finetune", {}).get("delta1")
+                                                 for a in abl.values()])}
+        tg = store.scale_group(params.train.scale)
+        fin = [reduced.get(f) for f in names]
+        t2["reduced_finetuned"] = (_mean([r[tg]["corrected"]["pooled"]["delta1"] for r in fin])
+                                   if all(r is not None and tg in r for r in fin) else None)
+        out["table2"] = t2
+    # timing
+    times = {f: t for f, t in timing.items() if t and "ms_per_frame" in t}
+    if times:
+        first = next(iter(times.values()))
+        out["timing"] = {"ms_per_frame": _mean([t["ms_per_frame"] for t in times.values()]),
+                         "folds": {f: t["ms_per_frame"] for f, t in times.items()},
+                         "scale": first.get("scale"), "size": [first.get("height"), first.get("width")],
+                         "machine": first.get("machine"), "device": first.get("device")}
+    # checks (reported, never used to tune)
+    ts = store.scale_group(params.train.scale) if store.scale_group(params.train.scale) in scales else scales[0]
+    beats = {f: {"rmse": folds[f][ts]["corrected"]["pooled"]["rmse"] < folds[f][ts]["baseline"]["pooled"]["rmse"],
+                 "delta1": folds[f][ts]["corrected"]["pooled"]["delta1"] > folds[f][ts]["baseline"]["pooled"]["delta1"]}
+             for f in names}
+    b_d1 = out["mean"][ts]["baseline"]["pooled"]["delta1"]
+    lo, hi = ev.realism_delta1
+    out["checks"] = {
+        "scale": ts,
+        "corrected_beats_baseline_every_fold": all(v["rmse"] and v["delta1"] for v in beats.values()),
+        "per_fold": beats,
+        "mean_rmse_gain": out["mean"][ts]["rmse_gain"],
+        "target_rmse_gain": ev.target_rmse_gain,
+        "meets_target_rmse_gain": (out["mean"][ts]["rmse_gain"] or 0.0) >= ev.target_rmse_gain,
+        "baseline_delta1": b_d1,
+        "realism_band": [lo, hi],
+        "baseline_in_realism_band": b_d1 is not None and lo <= b_d1 <= hi,
+    }
+    return out
+
+
+# ----------------------------------------------------------------------------- markdown
+def _f(v: Any, nd: int = 3) -> str:
+    return "—" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{nd}f}"
+
+
+def _row(cells: Sequence[str]) -> str:
+    return "| " + " | ".join(cells) + " |"
+
+
+def _metric_cells(m: Mapping[str, Any]) -> list[str]:
+    return [_f(m.get("rmse"), 4)] + [_f(m.get(k)) for k in TABLE_KEYS[1:]]
+
+
+def markdown(summary: Mapping[str, Any], params: Params, figures: Mapping[str, Any]) -> str:
+    """``report.md`` text from :func:`summarise` output and the figure paths (relative)."""
+    folds = list(summary["folds"])
+    scales = list(summary["mean"])
+    ts = summary["checks"]["scale"]
+    L: list[str] = ["# Meshed Up — evaluation report", ""]
+    L += [f"Data: `{params.data.source}`; folds (held-out sequence) {', '.join(folds)}; "
+          f"features {', '.join(params.data.features)}; A = {params.data.A:g}. "
+          "RMSE is of inverse depth in 1/m; δk = fraction of valid pixels with "
+          "max(d_l/d*, d*/d_l) < 1.25^k. Corrected inverse depth = A/d_c − Δ* (the paper's printed "
+          "\"d* = d_c − 1/Δ*\" is a typo). Metrics are pooled over every valid pixel of the held-out "
+          "sequence; means over folds are plain means of the per-fold values, as in the paper.", ""]
+    m = summary["mean"][ts]
+    L += [f"## Table I — depth error correction (mean of folds, scale {ts[1:]})", "",
+          _row(["Model", "RMSE", "δ1", "δ2", "δ3"]), _row(["---"] * 5),
+          _row(["Camera mesh, uncorrected (baseline)"] + _metric_cells(m["baseline"]["pooled"])),
+          _row(["**CNN corrected (ours)**"] + _metric_cells(m["corrected"]["pooled"])),
+          _row(["*Paper, KITTI: BOR2G baseline*"] + [f"*{v:.3f}*" for v in PAPER_TABLE1["baseline"]]),
+          _row(["*Paper, KITTI: CNN*"] + [f"*{v:.3f}*" for v in PAPER_TABLE1["corrected"]]), ""]
+    c = summary["checks"]
+    verdict = "yes" if c["corrected_beats_baseline_every_fold"] else "**no**"
+    fails = [f"{f} ({', '.join(k for k, ok in v.items() if not ok)})" for f, v in c["per_fold"].items()
+             if not all(v.values())]
+    L += ["### Checks", "",
+          f"- Corrected beats the baseline on every fold in RMSE and δ1 (scale {ts[1:]}): {verdict}"
+          + (f" — fails on {'; '.join(fails)}" if fails else ""),
+          f"- Mean relative RMSE improvement: {_pct(c['mean_rmse_gain'])} (paper: 10 %; target "
+          f"{_pct(c['target_rmse_gain'])}): {'met' if c['meets_target_rmse_gain'] else '**not met**'}",
+          f"- Realism: uncorrected δ1 on this data = {_f(c['baseline_delta1'])}; the paper's KITTI baseline "
+          f"δ1 = 0.799, band {c['realism_band'][0]:.2f}–{c['realism_band'][1]:.2f}: "
+          + ("inside" if c["baseline_in_realism_band"] else "**outside** (the data is "
+             + ("easier" if (c["baseline_delta1"] or 0) > c["realism_band"][1] else "harder")
+             + " than KITTI)"), ""]
+    L += ["## Per split and scale", "",
+          "Split k holds out the k-th fold's sequence (the paper: 06, 05, 00). Paper values (KITTI, "
+          "single-view CNN) in italics below each block.", "",
+          _row(["Split", "Held out", "Scale", "RMSE", "δ1", "δ2", "δ3", "RMSE (ours)", "δ1 (ours)",
+                "δ2 (ours)", "δ3 (ours)"]), _row(["---"] * 11)]
+    for s in scales:
+        sc = float(s[1:])
+        for i, f in enumerate(folds):
+            r = summary["folds"][f][s]
+            L.append(_row([f"Split {i + 1}", f, s[1:]] + _metric_cells(r["baseline"]["pooled"])
+                          + _metric_cells(r["corrected"]["pooled"])))
+        L.append(_row(["**Mean**", "", s[1:]] + _metric_cells(summary["mean"][s]["baseline"]["pooled"])
+                      + _metric_cells(summary["mean"][s]["corrected"]["pooled"])))
+        if sc in PAPER_SPLITS:
+            for i, lab in enumerate(["Split 1", "Split 2", "Split 3", "Mean"]):
+                pb, pc = PAPER_SPLITS[sc]["baseline"][i], PAPER_SPLITS[sc]["corrected"][i]
+                L.append(_row([f"*paper {lab}*", "", s[1:]] + [f"*{v:.3f}*" for v in pb + pc]))
+    L += ["", "Columns 4–7: camera mesh as it is; 8–11: corrected by the CNN.", ""]
+    L += ["## Reference correctors (same harness, mean of folds)", "",
+          "`zero`: Δ = 0 through the correction code path (must equal the baseline); `median`: "
+          f"Δ = A/d_c − median_{params.evaluate.median_filter}×{params.evaluate.median_filter}(A/d_c), "
+          "a non-learned smoother. Per-image = mean over frames of each frame's metric.", "",
+          _row(["Scale", "Corrector", "RMSE", "δ1", "δ2", "δ3", "RMSE per-image", "δ1 per-image"]),
+          _row(["---"] * 8)]
+    for s in scales:
+        for corr in CORRECTORS:
+            r = summary["mean"][s][corr]
+            L.append(_row([s[1:], corr] + _metric_cells(r["pooled"])
+                          + [_f(r["per_image"].get("rmse"), 4), _f(r["per_image"].get("delta1"))]))
+    L += ["", "### KITTI-style depth metrics (mean of folds)", "",
+          f"Laser depths ≤ {params.evaluate.depth_cap:g} m; predicted depths capped there.", "",
+          _row(["Scale", "Corrector", "abs rel", "sq rel", "RMSE (m)", "RMSE log"]), _row(["---"] * 6)]
+    for s in scales:
+        for corr in ("baseline", "median", "corrected"):
+            r = summary["mean"][s][corr]["pooled"]
+            L.append(_row([s[1:], corr] + [_f(r.get(k), 4) for k in KITTI_KEYS]))
+    L.append("")
+    if "ablation" in summary:
+        a = summary["ablation"]
+        L += [f"## Feature ablation (Fig. 4; scale {a['scale']:g})", "",
+              "δ1 of each fold's model with one feature group disabled (set to its training mean, 0 "
+              "after normalisation); no retraining.", ""]
+        if figures.get("ablation"):
+            L += [f"![ablation]({figures['ablation']})", ""]
+        L += [_row(["Disabled group", "δ1 (mean)"] + [f"fold {f}" for f in a["folds"]]),
+              _row(["---"] * (2 + len(a["folds"])))]
+        L.append(_row(["(none: all features)", _f(a["all_features"])] + [""] * len(a["folds"])))
+        for g, v in a["disabled"].items():
+            L.append(_row([g, _f(v)] + [_f(a["folds"][f].get(g)) for f in a["folds"]]))
+        L.append(_row(["(uncorrected baseline)", _f(a["baseline"])] + [""] * len(a["folds"])))
+        t2 = summary.get("table2", {})
+        red = ", ".join(params.evaluate.reduced_features)
+        L += ["", "## Table II — reduced feature inputs (δ1, mean of folds)", "",
+              _row(["Model", "δ1", "paper (KITTI)"]), _row(["---"] * 3),
+              _row(["CNN with all features", _f(t2.get("all_features")), f"{PAPER_TABLE2['all_features']:.3f}"]),
+              _row([f"Only {red} (others disabled, not fine-tuned)", _f(t2.get("reduced_without_finetune")),
+                    f"{PAPER_TABLE2['reduced_without_finetune']:.3f}"]),
+              _row([f"Only {red}, fine-tuned {params.evaluate.finetune_epochs} epochs",
+                    _f(t2.get("reduced_finetuned")) if t2.get("reduced_finetuned") is not None else "not run",
+                    f"{PAPER_TABLE2['reduced_finetuned']:.3f}"]), ""]
+    if "timing" in summary:
+        t = summary["timing"]
+        mach = t.get("machine") or {}
+        L += ["## Inference time", "",
+              f"{_f(t['ms_per_frame'], 1)} ms per frame at scale {t['scale']} ({t['size'][1]}×{t['size'][0]} px, "
+              f"median of repeated single-frame passes; folds: "
+              + ", ".join(f"{f}: {_f(v, 1)} ms" for f, v in t["folds"].items())
+              + f"). Machine: {mach.get('cpu', '?')}, {mach.get('logical_cores', '?')} logical cores, "
+              f"torch {mach.get('torch', '?')} with {mach.get('torch_threads', '?')} threads, device "
+              f"{t.get('device', 'cpu')}. Network: width {params.model.width:g}, blocks {list(params.model.blocks)} "
+              f"(profile `{params.profile}`). The paper: {PAPER_MS_PER_FRAME:g} ms per half-size KITTI frame "
+              "(full ResNet-50 FCRN, TensorFlow).", ""]
+    L += ["## Figures", ""]
+    for f in folds:
+        fig = figures.get("folds", {}).get(f, {})
+        if not fig:
+            continue
+        L += [f"### Fold {f}", ""]
+        for key, cap in (("correction", "Fig. 5 style: (a) image, (b) camera inverse depth, (c) predicted error, "
+                                        "(d) corrected inverse depth, (e) ground-truth error, (f) laser inverse depth"),
+                         ("errors", "Fig. 6 style: colour, ground-truth error, predicted error "
+                                    "(red: camera too close, blue: too far)"),
+                         ("features", "Fig. 1 style: input features"),
+                         ("per_range", "error by laser depth range")):
+            for p in fig.get(key, []):
+                L += [f"{cap}:", "", f"![{key}]({p})", ""]
+    return "\n".join(L) + "\n"
+
+
+def compact(summary: Mapping[str, Any]) -> dict[str, Any]:
+    """Headline numbers for ``dvc metrics show``: per scale, the mean and each fold's pooled
+    RMSE/δ of baseline, median and corrected, the checks, ablation, Table II and timing."""
+    def scale_block(block: Mapping[str, Any]) -> dict[str, Any]:
+        out = {c: {k: block[c]["pooled"][k] for k in TABLE_KEYS} for c in ("baseline", "median", "corrected")}
+        out["corrected"]["rmse_per_image"] = block["corrected"]["per_image"]["rmse"]
+        out["corrected"]["delta1_per_image"] = block["corrected"]["per_image"]["delta1"]
+        out["rmse_gain"] = block["rmse_gain"]
+        return out
+
+    out: dict[str, Any] = {
+        "mean": {s: scale_block(b) for s, b in summary["mean"].items()},
+        "folds": {f: {s: scale_block(b) for s, b in fb.items()} for f, fb in summary["folds"].items()},
+        "checks": {k: summary["checks"][k] for k in ("corrected_beats_baseline_every_fold", "mean_rmse_gain",
+                                                     "meets_target_rmse_gain", "baseline_delta1",
+                                                     "baseline_in_realism_band")},
+    }
+    if "ablation" in summary:
+        out["ablation"] = {"all_features": summary["ablation"]["all_features"], **{
+            f"no_{g}": v for g, v in summary["ablation"]["disabled"].items()}}
+    if "table2" in summary:
+        out["table2"] = dict(summary["table2"])
+    if "timing" in summary:
+        out["ms_per_frame"] = summary["timing"]["ms_per_frame"]
+    return out
+
+
+def _pct(v: Any) -> str:
+    return "—" if v is None else f"{100 * v:.1f} %"
+
+
+def build_report(eval_root: Path, params: Params, out_dir: Path) -> dict[str, Any]:
+    """Read every fold's evaluation under ``eval_root``, write ``out_dir`` (a temporary dir the
+    caller publishes): ``details.json`` (the whole summary), ``metrics.json`` (its headline
+    subset, :func:`compact`), ``report.md``, ``figures/``. Returns the summary."""
+    eval_root, out_dir = Path(eval_root), Path(out_dir)
+    folds, reduced, timing = {}, {}, {}
+    for f in params.folds:
+        folds[f] = _load_json(eval_root / f / "details.json")
+        rp = eval_root / f"{f}_reduced" / "details.json"
+        reduced[f] = _load_json(rp) if rp.is_file() else None
+        tp = eval_root / f / "timing.json"
+        timing[f] = _load_json(tp) if tp.is_file() else None
+    if not folds:
+        raise StoreError("params.folds is empty: nothing to report")
+    summary = summarise(folds, reduced, timing, params)
+    fig_dir = out_dir / "figures"
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    figures: dict[str, Any] = {"folds": {}}
+    abl = {f: folds[f]["ablation"] for f in folds if "disabled" in folds[f].get("ablation", {})}
+    if abl:
+        viz.ablation_figure(abl, fig_dir / "ablation.png")
+        figures["ablation"] = "figures/ablation.png"
+    for f in folds:
+        src = eval_root / f / "figures"
+        if not src.is_dir():
+            continue
+        dst = fig_dir / f
+        shutil.copytree(src, dst)
+        pngs = sorted(p.name for p in dst.glob("*.png"))
+        figures["folds"][f] = {k: [f"figures/{f}/{n}" for n in pngs if n.startswith(k)]
+                               for k in ("correction", "errors", "features", "per_range")}
+        figures["folds"][f]["features"] = figures["folds"][f]["features"][:1]
+    store.write_json(out_dir / "details.json", summary)
+    store.write_json(out_dir / "metrics.json", compact(summary))
+    (out_dir / "report.md").write_text(markdown(summary, params, figures))
+    return summary

@@ -1,0 +1,182 @@
+"""Write one synthetic street sequence in the KITTI odometry layout.
+
+``out_dir/dataset/sequences/<seq>/`` (calib.txt, times.txt, image_0..3/, velodyne/),
+``out_dir/dataset/poses/<seq>.txt``, ``out_dir/truth.ply`` (the true static scene, world frame =
+cam0 of the first pose, vertex colours) and ``out_dir/meta.json``. Everything follows from
+``params.synth`` and ``synth.seeds[seq]``: same params and seed give byte-identical files
+(on the same OpenGL renderer).
+
+Moving cars are rendered and scanned at their per-frame poses but are NOT in truth.ply (there is
+no single static pose for them); their per-frame world poses and sizes are in meta.json.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from meshedup import kitti
+from meshedup.config import Params, SynthConfig, to_dict
+from meshedup.store import write_json
+from meshedup.synth.camera import CameraRig, add_noise, make_calib, to_grey
+from meshedup.synth.lidar import Lidar, true_T_cam0_velo, written_T_cam0_velo
+from meshedup.synth.scene import Scene, build_scene, truth_mesh
+from meshedup.synth.trajectory import Trajectory, make_centreline, make_trajectory
+
+# Random streams (independent generators per purpose, so one change does not shift the rest).
+STREAM_LINE, STREAM_TRAJ, STREAM_CALIB, STREAM_IMAGE, STREAM_LIDAR = 1, 2, 3, 4, 5
+
+TRUTH_NOTE = ("truth.ply: the static scene (road, curbs, sidewalks, yards, buildings, parked cars, "
+              "fences, poles, trees, bushes) in the world frame (cam0 of frame 0), vertex colours = "
+              "mean texture colour x tint. Moving cars are NOT included; their per-frame "
+              "car->world poses and sizes are under 'moving_cars'.")
+
+
+def seed_of(cfg: SynthConfig, seq: str) -> int:
+    """The seed of sequence ``seq``; a clear error when params has none."""
+    if seq not in cfg.seeds:
+        raise ValueError(f"synth.seeds has no seed for sequence '{seq}' (known: {sorted(cfg.seeds)})")
+    return int(cfg.seeds[seq])
+
+
+@dataclass
+class Sequence:
+    """Everything of one synthetic sequence before sensors run."""
+
+    seq: str
+    seed: int
+    trajectory: Trajectory
+    scene: Scene
+    calib: kitti.Calib
+    """The calibration written to calib.txt (Tr with the calibration error)."""
+    T_cam0_velo_true: np.ndarray
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def plan_sequence(cfg: SynthConfig, seq: str) -> Sequence:
+    """Street, trajectory, scene and calibration of ``seq`` (no rendering)."""
+    if cfg.frames < 1:
+        raise ValueError(f"synth.frames must be >= 1, got {cfg.frames}")
+    seed = seed_of(cfg, seq)
+    sc = cfg.scene
+    path_len = cfg.step * cfg.frames * (1.0 + 4.0 * cfg.vehicle.step_jitter)
+    s_start, s_end = -sc.margin_behind, path_len + sc.margin_ahead
+    line = make_centreline(cfg, np.random.default_rng([seed, STREAM_LINE]), s_start - sc.strip_step,
+                           s_end + sc.strip_step, min(0.25, sc.strip_step))
+    traj = make_trajectory(cfg, line, np.random.default_rng([seed, STREAM_TRAJ]))
+    scene = build_scene(cfg, line, s_start, s_end, cfg.frames, seed)
+    T_true = true_T_cam0_velo(cfg)
+    calib = make_calib(cfg, written_T_cam0_velo(cfg, np.random.default_rng([seed, STREAM_CALIB])))
+    return Sequence(seq, seed, traj, scene, calib, T_true)
+
+
+def write_truth_ply(path: Path, seqd: Sequence) -> None:
+    """The true static mesh (world frame, vertex colours) as binary PLY."""
+    import open3d as o3d
+
+    v, f, c = truth_mesh(seqd.scene)
+    T = seqd.trajectory.T_W_G
+    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v @ T[:3, :3].T + T[:3, 3]),
+                                     o3d.utility.Vector3iVector(f.astype(np.int32)))
+    mesh.vertex_colors = o3d.utility.Vector3dVector(c.astype(np.float64) / 255.0)
+    if not o3d.io.write_triangle_mesh(str(path), mesh, write_ascii=False, compressed=False,
+                                      write_vertex_normals=False):
+        raise RuntimeError(f"{path}: open3d could not write the mesh")
+
+
+def write_png(path: Path, image: np.ndarray, level: int) -> None:
+    """Like :func:`meshedup.kitti.write_image`, with the zlib level from ``synth.png_compression``."""
+    from PIL import Image
+
+    if not 0 <= level <= 9:
+        raise ValueError(f"synth.png_compression must be 0..9, got {level}")
+    Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8)).save(
+        path, format="PNG", optimize=False, compress_level=level)
+
+
+class FrameTimer:
+    """Accumulates wall seconds per phase (render, lidar, write)."""
+
+    def __init__(self) -> None:
+        self.total: dict[str, float] = {"render": 0.0, "lidar": 0.0, "write": 0.0}
+
+    def add(self, key: str, t0: float) -> float:
+        t = time.perf_counter()
+        self.total[key] += t - t0
+        return t
+
+
+def generate_sequence(params: Params, seq: str, out_dir: Path,
+                      wrap: Callable[[Iterable[int]], Iterable[int]] = lambda it: it) -> dict[str, Any]:
+    """Generate sequence ``seq`` into ``out_dir`` (which must exist and be empty-ish).
+
+    Args:
+        params: the whole params (synth section and render.platform used).
+        seq: sequence name, a key of ``synth.seeds``.
+        out_dir: destination (the caller publishes it atomically).
+        wrap: wraps the frame iterator (e.g. a progress bar).
+
+    Returns:
+        meta.json's content, plus ``timings`` (seconds per phase, not written to meta.json).
+    """
+    cfg = params.synth
+    out_dir = Path(out_dir)
+    seqd = plan_sequence(cfg, seq)
+    root = out_dir / "dataset"
+    sd = root / "sequences" / seq
+    for cam in kitti.CAMERAS:
+        (sd / cam).mkdir(parents=True, exist_ok=True)
+    (sd / "velodyne").mkdir(parents=True, exist_ok=True)
+    (root / "poses").mkdir(parents=True, exist_ok=True)
+    kitti.write_calib(sd / "calib.txt", seqd.calib)
+    kitti.write_times(sd / "times.txt", np.arange(cfg.frames) / cfg.frame_rate)
+    kitti.write_poses(root / "poses" / f"{seq}.txt", seqd.trajectory.poses_world())
+
+    rig = CameraRig(seqd.scene, cfg, params.render.platform)
+    lidar = Lidar(seqd.scene, cfg)
+    timer = FrameTimer()
+    T_cam0_cam = {cam: np.linalg.inv(seqd.calib.T_cam_cam0(cam)) for cam in range(4)}
+    try:
+        gl = rig.gl_renderer()
+        for i in wrap(range(cfg.frames)):
+            t = time.perf_counter()
+            rig.set_frame(i)
+            T_G_cam0 = seqd.trajectory.T_G_cam0[i]
+            images = {}
+            for cam in (2, 3, 0, 1):
+                rgb, _ = rig.render(T_G_cam0 @ T_cam0_cam[cam])
+                images[cam] = rgb if cam >= 2 else to_grey(rgb)
+            t = timer.add("render", t)
+            scan = lidar.scan(T_G_cam0 @ seqd.T_cam0_velo_true, i,
+                              np.random.default_rng([seqd.seed, STREAM_LIDAR, i]))
+            t = timer.add("lidar", t)
+            for cam, img in images.items():
+                noisy = add_noise(img, cfg.image_noise, np.random.default_rng([seqd.seed, STREAM_IMAGE, i, cam]))
+                write_png(sd / kitti.CAMERAS[cam] / kitti.frame_name(i, "png"), noisy, cfg.png_compression)
+            kitti.write_velodyne(sd / "velodyne" / kitti.frame_name(i, "bin"), scan)
+            timer.add("write", t)
+    finally:
+        rig.close()
+    write_truth_ply(out_dir / "truth.ply", seqd)
+    T_W_G = seqd.trajectory.T_W_G
+    meta = {
+        "source": "synthetic",
+        "seq": seq,
+        "seed": seqd.seed,
+        "synthetic": True,
+        "frames": cfg.frames,
+        "truth": TRUTH_NOTE,
+        "T_cam0_velo_true": seqd.T_cam0_velo_true.tolist(),
+        "layout": seqd.scene.layout,
+        "moving_cars": [{"size_lwh": list(c.size), "poses_world": (T_W_G[None] @ c.poses).tolist()}
+                        for c in seqd.scene.moving],
+        "gl_renderer": gl,
+        "params": {"synth": to_dict(params)["synth"], "render": {"platform": params.render.platform}},
+    }
+    write_json(out_dir / kitti.META_FILE, meta)
+    return dict(meta, timings=dict(timer.total))

@@ -1,0 +1,445 @@
+"""Training loop: Adam + step-down learning rate, BerHu, DVCLive logs, atomic resumable checkpoints.
+
+Entry points:
+
+- :func:`train_fold` — one leave-one-out fold: trains on ``data.sequences`` minus the fold,
+  reading ``<features_dir>/<seq>.zarr`` and ``<gt_dir>/<seq>.zarr`` (the held-out sequence's
+  stores are never opened), writes ``<model_dir>/model.pt``.
+- :func:`train_model` — the same on explicit store lists; also for fine-tuning (``init_from``).
+
+Schedule: ``epochs`` epochs at ``lr`` then ``epochs_low`` at ``lr_low`` (MultiStepLR, stepped
+per epoch), Adam with ``weight_decay`` (L2), global batch ``batch_size``. Validation: the last
+``val_fraction`` of each *training* sequence's frames, full frames, every epoch; logged:
+``train/loss``, ``val/loss``, ``val/rmse`` (RMSE of Δ* - Δgt over valid pixels, pooled),
+``val/rmse_zero`` (the same for Δ* = 0, the uncorrected mesh), ``lr``.
+
+Checkpoints: after every epoch ``<checkpoint_dir>/last.pt`` is replaced atomically (temp file +
+``os.replace``) with model, optimizer, scheduler, completed epochs, RNG states, history and a
+fingerprint of the run (config, features, stores' metadata, init model). A run finding a
+checkpoint with the same fingerprint resumes after its last epoch (crop offsets and shuffles are
+functions of seed and epoch, so a resumed run sees exactly the data of an uninterrupted one); a
+different fingerprint starts afresh. The checkpoint directory is *not* a DVC output (DVC
+deletes outputs before rerunning a stage), default ``<model_dir>/checkpoints``; it is removed
+when ``model.pt`` has been published.
+
+Distributed: under ``torchrun`` (``WORLD_SIZE > 1``) the process group is initialised from the
+environment (``nccl`` on CUDA, ``gloo`` on CPU), the model is wrapped in
+DistributedDataParallel, each rank takes an equal share of each epoch's shuffled crops with a
+per-rank batch of ``batch_size // WORLD_SIZE``, BN buffers are broadcast from rank 0 before
+every checkpoint, and only rank 0 validates, logs and writes files.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import random
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch.utils.data import DataLoader
+
+from meshedup import store
+from meshedup.config import Params, to_dict
+from meshedup.data import (CropDataset, DataError, FrameDataset, SequenceFrames, compute_stats,
+                           expand_features, split_frames)
+from meshedup.losses import berhu
+from meshedup.model import FCRN, build_model, count_parameters
+from meshedup.predict import MODEL_FORMAT, load_checkpoint
+
+log = logging.getLogger("meshedup.train")
+
+CHECKPOINT_NAME = "last.pt"
+
+
+@dataclass
+class TrainResult:
+    """What :func:`train_model` returns (on every rank)."""
+
+    model: FCRN
+    """The trained network (unwrapped, eval mode, on CPU)."""
+    history: list[dict[str, float]] = field(default_factory=list)
+    """Per-epoch metrics, as logged."""
+    model_path: Path | None = None
+    """``<out_dir>/model.pt`` (None on ranks > 0 and for runs stopped early)."""
+    epochs_run: int = 0
+    """Epochs run by this invocation (after a resume: fewer than the schedule)."""
+    finished: bool = False
+    """True when the whole schedule is complete."""
+
+
+# ----------------------------------------------------------------------------- distributed
+@dataclass
+class _Dist:
+    rank: int = 0
+    world: int = 1
+    created: bool = False
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+def _init_dist(device: torch.device) -> _Dist:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return _Dist()
+    created = False
+    if not dist.is_initialized():
+        dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
+        created = True
+    return _Dist(dist.get_rank(), dist.get_world_size(), created)
+
+
+def _device(name: str) -> torch.device:
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    if name not in ("cpu", "cuda"):
+        raise DataError(f"train.device must be auto, cpu or cuda, got '{name}'")
+    if name == "cuda":
+        if not torch.cuda.is_available():
+            raise DataError("train.device=cuda but no CUDA device is available")
+        return torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+    return torch.device("cpu")
+
+
+# ----------------------------------------------------------------------------- helpers
+def _rng_state() -> dict[str, Any]:
+    np_state = np.random.get_state(legacy=False)
+    state = {"torch": torch.get_rng_state(), "python": list(random.getstate()[1]),
+             "python_version": random.getstate()[0], "python_gauss": random.getstate()[2],
+             "numpy": {"key": torch.from_numpy(np_state["state"]["key"].astype(np.int64)),
+                       "pos": int(np_state["state"]["pos"]),
+                       "has_gauss": int(np_state["has_gauss"]), "gauss": float(np_state["gauss"])}}
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def _set_rng_state(state: dict[str, Any]) -> None:
+    torch.set_rng_state(state["torch"])
+    random.setstate((state["python_version"], tuple(state["python"]), state["python_gauss"]))
+    n = state["numpy"]
+    np.random.set_state({"bit_generator": "MT19937",
+                         "state": {"key": n["key"].numpy().astype(np.uint32), "pos": n["pos"]},
+                         "has_gauss": n["has_gauss"], "gauss": n["gauss"]})
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def _store_identity(path: Path) -> str:
+    """sha256 of a store's metadata documents (attributes carry the inputs' hashes)."""
+    h = hashlib.sha256()
+    for meta in sorted(Path(path).rglob("zarr.json")):
+        h.update(str(meta.relative_to(path)).encode())
+        h.update(meta.read_bytes())
+    return h.hexdigest()
+
+
+def _file_sha(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _save_atomic(obj: Any, path: Path) -> None:
+    with store.atomic_file(path) as tmp:
+        torch.save(obj, tmp)
+
+
+def _broadcast_buffers(model: torch.nn.Module, d: _Dist) -> None:
+    if d.world > 1:
+        for b in model.buffers():
+            dist.broadcast(b, src=0)
+
+
+def _reduce_mean(value: float, d: _Dist, device: torch.device) -> float:
+    if d.world == 1:
+        return value
+    t = torch.tensor([value], dtype=torch.float64, device=device)
+    dist.all_reduce(t)
+    return float(t.item()) / d.world
+
+
+@torch.no_grad()
+def validate(model: FCRN, loader: DataLoader, device: torch.device, c_fraction: float) -> dict[str, float]:
+    """BerHu (mean over batches) and pooled RMSE of Δ* and of Δ* = 0 on full frames."""
+    was_training = model.training
+    model.eval()
+    losses, se, se0, n = [], 0.0, 0.0, 0
+    for x, delta, mask in loader:
+        x, delta, mask = x.to(device), delta.to(device), mask.to(device)
+        pred = model(x)[:, 0]
+        if mask.any():
+            losses.append(float(berhu(pred, delta, mask, c_fraction)))
+            se += float(((pred - delta)[mask] ** 2).sum())
+            se0 += float((delta[mask] ** 2).sum())
+            n += int(mask.sum())
+    model.train(was_training)
+    if n == 0:
+        return {}
+    return {"val/loss": float(np.mean(losses)), "val/rmse": float(np.sqrt(se / n)),
+            "val/rmse_zero": float(np.sqrt(se0 / n))}
+
+
+def _init_from(model: FCRN, path: Path, channels: Sequence[str]) -> None:
+    """Copy weights from another model.pt; its first convolution's input channels are mapped
+    by name (a channel the old model lacks starts at zero weight)."""
+    ckpt = load_checkpoint(path)
+    old = ckpt["state_dict"]
+    old_channels = list(ckpt["channels"])
+    own = model.state_dict()
+    for k, v in old.items():
+        if k not in own:
+            raise DataError(f"{path}: parameter '{k}' does not exist in the new network "
+                            "(model config differs)")
+        if k == "conv1.weight":
+            w = torch.zeros_like(own[k])
+            for j, c in enumerate(channels):
+                if c in old_channels:
+                    w[:, j] = v[:, old_channels.index(c)]
+            own[k] = w
+        elif own[k].shape != v.shape:
+            raise DataError(f"{path}: parameter '{k}' has shape {tuple(v.shape)}, new network "
+                            f"{tuple(own[k].shape)} (model config differs)")
+        else:
+            own[k] = v
+    model.load_state_dict(own)
+
+
+# ----------------------------------------------------------------------------- training
+def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Sequence[Path],
+                out_dir: Path, features: Sequence[str] | None = None,
+                init_from: Path | None = None, epochs: int | None = None,
+                epochs_low: int | None = None, lr: float | None = None,
+                checkpoint_dir: Path | None = None, live_dir: Path | None = None,
+                stop_after: int | None = None,
+                on_epoch: Callable[[int, dict[str, float]], None] | None = None) -> TrainResult:
+    """Train an FCRN on the given sequences; publish ``<out_dir>/model.pt``.
+
+    Args:
+        params: composed params (uses ``data.A``, ``model``, ``train``).
+        feature_stores: ``data/features/<seq>.zarr`` of the *training* sequences only.
+        gt_stores: the matching ``data/gt/<seq>.zarr``, same order.
+        out_dir: receives ``model.pt`` (atomically).
+        features: feature groups (default: ``init_from``'s, else ``params.data.features``).
+        init_from: a ``model.pt`` to start from (fine-tuning); weights are copied by name, the
+            first convolution's inputs by channel name (so a reduced feature set works).
+        epochs: epochs at the high learning rate (default ``train.epochs``).
+        epochs_low: epochs at ``train.lr_low`` (default ``train.epochs_low``).
+        lr: learning rate of the first phase (default ``train.lr``).
+        checkpoint_dir: where ``last.pt`` lives (default ``<out_dir>/checkpoints``); not a DVC out.
+        live_dir: DVCLive directory (default ``<out_dir>/live``).
+        stop_after: stop after this many epochs *of this invocation*, leaving the checkpoint
+            and no model.pt (a planned interruption; the next call resumes).
+        on_epoch: called as ``on_epoch(epoch, metrics)`` on rank 0 after each epoch.
+    Returns:
+        :class:`TrainResult`.
+    Raises:
+        DataError: empty training set, unknown feature, mismatched stores.
+        StoreError: a store that is missing or lacks a channel (names the file).
+    """
+    tp = params.train
+    out_dir = Path(out_dir)
+    checkpoint_dir = Path(checkpoint_dir) if checkpoint_dir else out_dir / "checkpoints"
+    live_dir = Path(live_dir) if live_dir else out_dir / "live"
+    feature_stores, gt_stores = [Path(p) for p in feature_stores], [Path(p) for p in gt_stores]
+    if not feature_stores:
+        raise DataError("train_model: the training set is empty (no feature stores)")
+    if len(feature_stores) != len(gt_stores):
+        raise DataError(f"train_model: {len(feature_stores)} feature stores but {len(gt_stores)} gt stores")
+    init_ckpt = load_checkpoint(init_from) if init_from else None
+    if features is None:
+        features = list(init_ckpt["features"]) if init_ckpt else list(params.data.features)
+    features = list(features)
+    channels = expand_features(features)
+    n_epochs = tp.epochs if epochs is None else int(epochs)
+    n_low = tp.epochs_low if epochs_low is None else int(epochs_low)
+    lr0 = tp.lr if lr is None else float(lr)
+    total = n_epochs + n_low
+    if n_epochs < 0 or n_low < 0 or total < 1:
+        raise DataError(f"train: need at least one epoch (epochs={n_epochs}, epochs_low={n_low})")
+
+    device = _device(tp.device)
+    if device.type == "cpu":
+        torch.set_num_threads(max(1, tp.threads))
+    d = _init_dist(device)
+    if tp.batch_size % d.world:
+        raise DataError(f"train.batch_size={tp.batch_size} is not divisible by WORLD_SIZE={d.world}")
+    try:
+        # ---- data (training sequences only)
+        t0 = time.perf_counter()
+        sources = [SequenceFrames(f, g, tp.scale, channels, tp.cache_mb)
+                   for f, g in zip(feature_stores, gt_stores)]
+        for s in sources:
+            if s.A is not None and not np.isclose(float(s.A), params.data.A):
+                raise DataError(f"{s.features_path}: rendered with A={s.A}, params data.A={params.data.A}")
+        splits = [split_frames(s.n_frames, tp.val_fraction) for s in sources]
+        train_frames = [tr for tr, _ in splits]
+        val_frames = [va for _, va in splits]
+        if sum(len(t) for t in train_frames) == 0:
+            raise DataError(f"train: no training frames in {[str(p) for p in feature_stores]}")
+        stats = compute_stats(sources, train_frames)
+        crops = CropDataset(sources, train_frames, stats, tp.crop_height, tp.crop_width,
+                            tp.crops_per_frame, tp.seed, tp.hflip)
+        val_loader = DataLoader(FrameDataset(sources, val_frames, stats), batch_size=tp.infer_batch)
+        log.info("data: %d training crops/epoch from %d frames, %d validation frames, %s (%.1f s)",
+                 len(crops), sum(map(len, train_frames)), sum(map(len, val_frames)),
+                 "cached" if all(s.cached for s in sources) else "lazy", time.perf_counter() - t0)
+
+        # ---- model, optimiser, schedule
+        torch.manual_seed(tp.seed)
+        model = build_model(len(channels), params.model.width, params.model.blocks, params.model.crelu)
+        if init_from:
+            _init_from(model, Path(init_from), channels)
+        model.to(device)
+        log.info("model: %d parameters (width %g, blocks %s)", count_parameters(model),
+                 params.model.width, list(params.model.blocks))
+        optim = torch.optim.Adam(model.parameters(), lr=lr0, weight_decay=tp.weight_decay)
+        gamma = tp.lr_low / lr0 if lr0 > 0 else 1.0
+        sched = torch.optim.lr_scheduler.MultiStepLR(optim, milestones=[n_epochs], gamma=gamma)
+
+        fingerprint = hashlib.sha256(json.dumps({
+            "model": to_dict(params)["model"], "train": to_dict(params)["train"], "A": params.data.A,
+            "features": features, "epochs": [n_epochs, n_low, lr0],
+            "stores": [[str(f), _store_identity(f), str(g), _store_identity(g)]
+                       for f, g in zip(feature_stores, gt_stores)],
+            "init_from": _file_sha(Path(init_from)) if init_from else None,
+            "world": d.world}, sort_keys=True).encode()).hexdigest()
+
+        start, history = 0, []
+        ckpt_path = checkpoint_dir / CHECKPOINT_NAME
+        if ckpt_path.is_file():
+            ck = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+            if ck.get("fingerprint") == fingerprint:
+                model.load_state_dict(ck["model"])
+                optim.load_state_dict(ck["optimizer"])
+                sched.load_state_dict(ck["scheduler"])
+                _set_rng_state(ck["rng"])
+                start, history = int(ck["epoch"]), list(ck["history"])
+                log.info("resumed from %s after epoch %d", ckpt_path, start)
+            elif d.main:
+                log.info("ignoring %s: it belongs to a different run (config or data changed)", ckpt_path)
+
+        net: torch.nn.Module = model
+        if d.world > 1:
+            net = torch.nn.parallel.DistributedDataParallel(
+                model, device_ids=[device.index] if device.type == "cuda" else None)
+
+        live = _open_live(live_dir, history) if d.main else None
+        per_rank = tp.batch_size // d.world
+        n_per = len(crops) // d.world
+        run = 0
+        for epoch in range(start, total):
+            if stop_after is not None and run >= stop_after:
+                break
+            te = time.perf_counter()
+            crops.set_epoch(epoch)
+            g = torch.Generator().manual_seed(tp.seed * 1_000_003 + epoch)
+            order = torch.randperm(len(crops), generator=g)[d.rank::d.world][:n_per].tolist()
+            batches = [order[i:i + per_rank] for i in range(0, len(order), per_rank)]
+            if len(batches) > 1 and len(batches[-1]) == 1:
+                batches.pop()  # BatchNorm cannot train on one sample with a 1x1 bottleneck
+            loader = DataLoader(crops, batch_sampler=batches, num_workers=tp.num_workers)
+            net.train()
+            losses = []
+            for x, delta, mask in loader:
+                x, delta, mask = x.to(device), delta.to(device), mask.to(device)
+                loss = berhu(net(x)[:, 0], delta, mask, tp.berhu_c)
+                optim.zero_grad(set_to_none=True)
+                loss.backward()
+                optim.step()
+                losses.append(loss.item())
+            metrics = {"train/loss": _reduce_mean(float(np.mean(losses)) if losses else 0.0, d, device),
+                       "lr": float(optim.param_groups[0]["lr"])}
+            sched.step()
+            _broadcast_buffers(model, d)
+            if d.main:
+                metrics.update(validate(model, val_loader, device, tp.berhu_c))
+                metrics["epoch_s"] = time.perf_counter() - te
+                history.append(metrics)
+                _log_epoch(live, metrics)
+                _save_atomic({"model": model.state_dict(), "optimizer": optim.state_dict(),
+                              "scheduler": sched.state_dict(), "epoch": epoch + 1, "rng": _rng_state(),
+                              "history": history, "fingerprint": fingerprint}, ckpt_path)
+                log.info("epoch %d/%d: %s", epoch + 1, total,
+                         ", ".join(f"{k} {v:.4g}" for k, v in metrics.items()))
+                if on_epoch:
+                    on_epoch(epoch, metrics)
+            if d.world > 1:
+                dist.barrier()
+            run += 1
+        finished = (start + run) >= total
+        if d.world > 1:
+            history = _broadcast_object(history, d)
+        result = TrainResult(model.cpu().eval(), history, None, run, finished)
+        if live is not None:
+            live.end()
+        if finished and d.main:
+            payload = {
+                "format": MODEL_FORMAT, "state_dict": model.state_dict(), "spec": model.spec.to_dict(),
+                "features": features, "channels": channels, "norm": stats.to_dict(),
+                "scale": float(tp.scale), "A": float(params.data.A), "infer_batch": int(tp.infer_batch),
+                "train_sequences": [str(p) for p in feature_stores],
+                "history": history, "params": json.loads(json.dumps(
+                    {k: to_dict(params)[k] for k in ("data", "model", "train", "profile")})),
+                "init_from": str(init_from) if init_from else None,
+            }
+            result.model_path = out_dir / "model.pt"
+            _save_atomic(payload, result.model_path)
+            shutil.rmtree(checkpoint_dir, ignore_errors=True)
+        if d.world > 1:
+            dist.barrier()
+        return result
+    finally:
+        if d.created:
+            dist.destroy_process_group()
+
+
+def _broadcast_object(obj: Any, d: _Dist) -> Any:
+    box = [obj if d.main else None]
+    dist.broadcast_object_list(box, src=0)
+    return box[0]
+
+
+def _open_live(live_dir: Path, history: list[dict[str, float]]) -> Any:
+    """A fresh DVCLive run; a resumed run replays its checkpointed history first (DVC removes
+    the metrics files before rerunning the stage, so they are rebuilt from the checkpoint)."""
+    from dvclive import Live
+
+    live = Live(dir=str(live_dir), dvcyaml=False, save_dvc_exp=False, report=None)
+    for m in history:
+        _log_epoch(live, m)
+    return live
+
+
+def _log_epoch(live: Any, metrics: dict[str, float]) -> None:
+    if live is None:
+        return
+    for k, v in metrics.items():
+        live.log_metric(k, v)
+    live.next_step()
+
+
+def fold_stores(params: Params, fold: str, features_dir: Path, gt_dir: Path) -> tuple[list[Path], list[Path]]:
+    """Feature and gt store paths of the training sequences of ``fold`` (all but the fold)."""
+    seqs = list(params.data.sequences)
+    if fold not in seqs:
+        raise DataError(f"fold '{fold}' is not one of data.sequences {seqs}")
+    train = [s for s in seqs if s != fold]
+    if not train:
+        raise DataError(f"fold '{fold}': the training set is empty (data.sequences = {seqs})")
+    return ([Path(features_dir) / f"{s}.zarr" for s in train], [Path(gt_dir) / f"{s}.zarr" for s in train])
+
+
+def train_fold(params: Params, fold: str, features_dir: Path, gt_dir: Path, model_dir: Path,
+               checkpoint_dir: Path | None = None, **kwargs: Any) -> TrainResult:
+    """Train the model of one leave-one-out fold (see :func:`train_model` for ``kwargs``)."""
+    feats, gts = fold_stores(params, fold, features_dir, gt_dir)
+    return train_model(params, feats, gts, Path(model_dir), checkpoint_dir=checkpoint_dir, **kwargs)

@@ -1,0 +1,67 @@
+"""Stage finetune (the paper's Table II): ``python -m pipeline.finetune <fold> <model_dir>
+<features_dir> <gt_dir> <out_model_dir> <eval_dir>``.
+
+Fine-tunes the fold's model (``<model_dir>/model.pt``) with only the feature groups
+``evaluate.reduced_features`` for ``evaluate.finetune_epochs`` epochs at the low learning rate
+``train.lr_low`` (it starts from trained weights; the first convolution keeps the filters of the
+kept channels) on the fold's *training* sequences (every sequence of ``data.sequences`` except
+the fold), publishes ``<out_model_dir>/model.pt``, then scores it on the held-out sequence at
+``train.scale`` in the same harness as stage evaluate, publishing ``<eval_dir>/metrics.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from meshedup import store
+from meshedup.config import Params
+from pipeline._stage import run_stage
+from pipeline.evaluate import load_predictor
+
+
+def _paths(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("fold", help="fold name = held-out sequence, e.g. 06")
+    ap.add_argument("model_dir", type=Path, help="data/models/<fold> (the all-features model)")
+    ap.add_argument("features_dir", type=Path, help="data/features (holds <seq>.zarr)")
+    ap.add_argument("gt_dir", type=Path, help="data/gt (holds <seq>.zarr)")
+    ap.add_argument("out_model_dir", type=Path, help="output data/models/<fold>_reduced")
+    ap.add_argument("eval_dir", type=Path, help="output data/eval/<fold>_reduced")
+
+
+def training_sequences(params: Params, fold: str) -> list[str]:
+    """The fold's training sequences: all of ``data.sequences`` but the held-out one."""
+    seqs = [s for s in params.data.sequences if s != fold]
+    if len(seqs) == len(params.data.sequences):
+        raise ValueError(f"fold '{fold}' is not one of data.sequences {params.data.sequences}")
+    if not seqs:
+        raise ValueError(f"fold '{fold}' leaves no training sequence in {params.data.sequences}")
+    return seqs
+
+
+def main(args: argparse.Namespace, params: Params) -> str:
+    from meshedup.evaluate import evaluate_fold
+    from meshedup.train import train_model
+
+    ev = params.evaluate
+    init = args.model_dir / "model.pt"
+    if not init.is_file():
+        raise FileNotFoundError(f"{init}: model to fine-tune not found")
+    seqs = training_sequences(params, args.fold)
+    with store.atomic_dir(args.out_model_dir) as tmp:
+        train_model(params, [args.features_dir / f"{s}.zarr" for s in seqs],
+                    [args.gt_dir / f"{s}.zarr" for s in seqs], tmp,
+                    features=list(ev.reduced_features), init_from=init, epochs=ev.finetune_epochs,
+                    epochs_low=0, lr=params.train.lr_low)
+    predictor = load_predictor(args.out_model_dir, args.fold, params)
+    with store.atomic_dir(args.eval_dir) as tmp:
+        m = evaluate_fold(predictor, args.fold, args.features_dir / f"{args.fold}.zarr",
+                          args.gt_dir / f"{args.fold}.zarr", params, tmp, write_pred=False,
+                          ablation=False, figures=False, timing=False, scales=[params.train.scale])
+    r = m[store.scale_group(params.train.scale)]["corrected"]["pooled"]
+    return (f"{args.out_model_dir}: fine-tuned on {seqs} with {list(ev.reduced_features)} for "
+            f"{ev.finetune_epochs} epochs; held-out {args.fold}: δ1 {r['delta1']:.3f}, RMSE {r['rmse']:.4f}")
+
+
+if __name__ == "__main__":
+    run_stage("finetune", _paths, main)

@@ -1,0 +1,37 @@
+"""Stage report: ``python -m pipeline.report <eval_dir_root> <report_dir>``.
+
+Averages the folds of ``params.folds`` found under ``<eval_dir_root>/<fold>/`` (and the reduced
+models under ``<eval_dir_root>/<fold>_reduced/``) with :func:`meshedup.report.build_report`;
+publishes ``<report_dir>/{metrics.json, report.md, figures/}`` atomically.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from meshedup import store
+from meshedup.config import Params
+from pipeline._stage import run_stage
+
+
+def _paths(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("eval_root", type=Path, help="data/eval (holds <fold>/metrics.json)")
+    ap.add_argument("report_dir", type=Path, help="output folder data/report")
+
+
+def main(args: argparse.Namespace, params: Params) -> str:
+    from meshedup.report import build_report
+
+    with store.atomic_dir(args.report_dir) as tmp:
+        s = build_report(args.eval_root, params, tmp)
+    c = s["checks"]
+    m = s["mean"][c["scale"]]
+    return (f"{args.report_dir}: mean of {len(s['folds'])} folds at {c['scale']}: RMSE "
+            f"{m['baseline']['pooled']['rmse']:.4f} -> {m['corrected']['pooled']['rmse']:.4f}, δ1 "
+            f"{m['baseline']['pooled']['delta1']:.3f} -> {m['corrected']['pooled']['delta1']:.3f}; "
+            f"beats baseline on every fold: {c['corrected_beats_baseline_every_fold']}")
+
+
+if __name__ == "__main__":
+    run_stage("report", _paths, main)

@@ -1,0 +1,40 @@
+"""Stage train: ``python -m pipeline.train <fold> <features_dir> <gt_dir> <model_dir>
+[--checkpoints DIR]``.
+
+Trains the FCRN of one leave-one-out fold (the held-out sequence ``fold``) on the other
+sequences (meshedup.train); writes ``<model_dir>/model.pt`` and DVCLive logs in
+``<model_dir>/live``; resumable checkpoints in ``--checkpoints`` (default
+``<model_dir>/checkpoints``, kept outside the stage's DVC outputs). Multi-GPU:
+``torchrun --nproc-per-node=N -m pipeline.train ...``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from meshedup.config import Params
+from meshedup.train import train_fold
+from pipeline._stage import run_stage
+
+
+def _paths(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("fold", help="held-out sequence name, e.g. 06")
+    ap.add_argument("features_dir", type=Path, help="folder of <seq>.zarr feature stores")
+    ap.add_argument("gt_dir", type=Path, help="folder of <seq>.zarr ground-truth stores")
+    ap.add_argument("model_dir", type=Path, help="output folder (model.pt, live/)")
+    ap.add_argument("--checkpoints", type=Path, default=None,
+                    help="resumable checkpoint folder (default <model_dir>/checkpoints)")
+
+
+def main(args: argparse.Namespace, params: Params) -> str:
+    res = train_fold(params, args.fold, args.features_dir, args.gt_dir, args.model_dir,
+                     checkpoint_dir=args.checkpoints, live_dir=args.model_dir / "live")
+    last = res.history[-1] if res.history else {}
+    return (f"fold {args.fold}: {res.epochs_run} epochs run, "
+            + ", ".join(f"{k} {last[k]:.4g}" for k in ("train/loss", "val/rmse", "val/rmse_zero") if k in last)
+            + f" -> {res.model_path}")
+
+
+if __name__ == "__main__":
+    run_stage("train", _paths, main)

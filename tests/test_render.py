@@ -1,0 +1,391 @@
+"""Feature rasters: analytic values, backend cross-check, the render stage and its failures."""
+
+from __future__ import annotations
+
+import argparse
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from meshedup.config import load_params
+from meshedup.kitti import KittiFormatError
+from meshedup.render import fixtures as fx
+from meshedup.render.backends import BackendUnavailable, open_backend
+from meshedup.render.camera import Camera, pixel_rays, scale_intrinsics
+from meshedup.render.features import CHANNELS, ID_CHANNELS
+from meshedup.render.sequence import open_inputs, render_frame, render_sequence
+from meshedup.render.triangles import MeshError, load_mesh, mesh_from_arrays, surface_features
+
+PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
+BACKENDS = ("pyrender", "raycast")
+W, H = 64, 48
+K = np.array([[52.0, 0.0, 30.3], [0.0, 50.0, 25.1], [0.0, 0.0, 1.0]])   # off-centre principal point
+
+
+def _pose(yaw_deg: float = 0.0, t=(0.0, 0.0, 0.0)) -> np.ndarray:
+    a = np.deg2rad(yaw_deg)
+    T = np.eye(4)
+    T[:3, :3] = [[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]]
+    T[:3, 3] = t
+    return T
+
+
+def _transform(T: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return v @ T[:3, :3].T + T[:3, 3]
+
+
+@pytest.fixture(scope="module", params=BACKENDS)
+def backend_name(request: pytest.FixtureRequest) -> str:
+    return request.param
+
+
+def _channel(feats: np.ndarray, name: str) -> np.ndarray:
+    return feats[CHANNELS.index(name)]
+
+
+# ----------------------------------------------------------------------------- analytic
+def test_plane_at_two_metres_has_inverse_depth_half(backend_name: str) -> None:
+    """A plane 2 m in front of a rotated, translated camera: A/d = 0.5 at every pixel."""
+    T = _pose(25.0, (3.0, -1.0, 7.0))
+    v, f = fx.grid_plane(2.0, half=6.0, n=7)
+    mesh = mesh_from_arrays(_transform(T, v), f, name="plane")
+    cam = Camera(K, W, H, T)
+    be = open_backend(backend_name, {"camera": mesh, "laser": mesh}, 0.1, 200.0)
+    feats, ids = render_frame(be, {"camera": mesh, "laser": mesh}, cam,
+                              np.zeros((H, W, 3), np.uint8), A=1.0)
+    inv = _channel(feats, "invdepth")
+    assert (ids[0] >= 0).all() and (_channel(feats, "valid") == 1).all()
+    np.testing.assert_allclose(inv, 0.5, rtol=1e-4)
+    np.testing.assert_allclose(_channel(feats, "normal.Z"), 1.0, atol=1e-6)   # winding: +z
+    be.close()
+
+
+def test_inverse_depth_scales_with_A(backend_name: str) -> None:
+    v, f = fx.grid_plane(4.0, half=9.0, n=3)
+    mesh = mesh_from_arrays(v, f)
+    be = open_backend(backend_name, {"camera": mesh}, 0.1, 200.0)
+    cam = Camera(K, W, H, np.eye(4))
+    feats, _ = surface_features(mesh, be.ids("camera", cam), cam, A=10.0)
+    np.testing.assert_allclose(feats["invdepth"], 2.5, rtol=1e-4)
+
+
+def _known_triangles() -> tuple[np.ndarray, np.ndarray]:
+    """Three separated triangles of different shapes and tilts in front of the camera."""
+    v = np.array([
+        [-1.6, -0.9, 3.0], [-0.6, -0.9, 3.0], [-1.6, 0.4, 3.0],        # right angle, facing -z? (see winding)
+        [0.2, -0.8, 4.0], [1.8, -0.6, 5.0], [0.4, 0.9, 4.5],            # tilted
+        [-0.9, 0.9, 2.5], [0.6, 1.1, 2.2], [-0.2, 1.3, 3.5],            # tilted the other way
+    ])
+    return v, np.arange(9).reshape(3, 3)
+
+
+def test_known_triangles_exact_features(backend_name: str) -> None:
+    T = _pose(-10.0, (0.5, 0.2, -1.0))
+    v, f = _known_triangles()
+    v = _transform(T, v)
+    mesh = mesh_from_arrays(v, f)
+    cam = Camera(K, W, H, T)
+    be = open_backend(backend_name, {"camera": mesh}, 0.1, 200.0)
+    feats, ids = surface_features(mesh, be.ids("camera", cam), cam, A=1.0)
+    R, c = T[:3, :3], T[:3, 3]
+    for k in range(3):
+        a, b, cc = v[f[k]]
+        cross = np.cross(b - a, cc - a)
+        n = cross / np.linalg.norm(cross)
+        edges = [np.linalg.norm(b - a), np.linalg.norm(cc - b), np.linalg.norm(a - cc)]
+        to_cam = c - (a + b + cc) / 3
+        expect = {
+            "area": 0.5 * np.linalg.norm(cross),
+            "edge_ratio": max(edges) / min(edges),
+            "view_angle": np.arccos(np.dot(n, to_cam) / np.linalg.norm(to_cam)),
+            "normal.X": (R.T @ n)[0], "normal.Y": (R.T @ n)[1], "normal.Z": (R.T @ n)[2],
+        }
+        hit = ids == k
+        assert hit.sum() > 20, f"triangle {k} covers only {hit.sum()} pixels"
+        for name, value in expect.items():
+            np.testing.assert_allclose(feats[name][hit], np.float32(value), rtol=3e-7, atol=1e-7,
+                                       err_msg=f"triangle {k} {name}")
+        # its centroid's pixel sees it
+        p = K @ (R.T @ ((a + b + cc) / 3 - c))
+        u, vv = np.rint(p[:2] / p[2]).astype(int)
+        assert ids[vv, u] == k
+    empty = ids < 0
+    assert empty.sum() > 100
+    for name, img in feats.items():
+        assert (img[empty] == 0).all(), name
+
+
+def test_no_surface_is_zero_everywhere(backend_name: str) -> None:
+    v, f = _known_triangles()
+    mesh = mesh_from_arrays(v[:3], f[:1])
+    cam = Camera(K, W, H, np.eye(4))
+    be = open_backend(backend_name, {"camera": mesh, "laser": mesh}, 0.1, 200.0)
+    image = np.full((H * 2, W * 2, 3), 200, np.uint8)
+    feats, ids = render_frame(be, {"camera": mesh, "laser": mesh}, cam, image, A=1.0)
+    none = ids[0] < 0
+    assert 0 < none.mean() < 1
+    assert (feats[:, none] == 0).all()
+    assert (ids[:, none] == -1).all()
+    assert (_channel(feats, "valid")[~none] == 1).all()
+    np.testing.assert_allclose(_channel(feats, "rgb.G")[~none], 200 / 255, rtol=1e-6)
+
+
+def test_camera_and_laser_renders_of_one_mesh_agree_exactly(backend_name: str) -> None:
+    v, f, c = _meshes()[0]
+    mesh = mesh_from_arrays(v, f, c)
+    be = open_backend(backend_name, {"camera": mesh, "laser": mesh}, 0.1, 200.0)
+    feats, ids = render_frame(be, {"camera": mesh, "laser": mesh}, Camera(K, W, H, _pose(3.0)),
+                              np.zeros((H, W, 3), np.uint8), A=1.0)
+    np.testing.assert_array_equal(ids[0], ids[1])
+    np.testing.assert_array_equal(_channel(feats, "invdepth"), _channel(feats, "laser_invdepth"))
+    np.testing.assert_array_equal(_channel(feats, "valid"), _channel(feats, "laser_valid"))
+
+
+def test_near_and_far_planes_clip(backend_name: str) -> None:
+    v, f = fx.grid_plane(5.0, half=20.0, n=2)
+    mesh = mesh_from_arrays(v, f)
+    cam = Camera(K, W, H, np.eye(4))
+    assert (open_backend(backend_name, {"m": mesh}, 0.1, 4.0).ids("m", cam) == -1).all()
+    assert (open_backend(backend_name, {"m": mesh}, 6.0, 10.0).ids("m", cam) == -1).all()
+    assert (open_backend(backend_name, {"m": mesh}, 0.1, 6.0).ids("m", cam) >= 0).all()
+
+
+# ----------------------------------------------------------------------------- cross-check
+def test_pyrender_and_raycast_agree_on_a_fused_mesh() -> None:
+    """TSDF mesh with triangles of 3-6 pixels, as the fused meshes at the pipeline's scales.
+
+    Ids differ only where a pixel centre lies within ~1/256 pixel of an edge (OpenGL snaps
+    vertices to its sub-pixel grid), so the agreement grows with the triangles' size in pixels.
+    """
+    v, f, c = fx.fused_like_mesh(voxel=0.15)
+    mesh = mesh_from_arrays(v, f, c)
+    gl_be = open_backend("pyrender", {"m": mesh}, 0.1, 200.0)
+    rc_be = open_backend("raycast", {"m": mesh}, 0.1, 200.0)
+    agree = covered = 0
+    rel = []
+    for scale, pose in ((2.0, _pose(0.0)), (3.0, _pose(6.0, (0.3, -0.2, 0.4))), (4.0, _pose(-4.0))):
+        Ks, w, h = scale_intrinsics(K, W, H, scale)
+        cam = Camera(Ks, w, h, pose)
+        a, b = gl_be.ids("m", cam), rc_be.ids("m", cam)
+        both = (a >= 0) & (b >= 0)
+        assert ((a >= 0) != (b >= 0)).mean() < 0.005       # coverage agrees too
+        agree += int((a[both] == b[both]).sum())
+        covered += int(both.sum())
+        fa, _ = surface_features(mesh, a, cam, 1.0)
+        fb, _ = surface_features(mesh, b, cam, 1.0)
+        rel.append(np.abs(fa["invdepth"][both] / fb["invdepth"][both] - 1))
+        # the OpenGL depth buffer agrees with the exact ray-plane depth
+        depth = gl_be.render("m", cam)[1]
+        np.testing.assert_allclose(depth[a >= 0], 1 / fa["invdepth"][a >= 0], rtol=1e-3)
+    assert covered > 10000
+    assert agree / covered >= 0.999, f"ids agree on {100 * agree / covered:.3f}% of pixels"
+    assert np.median(np.concatenate(rel)) < 1e-3
+
+
+def test_scaled_intrinsics_keep_pixel_centres() -> None:
+    """A point seen at a full-size pixel centre lands where area resampling puts that pixel."""
+    Ks, w, h = scale_intrinsics(K, 1241, 376, 0.25)
+    assert (w, h) == (310, 94)
+    sx, sy = w / 1241, h / 376
+    X = np.array([0.7, -0.3, 5.0])
+    p, q = K @ X, Ks @ X
+    np.testing.assert_allclose(q[:2] / q[2], (p[:2] / p[2] + 0.5) * [sx, sy] - 0.5)
+    rays = pixel_rays(Ks, w, h)
+    np.testing.assert_allclose(rays[0, 0], np.linalg.solve(Ks, [0, 0, 1]))
+
+
+# ----------------------------------------------------------------------------- bad input
+def test_bad_meshes_name_the_file(tmp_path: Path) -> None:
+    v, f = fx.grid_plane(2.0)
+    with pytest.raises(MeshError, match="empty mesh"):
+        mesh_from_arrays(v, f[:0], name="cam.ply")
+    bad = v.copy()
+    bad[3] = np.nan
+    with pytest.raises(MeshError, match=r"nan.ply: 1 vertices are NaN"):
+        mesh_from_arrays(bad, f, name="nan.ply")
+    with pytest.raises(MeshError, match="out of range"):
+        mesh_from_arrays(v, f + 1000, name="idx.ply")
+    with pytest.raises(MeshError, match="not found"):
+        load_mesh(tmp_path / "missing.ply")
+    empty = tmp_path / "empty.ply"
+    empty.write_text("ply\nformat ascii 1.0\nelement vertex 0\nelement face 0\n"
+                     "property list uchar int vertex_indices\nend_header\n")
+    with pytest.raises(MeshError, match=str(empty)):
+        load_mesh(empty)
+    nan_ply = tmp_path / "nanv.ply"
+    nan_ply.write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+                       "property float z\nelement face 1\nproperty list uchar int vertex_indices\n"
+                       "end_header\n0 0 1\nnan 1 1\n1 0 1\n3 0 1 2\n")
+    with pytest.raises(MeshError, match=f"{nan_ply}.*NaN"):
+        load_mesh(nan_ply)
+
+
+def test_unavailable_backend_is_a_clear_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    v, f = fx.grid_plane(2.0)
+    mesh = mesh_from_arrays(v, f)
+    with pytest.raises(BackendUnavailable, match="'vulkan' is unknown"):
+        open_backend("vulkan", {"m": mesh}, 0.1, 10.0)
+    from meshedup.render import gl
+
+    def no_gl(platform: str = "egl") -> None:
+        raise gl.RendererUnavailable("no headless OpenGL platform works (tried ['egl', 'osmesa'])")
+
+    monkeypatch.setattr(gl, "import_pyrender", no_gl)
+    with pytest.raises(BackendUnavailable, match="'pyrender' is unavailable.*render.backend=raycast"):
+        open_backend("pyrender", {"m": mesh}, 0.1, 10.0)
+
+
+# ----------------------------------------------------------------------------- the stage
+@lru_cache(maxsize=None)
+def _meshes() -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]]:
+    """A noisy 'camera' TSDF mesh and a noise-free 'laser' one of the same scene."""
+    return fx.fused_like_mesh(voxel=0.1), fx.fused_like_mesh(seed=1, voxel=0.1, noise=0.0)
+
+
+def _sequence(tmp_path: Path, n: int = 3, w: int = 128, h: int = 96) -> tuple[Path, Path]:
+    (v, f, c), (v2, f2, _) = _meshes()
+    fused = tmp_path / "fused"
+    fx.write_mesh(fused / "camera.ply", v, f, c)
+    fx.write_mesh(fused / "laser.ply", v2, f2)
+    Kf = np.array([[100.0, 0, 63.7], [0, 100.0, 47.2], [0, 0, 1]])
+    poses = np.stack([_pose(2.0 * i, (0.1 * i, 0, 0.2 * i)) for i in range(n)])
+    raw = fx.write_sequence(tmp_path / "raw", poses, Kf, w, h)
+    return raw, fused
+
+
+def _run_stage(raw: Path, fused: Path, out: Path, exr: Path, *overrides: str) -> str:
+    from pipeline import render as stage
+
+    params = load_params(PARAMS, ["render.scales=[0.25,0.5]", "render.shard_frames=2", *overrides])
+    args = argparse.Namespace(raw_dir=raw, fused_dir=fused, out=out, exr_dir=exr)
+    return stage.main(args, params)
+
+
+def test_stage_writes_readable_store_and_exr(tmp_path: Path) -> None:
+    import xarray as xr
+    import zarr
+
+    from meshedup.exr import frame_path, read_frame
+
+    raw, fused = _sequence(tmp_path)
+    out, exr = tmp_path / "features.zarr", tmp_path / "features" / "exr"
+    summary = _run_stage(raw, fused, out, exr)
+    assert "3 frames x 2 scales" in summary
+    root = zarr.open_group(str(out), mode="r")
+    inputs = open_inputs(raw, fused)
+    for scale, (w, h) in ((0.25, (32, 24)), (0.5, (64, 48))):
+        g = root[f"s{scale:g}"]
+        feats, ids = g["features"], g["ids"]
+        assert feats.shape == (3, len(CHANNELS), h, w) and feats.dtype == np.float32
+        assert ids.shape == (3, 2, h, w) and ids.dtype == np.int32
+        assert list(feats.attrs["channels"]) == list(CHANNELS)
+        assert list(ids.attrs["channels"]) == list(ID_CHANNELS)
+        assert g.attrs["width"] == w and g.attrs["height"] == h and g.attrs["scale"] == scale
+        np.testing.assert_allclose(g.attrs["K"], scale_intrinsics(inputs.K, 128, 96, scale)[0])
+        np.testing.assert_allclose(g.attrs["poses"], inputs.poses)
+        assert g.attrs["gl_renderer"] and g.attrs["backend"] == "pyrender"
+        assert set(g.attrs["mesh_sha256"]) == {"camera", "laser"}
+        assert g.attrs["params"]["render"]["shard_frames"] == 2
+        data = np.asarray(feats[:])
+        assert np.isfinite(data).all()
+        valid = data[:, CHANNELS.index("valid")]
+        assert 0.2 < valid.mean() < 0.95
+        ds = xr.open_zarr(str(out), group=f"s{scale:g}", consolidated=False)
+        assert ds["features"].dims == ("frame", "channel", "y", "x")
+        np.testing.assert_array_equal(ds["features"].values, data)
+        for i in range(3):
+            chans, header = read_frame(frame_path(exr, scale, i))
+            assert sorted(chans) == sorted(CHANNELS)
+            for k, name in enumerate(CHANNELS):
+                assert chans[name].dtype == np.float32
+                np.testing.assert_array_equal(chans[name], data[i, k])  # bit-exact
+            np.testing.assert_array_equal(header["pose"], inputs.poses[i])
+            np.testing.assert_allclose(header["K"], g.attrs["K"])
+
+
+def test_stage_is_deterministic_and_backends_match(tmp_path: Path) -> None:
+    import zarr
+
+    raw, fused = _sequence(tmp_path, n=2)
+    outs = {}
+    for name, overrides in (("a", ()), ("b", ()), ("rc", ("render.backend=raycast", "render.write_exr=false"))):
+        out = tmp_path / f"{name}.zarr"
+        _run_stage(raw, fused, out, tmp_path / f"{name}_exr", *overrides)
+        outs[name] = zarr.open_group(str(out), mode="r")["s0.5"]
+    assert not any((tmp_path / "rc_exr").iterdir())          # created, empty
+    np.testing.assert_array_equal(outs["a"]["features"][:], outs["b"]["features"][:])
+    np.testing.assert_array_equal(outs["a"]["ids"][:], outs["b"]["ids"][:])
+    a, b = np.asarray(outs["a"]["ids"][:]), np.asarray(outs["rc"]["ids"][:])
+    both = (a >= 0) & (b >= 0)
+    assert (a[both] == b[both]).mean() > 0.995
+
+
+def test_pose_count_mismatch_names_the_file(tmp_path: Path) -> None:
+    raw, fused = _sequence(tmp_path, n=3)
+    poses = raw / "dataset" / "poses" / "00.txt"
+    poses.write_text("".join(poses.read_text().splitlines(keepends=True)[:2]))
+    with pytest.raises(KittiFormatError, match=f"{poses}: 2 poses but 3 frames"):
+        _run_stage(raw, fused, tmp_path / "o.zarr", tmp_path / "exr")
+    assert not (tmp_path / "o.zarr").exists()
+    raw, fused = _sequence(tmp_path / "b", n=3)
+    (raw / "dataset" / "sequences" / "00" / "image_2" / "000002.png").unlink()
+    with pytest.raises(KittiFormatError, match="image_2: 2 images but 3 frames"):
+        open_inputs(raw, fused)
+
+
+def test_missing_or_empty_mesh_names_the_file(tmp_path: Path) -> None:
+    raw, fused = _sequence(tmp_path, n=1)
+    (fused / "laser.ply").unlink()
+    with pytest.raises(FileNotFoundError, match="laser.ply"):
+        _run_stage(raw, fused, tmp_path / "o.zarr", tmp_path / "exr")
+    (fused / "laser.ply").write_text("ply\nformat ascii 1.0\nelement vertex 0\nelement face 0\n"
+                                     "property list uchar int vertex_indices\nend_header\n")
+    with pytest.raises(MeshError, match="laser.ply: empty"):
+        _run_stage(raw, fused, tmp_path / "o.zarr", tmp_path / "exr")
+    assert not (tmp_path / "o.zarr").exists() and not (tmp_path / "exr").exists()
+
+
+def test_interrupted_render_leaves_no_complete_looking_output(tmp_path: Path,
+                                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    from pipeline import render as stage
+
+    raw, fused = _sequence(tmp_path, n=3)
+    out, exr = tmp_path / "f.zarr", tmp_path / "exr"
+
+    def killed(*args, **kwargs):
+        def on_frame(scale: float, i: int) -> None:
+            if scale == 0.5 and i == 1:
+                raise KeyboardInterrupt("killed")
+        return render_sequence(*args, **kwargs, on_frame=on_frame)
+
+    monkeypatch.setattr(stage, "render_sequence", killed)
+    with pytest.raises(KeyboardInterrupt):
+        _run_stage(raw, fused, out, exr)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fused", "raw"]
+
+
+def test_sigkill_leaves_only_a_temporary(tmp_path: Path) -> None:
+    """A hard kill mid-run leaves a hidden ``.f.zarr.tmp-<pid>`` only; the next run cleans it."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    raw, fused = _sequence(tmp_path, n=16, w=320, h=240)
+    out, exr = tmp_path / "f.zarr", tmp_path / "exr"
+    cmd = [sys.executable, "-m", "pipeline.render", "--params", str(PARAMS), str(raw), str(fused),
+           str(out), str(exr), "render.backend=raycast", "render.scales=[1.0]"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 60
+    while time.time() < deadline and not list(tmp_path.glob(".exr.tmp-*/s1/000001.exr")):
+        time.sleep(0.02)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not out.exists() and not exr.exists()
+    assert list(tmp_path.glob(".f.zarr.tmp-*"))
+    subprocess.run(cmd[:-2] + ["render.backend=raycast", "render.scales=[0.25]"], check=True,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    assert out.exists() and not list(tmp_path.glob(".f.zarr.tmp-*"))

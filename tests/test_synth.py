@@ -1,0 +1,253 @@
+"""Synthetic KITTI-layout generator: layout, geometry, lidar, determinism, kitti mode."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from meshedup import kitti
+from meshedup.config import load_params
+from meshedup.synth import primitives as prim
+from meshedup.synth import textures as tx
+from meshedup.synth.camera import CameraRig
+from meshedup.synth.generate import generate_sequence, plan_sequence
+from meshedup.synth.lidar import true_T_cam0_velo, written_T_cam0_velo
+from pipeline import synthesize
+
+PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
+F = 718.856 / 4
+# A quarter-size camera, few frames, a sparse lidar: the real config, shrunk.
+TINY = ["synth.frames=3", "synth.image_width=310", "synth.image_height=94", f"synth.focal={F}",
+        f"synth.cx={607.1928 / 4}", f"synth.cy={185.2157 / 4}", "synth.lidar.azimuth_steps=360",
+        "synth.lidar.rings=16", "synth.scene.margin_ahead=50.0"]
+EXACT = TINY + ["synth.moving_cars=0", "synth.calib_error_deg=0.0"]
+
+
+def _generate(out: Path, overrides: list[str], seq: str = "00") -> dict:
+    out.mkdir(parents=True)
+    return generate_sequence(load_params(PARAMS, overrides), seq, out)
+
+
+@pytest.fixture(scope="module")
+def exact_raw(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A tiny sequence without moving cars and with the true Tr written."""
+    out = tmp_path_factory.mktemp("synth") / "raw00"
+    _generate(out, EXACT)
+    return out
+
+
+def _files(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def _truth(raw: Path) -> tuple[np.ndarray, np.ndarray]:
+    import open3d as o3d
+
+    mesh = o3d.io.read_triangle_mesh(str(raw / "truth.ply"))
+    return np.asarray(mesh.vertices), np.asarray(mesh.triangles)
+
+
+# ----------------------------------------------------------------------------- layout
+def test_layout_is_kitti_devkit_and_pykitti(exact_raw: Path) -> None:
+    from PIL import Image
+
+    root = exact_raw / "dataset"
+    sd = root / "sequences" / "00"
+    names = [kitti.frame_name(i, "png") for i in range(3)]
+    assert names == ["000000.png", "000001.png", "000002.png"]
+    for cam, mode in zip(kitti.CAMERAS, ("L", "L", "RGB", "RGB")):
+        assert sorted(p.name for p in (sd / cam).iterdir()) == names
+        with Image.open(sd / cam / names[0]) as im:
+            assert (im.mode, im.size) == (mode, (310, 94))
+    assert sorted(p.name for p in (sd / "velodyne").iterdir()) == [n.replace("png", "bin") for n in names]
+    for p in (sd / "velodyne").iterdir():
+        assert p.stat().st_size % 16 == 0 and p.stat().st_size > 0
+        pts = np.fromfile(p, dtype=np.float32).reshape(-1, 4)
+        assert np.all(np.isfinite(pts)) and np.all((pts[:, 3] >= 0) & (pts[:, 3] <= 1))
+    calib_lines = (sd / "calib.txt").read_text().splitlines()
+    assert [ln.split(":")[0] for ln in calib_lines] == ["P0", "P1", "P2", "P3", "Tr"]
+    assert all(len(ln.split(":")[1].split()) == 12 for ln in calib_lines)
+    pose_rows = (root / "poses" / "00.txt").read_text().splitlines()
+    assert len(pose_rows) == 3 and all(len(r.split()) == 12 for r in pose_rows)
+    assert np.allclose(np.array(pose_rows[0].split(), float).reshape(3, 4), np.eye(4)[:3], atol=1e-9)
+    times = np.loadtxt(sd / "times.txt")
+    assert np.allclose(times, np.arange(3) / 10.0)
+    seq = kitti.open_raw(exact_raw).validate(cameras=(0, 1, 2, 3))
+    assert len(seq) == 3 and seq.image_size == (310, 94)
+    meta = json.loads((exact_raw / "meta.json").read_text())
+    assert (meta["source"], meta["seq"], meta["synthetic"], meta["seed"]) == ("synthetic", "00", True, 0)
+    assert meta["params"]["synth"]["frames"] == 3
+    assert (exact_raw / "truth.ply").stat().st_size > 0
+
+
+def test_calibration_is_kitti_like(exact_raw: Path) -> None:
+    calib = kitti.open_raw(exact_raw).calib
+    assert calib.baseline == pytest.approx(0.54, abs=1e-9)
+    assert calib.baseline_grey == pytest.approx(0.537, abs=1e-9)
+    assert calib.T_cam2_cam0[0, 3] == pytest.approx(0.06)      # P2[0,3] / fx, as KITTI's +45.4/718.9
+    assert calib.P[1][0, 3] == pytest.approx(-F * 0.537)        # cam1 right of cam0
+    assert np.allclose(calib.T_cam0_velo, true_T_cam0_velo(load_params(PARAMS, EXACT).synth))
+
+
+# ----------------------------------------------------------------------------- geometry
+def test_truth_points_have_stereo_disparity_f_b_over_z(exact_raw: Path) -> None:
+    seq = kitti.open_raw(exact_raw)
+    v, _ = _truth(exact_raw)
+    X0 = (np.linalg.inv(seq.poses[0]) @ np.c_[v, np.ones(len(v))].T)      # world -> cam0, (4, N)
+    P2, P3 = seq.calib.P[2], seq.calib.P[3]
+    x2, x3 = P2 @ X0, P3 @ X0
+    z = x2[2]
+    u2, v2, u3 = x2[0] / z, x2[1] / z, x3[0] / z
+    vis = (z > 2.0) & (u2 >= 0) & (u2 < 310) & (v2 >= 0) & (v2 < 94)
+    assert vis.sum() > 100
+    z2 = (seq.calib.T_cam2_cam0 @ X0)[2]                                  # depth in cam2
+    np.testing.assert_allclose((u2 - u3)[vis], F * 0.54 / z2[vis], rtol=1e-9)
+    np.testing.assert_allclose(v2[vis], (x3[1] / x3[2])[vis], atol=1e-9)  # rectified: same row
+
+
+def test_rendered_depth_matches_calibration_and_truth(exact_raw: Path) -> None:
+    """The renderer's cam2 depth at frame 0 equals a ray cast of truth.ply through K and P2."""
+    import open3d as o3d
+
+    params = load_params(PARAMS, EXACT)
+    plan = plan_sequence(params.synth, "00")
+    seq = kitti.open_raw(exact_raw)
+    rig = CameraRig(plan.scene, params.synth, params.render.platform)
+    try:
+        T_cam2 = plan.trajectory.T_G_cam0[0] @ np.linalg.inv(seq.calib.T_cam_cam0(2))
+        _, depth = rig.render(T_cam2)
+    finally:
+        rig.close()
+    assert depth.shape == (94, 310)
+    v, f = _truth(exact_raw)
+    rs = o3d.t.geometry.RaycastingScene()
+    rs.add_triangles(o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(f.astype(np.uint32)))
+    pose2 = seq.poses_cam(2)[0]                                            # cam2 -> world
+    rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
+        o3d.core.Tensor(seq.calib.K(2)), o3d.core.Tensor(np.linalg.inv(pose2)), 310, 94)
+    t = rs.cast_rays(rays)["t_hit"].numpy()
+    dirs = rays.numpy()[..., 3:]
+    zc = t * (dirs @ pose2[:3, 2])                                         # depth along the axis
+    both = np.isfinite(zc) & (depth > 0) & (zc < 60)
+    assert both.mean() > 0.5
+    err = np.abs(depth[both] - zc[both])
+    assert np.median(err) < 0.01                                           # pixel-exact alignment
+    assert (np.isfinite(zc) == (depth > 0)).mean() > 0.98                  # same sky/no-sky pixels
+
+
+def test_lidar_points_land_on_truth_mesh(exact_raw: Path) -> None:
+    import open3d as o3d
+
+    seq = kitti.open_raw(exact_raw)
+    v, f = _truth(exact_raw)
+    rs = o3d.t.geometry.RaycastingScene()
+    rs.add_triangles(o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(f.astype(np.uint32)))
+    noise = load_params(PARAMS, EXACT).synth.lidar.range_noise
+    for i in range(len(seq)):
+        pts = seq.velodyne(i)
+        assert len(pts) > 1000
+        w = (seq.poses_velo()[i] @ np.c_[pts[:, :3], np.ones(len(pts))].T)[:3].T
+        dist = rs.compute_distance(o3d.core.Tensor(w.astype(np.float32))).numpy()
+        assert np.median(dist) < noise                                     # |N(0, s)| median 0.67 s
+        assert np.percentile(dist, 95) < 4 * noise
+
+
+def test_calibration_error_rotates_tr_by_the_configured_angle() -> None:
+    cfg = load_params(PARAMS, TINY + ["synth.calib_error_deg=0.5"]).synth
+    T_true, T_w = true_T_cam0_velo(cfg), written_T_cam0_velo(cfg, np.random.default_rng(3))
+    R = T_w[:3, :3] @ T_true[:3, :3].T
+    assert np.rad2deg(np.arccos((np.trace(R) - 1) / 2)) == pytest.approx(0.5, abs=1e-6)
+
+
+# ----------------------------------------------------------------------------- determinism
+def test_same_seed_gives_byte_identical_files(tmp_path: Path, exact_raw: Path) -> None:
+    _generate(tmp_path / "a", EXACT)
+    a, b = _files(tmp_path / "a"), _files(exact_raw)
+    assert sorted(a) == sorted(b)
+    assert [k for k in a if a[k] != b[k]] == []
+
+
+def test_different_sequences_differ() -> None:
+    cfg = load_params(PARAMS, TINY).synth
+    a, b = plan_sequence(cfg, "00"), plan_sequence(cfg, "05")
+    assert not np.allclose(a.trajectory.T_G_cam0[-1], b.trajectory.T_G_cam0[-1])
+    assert a.scene.layout != b.scene.layout or a.scene.lighting.ambient != b.scene.lighting.ambient
+
+
+def test_trajectory_steps_and_rigid_poses() -> None:
+    cfg = load_params(PARAMS, TINY + ["synth.frames=20"]).synth
+    traj = plan_sequence(cfg, "06").trajectory
+    poses = traj.poses_world()
+    kitti.check_rigid(poses, "synthetic poses")
+    steps = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)
+    assert steps.mean() == pytest.approx(cfg.step, rel=0.1)
+    assert np.allclose(poses[0], np.eye(4), atol=1e-12)
+    # Camera y axis (down) points at the road: cam0 is cam0_height above it.
+    assert np.allclose(traj.T_G_cam0[:, 2, 3], cfg.vehicle.cam0_height)
+
+
+# ----------------------------------------------------------------------------- stage
+def test_stage_unknown_sequence_names_it(tmp_path: Path) -> None:
+    args = synthesize.argparse.Namespace(seq="42", out=tmp_path / "raw")
+    with pytest.raises(ValueError, match="'42'"):
+        synthesize.main(args, load_params(PARAMS, TINY))
+    assert not (tmp_path / "raw").exists()
+
+
+def test_stage_kitti_mode_validates_and_writes_meta_only(tmp_path: Path, exact_raw: Path) -> None:
+    root = tmp_path / "kitti"
+    shutil.copytree(exact_raw / "dataset", root)
+    out = tmp_path / "raw"
+    synthesize.run_stage("synthesize", synthesize._paths, synthesize.main,
+                         ["--params", str(PARAMS), "00", str(out), "data.source=kitti",
+                          f"data.kitti_root={root}"])
+    assert [p.name for p in out.iterdir()] == ["meta.json"]
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta == {"source": "kitti", "root": str(root.resolve()), "seq": "00", "frames": 3}
+    assert len(kitti.open_raw(out).validate()) == 3
+
+
+def test_stage_kitti_mode_missing_tr_names_calib(tmp_path: Path, exact_raw: Path) -> None:
+    root = tmp_path / "kitti"
+    shutil.copytree(exact_raw / "dataset", root)
+    calib = root / "sequences" / "00" / "calib.txt"
+    calib.write_text("".join(ln + "\n" for ln in calib.read_text().splitlines() if not ln.startswith("Tr")))
+    args = synthesize.argparse.Namespace(seq="00", out=tmp_path / "raw")
+    params = load_params(PARAMS, ["data.source=kitti", f"data.kitti_root={root}"])
+    with pytest.raises(kitti.KittiFormatError, match=r"calib\.txt.*'Tr'"):
+        synthesize.main(args, params)
+    assert not (tmp_path / "raw").exists()
+    with pytest.raises(SystemExit) as exc:
+        synthesize.run_stage("synthesize", synthesize._paths, synthesize.main,
+                             ["--params", str(PARAMS), "00", str(tmp_path / "raw"), "data.source=kitti",
+                              f"data.kitti_root={root}"])
+    assert exc.value.code == 2 and not (tmp_path / "raw").exists()
+
+
+# ----------------------------------------------------------------------------- building blocks
+def test_box_normals_point_outwards_and_faces_wind_with_them() -> None:
+    R = prim.frame_from_x(np.array([1.0, 1.0, 0.0]))
+    b = prim.box(np.array([1.0, 2.0, 0.0]), R, (2.0, 1.0, 3.0), "concrete", bottom=True)
+    centre = np.array([1.0, 2.0, 0.0]) + R @ np.array([1.0, 0.5, 1.5])
+    assert len(b.faces) == 12
+    tri = b.vertices[b.faces]
+    n_geo = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    outward = tri.mean(axis=1) - centre
+    assert np.all(np.einsum("ij,ij->i", n_geo, outward) > 0)
+    assert np.all(np.einsum("ij,ij->i", n_geo, b.normals[b.faces[:, 0]]) > 0)
+    area = 0.5 * np.linalg.norm(n_geo, axis=1).sum()
+    assert area == pytest.approx(2 * (2 * 1 + 2 * 3 + 1 * 3))
+
+
+def test_textures_tile_and_strength_scales_contrast() -> None:
+    n = tx.fbm(np.random.default_rng(0), (64, 64), 2.0)
+    assert n.shape == (64, 64) and abs(n.mean()) < 1e-9 and n.std() == pytest.approx(1.0)
+    # Periodic: the wrap-around step is no larger than typical neighbour steps.
+    assert np.abs(n[0] - n[-1]).mean() < 2 * np.abs(np.diff(n, axis=0)).mean()
+    strong = tx.brick(np.random.default_rng(1), 64, 1.0, 3.0).astype(float)
+    flat = tx.brick(np.random.default_rng(1), 64, 0.0, 3.0).astype(float)
+    assert strong.std() > 10 and flat.std(axis=(0, 1)).max() < 0.6

@@ -1,0 +1,171 @@
+"""Training: it learns, it resumes exactly, DDP ranks agree, the stage and the inference API."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import torch.multiprocessing as mp
+
+from fixtures_learning import TINY_OVERRIDES, write_sequences
+from meshedup import store
+from meshedup.config import load_params
+from meshedup.data import CropDataset, DataError, SequenceFrames, compute_stats, expand_features
+from meshedup.losses import berhu
+from meshedup.model import build_model
+from meshedup.predict import Predictor
+from meshedup.train import CHECKPOINT_NAME, train_fold, train_model
+
+FEATURES = ["rgb", "invdepth", "area", "normal", "edge_ratio", "view_angle"]
+
+
+@pytest.fixture(scope="module")
+def stores(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    return write_sequences(tmp_path_factory.mktemp("stores"), n=4, h=36, w=44)
+
+
+def params(*extra: str):
+    return load_params("params.yaml", TINY_OVERRIDES + list(extra))
+
+
+def state_equal(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_tiny_network_overfits_tiny_batch(stores: tuple[Path, Path]) -> None:
+    fdir, gdir = stores
+    torch.manual_seed(0)
+    torch.set_num_threads(1)
+    ch = expand_features(FEATURES)
+    src = [SequenceFrames(fdir / "00.zarr", gdir / "00.zarr", 0.25, ch, 100.0)]
+    stats = compute_stats(src, [[0, 1, 2, 3]])
+    ds = CropDataset(src, [[0, 1]], stats, 32, 32, 2, seed=0)
+    x, d, m = (torch.stack(t) for t in zip(*(ds[i] for i in range(4))))
+    net = build_model(len(ch), 0.0625, [1, 1, 1, 1], True)
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(60):
+        loss = berhu(net(x)[:, 0], d, m, 0.2)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < losses[0] / 10, losses[::10]
+
+
+def test_resume_gives_same_weights(stores: tuple[Path, Path], tmp_path: Path) -> None:
+    fdir, gdir = stores
+    p = params()  # 2 epochs at lr + 1 at lr_low
+    full = train_fold(p, "06", fdir, gdir, tmp_path / "full", checkpoint_dir=tmp_path / "ck_full")
+    assert full.finished and full.epochs_run == 3
+    assert not (tmp_path / "ck_full").exists()  # removed once model.pt is published
+
+    ck = tmp_path / "ck"
+    part = train_fold(p, "06", fdir, gdir, tmp_path / "resumed", checkpoint_dir=ck, stop_after=1)
+    assert not part.finished and part.model_path is None
+    assert (ck / CHECKPOINT_NAME).is_file() and not (tmp_path / "resumed" / "model.pt").exists()
+    # the resumed process starts with a different global RNG state: the checkpoint restores it
+    torch.manual_seed(12345)
+    rest = train_fold(p, "06", fdir, gdir, tmp_path / "resumed", checkpoint_dir=ck)
+    assert rest.finished and rest.epochs_run == 2
+    assert state_equal(full.model.state_dict(), rest.model.state_dict())
+    assert [h["train/loss"] for h in full.history] == [h["train/loss"] for h in rest.history]
+    # DVCLive logs are complete after the resume (rebuilt from the checkpoint's history)
+    tsv = (tmp_path / "resumed" / "live" / "plots" / "metrics" / "train" / "loss.tsv").read_text()
+    assert len(tsv.strip().splitlines()) == 1 + 3
+
+
+def test_checkpoint_of_other_run_is_ignored(stores: tuple[Path, Path], tmp_path: Path) -> None:
+    fdir, gdir = stores
+    ck = tmp_path / "ck"
+    train_fold(params(), "06", fdir, gdir, tmp_path / "a", checkpoint_dir=ck, stop_after=1)
+    res = train_fold(params("train.lr=5e-4"), "06", fdir, gdir, tmp_path / "a", checkpoint_dir=ck)
+    assert res.epochs_run == 3  # started afresh: the checkpoint had another fingerprint
+
+
+def _ddp_worker(rank: int, world: int, port: int, fdir: str, gdir: str, out: str) -> None:
+    os.environ.update({"RANK": str(rank), "WORLD_SIZE": str(world), "LOCAL_RANK": str(rank),
+                       "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port)})
+    p = params("train.epochs=1", "train.epochs_low=0")
+    res = train_model(p, [Path(fdir) / "00.zarr"], [Path(gdir) / "00.zarr"], Path(out) / "model",
+                      checkpoint_dir=Path(out) / "ck")
+    torch.save(res.model.state_dict(), Path(out) / f"rank{rank}.pt")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_ddp_two_cpu_processes_agree(stores: tuple[Path, Path], tmp_path: Path) -> None:
+    fdir, gdir = stores
+    mp.spawn(_ddp_worker, args=(2, _free_port(), str(fdir), str(gdir), str(tmp_path)), nprocs=2)
+    a = torch.load(tmp_path / "rank0.pt", weights_only=True)
+    b = torch.load(tmp_path / "rank1.pt", weights_only=True)
+    assert state_equal(a, b)
+    init = build_model(a["conv1.weight"].shape[1], 0.0625, [1, 1, 1, 1], True).state_dict()
+    assert not torch.equal(a["conv1.weight"], init["conv1.weight"])  # it did train
+    assert (tmp_path / "model" / "model.pt").is_file()
+
+
+def test_stage_and_predictor(stores: tuple[Path, Path], tmp_path: Path) -> None:
+    fdir, gdir = stores
+    mdir = tmp_path / "models" / "05"
+    cmd = [sys.executable, "-m", "pipeline.train", "--checkpoints", str(tmp_path / "ck"), "05",
+           str(fdir), str(gdir), str(mdir), *TINY_OVERRIDES]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert (mdir / "live" / "metrics.json").is_file()
+    pred = Predictor.load(mdir / "model.pt")
+    assert pred.features == FEATURES and pred.scale == 0.25
+    assert pred.meta["train_sequences"] == [str(fdir / "00.zarr"), str(fdir / "06.zarr")]
+    arr = store.open_group(fdir / "05.zarr", "s0.25")["features"]
+    frames, channels = np.asarray(arr[:3]), list(arr.attrs["channels"])
+    out = pred.predict(frames, channels)
+    assert out.shape == (3, 36, 44) and out.dtype == np.float32 and np.isfinite(out).all()
+    # disabling a group equals feeding its training mean
+    x = frames.copy()
+    for j, c in enumerate(channels):
+        if c == "area":
+            x[:, j] = pred.stats.mean[pred.channels.index("area")]
+    np.testing.assert_allclose(pred.predict(frames, channels, disabled=["area"]),
+                               pred.predict(x, channels), rtol=1e-5, atol=1e-6)
+    # bad inputs
+    with pytest.raises(DataError, match=r"lack \['area'\]"):
+        pred.predict(frames[:, [j for j, c in enumerate(channels) if c != "area"]],
+                     [c for c in channels if c != "area"])
+    with pytest.raises(DataError, match="unknown feature"):
+        pred.predict(frames, channels, disabled=["colour"])
+    with pytest.raises(DataError, match="shape"):
+        pred.predict(frames[0], channels)
+
+
+def test_stage_empty_fold_fails_cleanly(stores: tuple[Path, Path], tmp_path: Path) -> None:
+    fdir, gdir = stores
+    cmd = [sys.executable, "-m", "pipeline.train", "06", str(fdir), str(gdir), str(tmp_path / "m"),
+           *TINY_OVERRIDES, "data.sequences=[06]", "folds=[06]"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "training set is empty" in r.stderr
+    assert not (tmp_path / "m" / "model.pt").exists()
+
+
+def test_finetune_with_reduced_features(stores: tuple[Path, Path], tmp_path: Path) -> None:
+    fdir, gdir = stores
+    p = params()
+    base = train_fold(p, "06", fdir, gdir, tmp_path / "base")
+    reduced = ["rgb", "invdepth", "normal"]
+    ft = train_model(p, [fdir / "00.zarr"], [gdir / "00.zarr"], tmp_path / "ft", features=reduced,
+                     init_from=base.model_path, epochs=1, epochs_low=0)
+    assert ft.epochs_run == 1
+    pr = Predictor.load(ft.model_path)
+    assert pr.features == reduced and pr.channels == expand_features(reduced)
+    old = base.model.state_dict()
+    new0 = torch.load(ft.model_path, weights_only=True)["state_dict"]
+    assert new0["conv1.weight"].shape[1] == 7 and old["conv1.weight"].shape[1] == 10
