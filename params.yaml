@@ -18,6 +18,7 @@ profiles:
       lr_low: 1.0e-5
       batch_size: 16
       crops_per_frame: 1
+      scale: 0.5
     evaluate:
       finetune_epochs: 50
 
@@ -126,6 +127,27 @@ synth:
     dash_length: 3.0
     dash_period: 12.0
     line_width: 0.12
+    brick_size: [0.25, 0.075]
+    paving_slab: 0.3
+    panel_size: 1.5
+    wall_tints: [[1.0, 0.97, 0.90], [0.95, 0.95, 0.95], [1.0, 0.92, 0.75], [0.95, 0.85, 0.82],
+                 [0.80, 0.85, 0.90], [0.75, 0.75, 0.72], [0.98, 0.90, 0.85]]
+    car_tints: [[0.95, 0.95, 0.95], [0.12, 0.12, 0.13], [0.65, 0.66, 0.68], [0.70, 0.10, 0.08],
+                [0.12, 0.22, 0.55], [0.15, 0.35, 0.20], [0.85, 0.80, 0.65]]
+    glass_tint: [0.7, 0.7, 0.75]
+    pole_tint: [0.6, 0.62, 0.65]
+    fence_tint: [0.6, 1.0]
+    car_clearance: 0.16
+    car_belt: 0.55
+    car_cabin: [-0.3, 0.2]
+    car_cabin_inset: 0.06
+    tyre_width: 0.22
+    axle_inset: 1.3
+    pole_curb_offset: 0.5
+    pole_arm: [1.5, 0.15]
+    tree_edge_offset: 0.8
+    fence_rails: [0.2, 0.8]
+    rail_height: 0.08
   lighting:
     sun_elevation: [20.0, 65.0]
     sun_intensity: [0.45, 0.75]
@@ -164,7 +186,7 @@ fusion:
   laser_stride: 1
   camera_stride: 4
   volume_unit_resolution: 16
-  quality_pixel_stride: 2
+  quality_pixel_stride: 4
   quality_sample_voxel: 0.1
   completeness_tol: 0.2
   ratio_threshold: 1.25
@@ -189,14 +211,14 @@ render:
   workers: 1
 
 model:
-  width: 0.25
-  blocks: [1, 1, 1, 1]
+  width: 0.125
+  blocks: [2, 2, 2, 2]
   crelu: true
 
 train:
   scale: 0.25
-  epochs: 6
-  epochs_low: 2
+  epochs: 10
+  epochs_low: 3
   lr: 1.0e-3
   lr_low: 1.0e-4
   batch_size: 16

@@ -91,7 +91,10 @@ def summarise(path: Path, out: Callable[[str], None] = print) -> None:
     """Print the summary of the store at ``path`` (see module docstring)."""
     root = open_group(path)
     out(f"store {path}")
-    seen_groups: set[str] = set()
+    out("\ngroup / (root)")
+    for k, v in sorted(root.attrs.items()):
+        out(f"  @{k}: {_short(v)}")
+    seen_groups: set[str] = {""}
     for gpath, group, arr in _arrays(root):
         if gpath not in seen_groups:
             seen_groups.add(gpath)

@@ -208,6 +208,48 @@ class SynthSceneConfig:
     """Centre-line dash period along the street (dash + gap), metres."""
     line_width: float = 0.12
     """Lane-marking width, metres."""
+    brick_size: list[float] = field(default_factory=lambda: [0.25, 0.075])
+    """[length, height] of one brick course unit on brick facades, metres."""
+    paving_slab: float = 0.3
+    """Side of a square sidewalk slab, metres."""
+    panel_size: float = 1.5
+    """Side of a square concrete facade panel, metres."""
+    wall_tints: list[list[float]] = field(default_factory=lambda: [
+        [1.0, 0.97, 0.90], [0.95, 0.95, 0.95], [1.0, 0.92, 0.75], [0.95, 0.85, 0.82],
+        [0.80, 0.85, 0.90], [0.75, 0.75, 0.72], [0.98, 0.90, 0.85]])
+    """Facade colour multipliers (sRGB 0..1) a building draws from."""
+    car_tints: list[list[float]] = field(default_factory=lambda: [
+        [0.95, 0.95, 0.95], [0.12, 0.12, 0.13], [0.65, 0.66, 0.68], [0.70, 0.10, 0.08],
+        [0.12, 0.22, 0.55], [0.15, 0.35, 0.20], [0.85, 0.80, 0.65]])
+    """Car paint colour multipliers (sRGB 0..1) a car draws from."""
+    glass_tint: list[float] = field(default_factory=lambda: [0.7, 0.7, 0.75])
+    """Colour multiplier of windows (sRGB 0..1)."""
+    pole_tint: list[float] = field(default_factory=lambda: [0.6, 0.62, 0.65])
+    """Colour multiplier of street-light poles (sRGB 0..1)."""
+    fence_tint: list[float] = field(default_factory=lambda: [0.6, 1.0])
+    """[min, max] of each channel of a fence's colour multiplier (sRGB 0..1)."""
+    car_clearance: float = 0.16
+    """Car ground clearance (underside of the body above the road), metres."""
+    car_belt: float = 0.55
+    """Height of the window line as a fraction of the body above the clearance."""
+    car_cabin: list[float] = field(default_factory=lambda: [-0.3, 0.2])
+    """[rear, front] end of the cabin along the car, fractions of its length from its centre."""
+    car_cabin_inset: float = 0.06
+    """Cabin inset from each body side, fraction of the car width."""
+    tyre_width: float = 0.22
+    """Tyre width, metres."""
+    axle_inset: float = 1.3
+    """Distance of each axle from its car end, in wheel radii."""
+    pole_curb_offset: float = 0.5
+    """Distance of poles from the curb's sidewalk edge, metres."""
+    pole_arm: list[float] = field(default_factory=lambda: [1.5, 0.15])
+    """[length, thickness] of the lamp arm over the road, metres."""
+    tree_edge_offset: float = 0.8
+    """Distance of tree trunks from the sidewalk's outer edge (at most a third of it), metres."""
+    fence_rails: list[float] = field(default_factory=lambda: [0.2, 0.8])
+    """Heights of the fence's horizontal rails, fractions of the fence height."""
+    rail_height: float = 0.08
+    """Height of a fence rail, metres."""
 
 
 @dataclass
@@ -344,7 +386,7 @@ class FusionConfig:
     """open3d depth sampling stride for the camera volume."""
     volume_unit_resolution: int = 16
     """Voxels per side of an open3d volume unit (block)."""
-    quality_pixel_stride: int = 2
+    quality_pixel_stride: int = 4
     """Quality vs truth: true depth is ray cast at every n-th pixel of cam2 (both axes)."""
     quality_sample_voxel: float = 0.1
     """Quality vs truth: camera-visible true surface points are thinned to one per voxel of this

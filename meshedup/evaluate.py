@@ -8,9 +8,10 @@ for each scale in ``evaluate.scales`` (the network is fully convolutional, so a 
   ``baseline`` (d* = d_c), ``corrected`` (A/d_c - Δ*), ``zero`` (Δ = 0 through the correction
   code path; must equal the baseline) and ``median`` (Δ = A/d_c - median filter of A/d_c,
   kernel ``evaluate.median_filter``; a non-learned smoother);
-- at ``train.scale`` only, the feature ablation (the paper's Fig. 4): δ1 with each group of
-  ``evaluate.ablation`` disabled in turn (set to its training mean, 0 after normalisation, by
-  the predictor), and with every group outside ``evaluate.reduced_features`` disabled at once
+- at the model's training scale (``train.scale``) only, the feature ablation (the paper's
+  Fig. 4): δ1 with each group of ``evaluate.ablation`` disabled in turn (set to its training
+  mean, 0 after normalisation, by the predictor), and with every group outside
+  ``evaluate.reduced_features`` disabled at once
   (Table II, "no area, angle, edge ratio", not fine-tuned);
 - the per-depth-range error (``evaluate.range_edges``), figures of evenly spaced frames, and the
   inference time of one frame at ``evaluate.timing_scale`` with the machine it ran on.
@@ -179,13 +180,14 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
 
     Writes (each switchable): ``pred.zarr`` (groups ``s<scale>`` with ``delta`` = Δ* and
     ``invdepth`` = corrected inverse depth, both ``(frame, y, x)`` float32 A/m), ``details.json``
-    (every metric), ``metrics.json`` (the headline subset, :func:`compact`), ``timing.json``, ``plots/per_range_s<scale>.json`` and ``figures/*.png``. ``out_dir`` should
-    be a temporary directory that the caller publishes atomically.
+    (every metric), ``metrics.json`` (the headline subset, :func:`compact`), ``timing.json``,
+    ``plots/per_range_s<scale>.json`` and ``figures/*.png``. ``out_dir`` should be a temporary
+    directory that the caller publishes atomically.
     """
     ev, A = params.evaluate, float(params.data.A)
     min_inv = A / float(params.render.zfar)
     scales = list(ev.scales if scales is None else scales)
-    train_scale = float(params.train.scale)
+    train_scale = float(predictor.scale)  # the scale the model was trained at (= train.scale)
     out_dir = Path(out_dir)
     metrics: dict[str, Any] = {
         "fold": fold, "A": A, "far_invdepth": min_inv, "train_scale": train_scale,
@@ -197,8 +199,9 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
         pred_root = store.create_group(out_dir / "pred.zarr", {
             "fold": fold, "A": A, "far_invdepth": min_inv, "units": "A/m", "source": str(features_store),
             "model_features": list(predictor.features), "params": to_dict(params),
-            "description": "delta = predicted error Δ* = A/d_c - A/d_l; invdepth = A/d_c - Δ* "
-                           "(clamped to far_invdepth, 0 where the camera mesh has no surface)"})
+            "description": "delta = predicted error Δ* (estimate of A/d_c - A/d_l; the raw network "
+                           "output on every pixel); invdepth = A/d_c - Δ* where the camera mesh has a "
+                           "surface (clamped below at far_invdepth = A/render.zfar), else 0"})
     plot_dir = out_dir / "plots"
     plot_dir.mkdir(parents=True, exist_ok=True)
     fig_scale = max(scales)
@@ -304,7 +307,7 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
         if figures:
             viz.ablation_figure({fold: ablation_out}, out_dir / "figures" / "ablation.png")
     elif ablation:
-        metrics["ablation"] = {"skipped": f"train.scale {train_scale:g} is not in evaluate.scales"}
+        metrics["ablation"] = {"skipped": f"the model's training scale {train_scale:g} is not in evaluate.scales"}
     if figures:
         fig = out_dir / "figures"
         for fd in kept:

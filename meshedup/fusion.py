@@ -109,17 +109,21 @@ def laser_views(cfg: FusionConfig) -> list[LaserView]:
     return views
 
 
-def project_points(points: np.ndarray, view: LaserView, min_depth: float,
-                   max_depth: float) -> np.ndarray:
-    """Z-buffer (nearest return per pixel) of velodyne points (N, 3) into ``view``: (H, W) float32
-    depth in metres along the view's axis, 0 = no return. Points closer than ``min_depth`` or
-    farther than ``max_depth`` (range, metres) are dropped."""
-    pts = np.asarray(points, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] < 3:
-        raise FusionError(f"laser points must be (N, 3+), got {pts.shape}")
-    pts = pts[:, :3]
-    rng = np.linalg.norm(pts, axis=1)
-    pts = pts[np.isfinite(rng) & (rng >= min_depth) & (rng <= max_depth)]
+def _zbuffer(u: np.ndarray, v: np.ndarray, z: np.ndarray, width: int, height: int) -> np.ndarray:
+    """(H, W) float32: the smallest ``z`` per pixel (u, v integer columns/rows), 0 = none."""
+    inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
+    pix, z = v[inside] * width + u[inside], z[inside]
+    order = np.lexsort((z, pix))  # by pixel, then nearest first
+    pix, z = pix[order], z[order]
+    first = np.ones(len(pix), bool)
+    first[1:] = pix[1:] != pix[:-1]
+    depth = np.zeros(height * width, np.float32)
+    depth[pix[first]] = z[first]
+    return depth.reshape(height, width)
+
+
+def _view_points(view: LaserView, pts: np.ndarray) -> np.ndarray:
+    """(H, W) depth image of velodyne points (N, 3) already chosen for ``view``."""
     R, t = view.T_velo_view[:3, :3], view.T_velo_view[:3, 3]
     p = (pts - t) @ R  # velodyne -> view: R^T (p - t)
     z = p[:, 2]
@@ -127,11 +131,42 @@ def project_points(points: np.ndarray, view: LaserView, min_depth: float,
     p, z = p[front], z[front]
     u = np.floor(view.K[0, 0] * p[:, 0] / z + view.K[0, 2]).astype(np.int64)
     v = np.floor(view.K[1, 1] * p[:, 1] / z + view.K[1, 2]).astype(np.int64)
-    inside = (u >= 0) & (u < view.width) & (v >= 0) & (v < view.height)
-    depth = np.full(view.height * view.width, np.inf)
-    np.minimum.at(depth, v[inside] * view.width + u[inside], z[inside])
-    depth[~np.isfinite(depth)] = 0.0
-    return depth.reshape(view.height, view.width).astype(np.float32)
+    return _zbuffer(u, v, z, view.width, view.height)
+
+
+def _in_range(points: np.ndarray, min_depth: float, max_depth: float) -> np.ndarray:
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] < 3:
+        raise FusionError(f"laser points must be (N, 3+), got {pts.shape}")
+    pts = pts[:, :3]
+    rng = np.linalg.norm(pts, axis=1)
+    return pts[np.isfinite(rng) & (rng >= min_depth) & (rng <= max_depth)]
+
+
+def project_points(points: np.ndarray, view: LaserView, min_depth: float,
+                   max_depth: float) -> np.ndarray:
+    """Z-buffer (nearest return per pixel) of velodyne points (N, 3) into ``view``: (H, W) float32
+    depth in metres along the view's axis, 0 = no return. Points closer than ``min_depth`` or
+    farther than ``max_depth`` (range, metres) are dropped."""
+    return _view_points(view, _in_range(points, min_depth, max_depth))
+
+
+def scan_depth_images(points: np.ndarray, views: list[LaserView], cfg: FusionConfig) -> list[np.ndarray]:
+    """One scan (N, 3+) velodyne points -> a depth image per view (list of (H, W) float32, metres).
+
+    Each return goes to the view whose azimuth sector (yaw +- fov/2) holds it, so no return is
+    integrated twice.
+    """
+    pts = _in_range(points, cfg.laser_min_depth, cfg.laser_depth_max)
+    n, fov = len(views), np.radians(cfg.laser_view_fov_deg)
+    az = np.arctan2(pts[:, 1], pts[:, 0])
+    k = np.floor(az / fov + n / 2.0).astype(np.int64)
+    if n * fov >= 2 * np.pi - 1e-9:
+        k %= n
+    out = []
+    for j, view in enumerate(views):
+        out.append(_view_points(view, pts[k == j]))
+    return out
 
 
 # ----------------------------------------------------------------------------- volumes
@@ -238,8 +273,7 @@ def laser_inputs(seq: KittiSequence, cfg: FusionConfig) -> Iterator[tuple[int, l
         if not np.all(np.isfinite(pts[:, :3])):
             raise FusionError(f"{seq.velodyne_path(i)}: NaN or infinite points")
         out = []
-        for view, K in zip(views, intr):
-            d = project_points(pts, view, cfg.laser_min_depth, cfg.laser_depth_max)
+        for view, K, d in zip(views, intr, scan_depth_images(pts, views, cfg)):
             valid = int(np.count_nonzero(d))
             if valid:
                 out.append(Integration(rgbd(d, None, cfg.laser_depth_max), K,
@@ -374,17 +408,21 @@ def truth_quality(raw_dir: Path, seq: KittiSequence, stereo_path: Path, camera: 
     w, h = seq.image_size
     cams = q.CameraGeometry(K=seq.calib.K(2), width=w, height=h, poses=seq.poses_cam(2))
     t0 = time.perf_counter()
-    visible = q.visible_truth(truth, cams, params.stereo.min_depth, cfg.depth_max,
-                              cfg.quality_pixel_stride, cfg.quality_sample_voxel)
+    stride = cfg.quality_pixel_stride
+    true = q.true_depths(truth, cams, stride)
+    visible = q.visible_truth(true, cams, params.stereo.min_depth, cfg.depth_max, stride,
+                              cfg.quality_sample_voxel)
     depth = open_depth(stereo_path, len(seq), seq.image_size)
     stereo = q.stereo_quality((read_frames(depth, i, stereo_path) for i in range(len(seq))),
-                              truth, cams, params.stereo.min_depth, params.stereo.max_depth,
-                              cfg.quality_pixel_stride, cfg.ratio_threshold)
+                              true, params.stereo.min_depth, params.stereo.max_depth, stride,
+                              cfg.ratio_threshold)
+    seen = q.in_sensor_fov(visible, seq.poses_velo(), cfg.laser_fov_down_deg, cfg.laser_fov_up_deg,
+                           cfg.laser_min_depth, cfg.laser_depth_max)
     out = {
         "truth": str(truth_path),
         "visible_range": [params.stereo.min_depth, cfg.depth_max],
-        "camera": q.mesh_quality(camera, truth, visible, cfg.completeness_tol),
-        "laser": q.mesh_quality(laser, truth, visible, cfg.completeness_tol),
+        "camera": q.mesh_quality(camera, truth, visible, cfg.completeness_tol, seen),
+        "laser": q.mesh_quality(laser, truth, visible, cfg.completeness_tol, seen),
         "stereo": stereo,
     }
     out["seconds"] = time.perf_counter() - t0

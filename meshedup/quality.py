@@ -5,7 +5,10 @@
 - Mesh completeness: the true surface the cameras saw (true depth ray cast from every cam2 pose at
   every ``fusion.quality_pixel_stride``-th pixel, kept within the camera volume's depth range
   ``[stereo.min_depth, fusion.depth_max]``, thinned to one point per ``quality_sample_voxel``);
-  the fraction of those points within ``completeness_tol`` of the mesh.
+  the fraction of those points within ``completeness_tol`` of the mesh; and the same over the
+  subset inside the lidar's field of view (elevation band and range of the velodyne at some
+  frame, occlusion ignored), since a lidar with a +2 degree upper elevation cannot see facades
+  that the cameras see above it (``completeness_laser_fov``).
 - Stereo depth: against true depth ray cast at the same pixels: valid fraction (stereo-valid among
   pixels whose true depth is in the stereo range), median absolute error (metres), the fraction
   of valid pixels with ``max(d / d_true, d_true / d) > ratio_threshold``, and the spurious
@@ -105,15 +108,19 @@ class CameraGeometry:
     poses: np.ndarray
 
 
-def visible_truth(truth_scene: Any, cams: CameraGeometry, min_depth: float, max_depth: float,
-                  stride: int, sample_voxel: float) -> np.ndarray:
-    """True surface points (M, 3) the cameras see within [min_depth, max_depth], thinned to one
-    per ``sample_voxel`` (metres)."""
+def true_depths(truth_scene: Any, cams: CameraGeometry, stride: int) -> list[np.ndarray]:
+    """True depth (h', w') float32 at every cam2 pose, every ``stride``-th pixel (0 = no hit)."""
+    return [true_depth(truth_scene, cams.K, T, cams.width, cams.height, stride) for T in cams.poses]
+
+
+def visible_truth(depths: list[np.ndarray], cams: CameraGeometry, min_depth: float,
+                  max_depth: float, stride: int, sample_voxel: float) -> np.ndarray:
+    """True surface points (M, 3) the cameras see within [min_depth, max_depth] (from
+    :func:`true_depths`), thinned to one per ``sample_voxel`` (metres)."""
     o3d = _o3d()
     pts = []
-    for T in cams.poses:
-        d = true_depth(truth_scene, cams.K, T, cams.width, cams.height, stride)
-        d[(d < min_depth) | (d > max_depth)] = 0.0
+    for T, d in zip(cams.poses, depths):
+        d = np.where((d >= min_depth) & (d <= max_depth), d, 0.0)
         pts.append(backproject(d, cams.K, T, stride))
     allp = np.concatenate(pts) if pts else np.zeros((0, 3))
     if len(allp) == 0:
@@ -122,31 +129,54 @@ def visible_truth(truth_scene: Any, cams: CameraGeometry, min_depth: float, max_
     return np.asarray(pc.voxel_down_sample(sample_voxel).points)
 
 
-def mesh_quality(mesh: Any, truth_scene: Any, visible: np.ndarray, tol: float) -> dict[str, float]:
+def in_sensor_fov(points: np.ndarray, T_world_sensor: np.ndarray, fov_down_deg: float,
+                  fov_up_deg: float, min_range: float, max_range: float) -> np.ndarray:
+    """(M,) bool: points (M, 3) inside the elevation band [fov_down, fov_up] (degrees, about the
+    sensor's x-y plane) and range [min_range, max_range] (metres) of the sensor at any of its
+    poses (N, 4, 4) sensor -> world. Occlusion is ignored."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    seen = np.zeros(len(pts), bool)
+    lo, hi = np.tan(np.radians(fov_down_deg)), np.tan(np.radians(fov_up_deg))
+    for T in np.asarray(T_world_sensor).reshape(-1, 4, 4):
+        p = (pts - T[:3, 3]) @ T[:3, :3]
+        horiz = np.hypot(p[:, 0], p[:, 1])
+        r = np.hypot(horiz, p[:, 2])
+        slope = p[:, 2] / np.maximum(horiz, 1e-9)
+        seen |= (slope >= lo) & (slope <= hi) & (r >= min_range) & (r <= max_range)
+    return seen
+
+
+def mesh_quality(mesh: Any, truth_scene: Any, visible: np.ndarray, tol: float,
+                 laser_seen: np.ndarray | None = None) -> dict[str, Any]:
     """Accuracy (vertex -> truth distance, metres) and completeness (fraction of ``visible``
-    within ``tol`` of the mesh) of an open3d TriangleMesh."""
+    (M, 3) within ``tol`` of the mesh) of an open3d TriangleMesh; with ``laser_seen`` (M,) bool,
+    also the completeness over the visible points inside the lidar's field of view."""
     acc = distances(truth_scene, np.asarray(mesh.vertices))
     comp = distances(scene_of(mesh), visible)
-    return {
+    out = {
         "accuracy_median": float(np.median(acc)), "accuracy_p90": float(np.percentile(acc, 90)),
         "accuracy_mean": float(acc.mean()),
         "completeness": float(np.mean(comp <= tol)) if len(comp) else 0.0,
         "completeness_points": int(len(comp)), "completeness_tol": tol,
     }
+    if laser_seen is not None:
+        sub = comp[laser_seen]
+        out["completeness_laser_fov"] = float(np.mean(sub <= tol)) if len(sub) else 0.0
+        out["completeness_laser_fov_points"] = int(len(sub))
+    return out
 
 
-def stereo_quality(depths: Iterable[np.ndarray], truth_scene: Any, cams: CameraGeometry,
-                   min_depth: float, max_depth: float, stride: int,
-                   ratio_threshold: float) -> dict[str, float]:
-    """Stereo depth maps (each (H, W), metres, 0 invalid) vs true depth at the cam2 poses,
-    pooled over all frames and over every ``stride``-th pixel."""
+def stereo_quality(depths: Iterable[np.ndarray], truth: list[np.ndarray], min_depth: float,
+                   max_depth: float, stride: int, ratio_threshold: float) -> dict[str, Any]:
+    """Stereo depth maps (each (H, W), metres, 0 invalid) vs true depth (from
+    :func:`true_depths` with the same ``stride``), pooled over all frames and pixels."""
     n_true = n_valid = n_bad = n_stereo = 0
     errs = []
-    for T, d in zip(cams.poses, depths):
-        if d.shape != (cams.height, cams.width):
-            raise QualityError(f"stereo depth frame shape {d.shape} != {(cams.height, cams.width)}")
-        t = true_depth(truth_scene, cams.K, T, cams.width, cams.height, stride)
-        s = d[::stride, ::stride][: t.shape[0], : t.shape[1]]
+    for d, t in zip(depths, truth):
+        s = d[::stride, ::stride]
+        if s.shape != t.shape:
+            raise QualityError(f"stereo depth frame shape {d.shape} does not match the truth "
+                               f"{t.shape} at stride {stride}")
         has = (t >= min_depth) & (t <= max_depth)
         ok = has & (s > 0)
         n_true += int(has.sum())

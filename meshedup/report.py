@@ -129,6 +129,8 @@ def summarise(folds: Mapping[str, Mapping[str, Any]], reduced: Mapping[str, Mapp
         "corrected_beats_baseline_every_fold": all(v["rmse"] and v["delta1"] for v in beats.values()),
         "per_fold": beats,
         "mean_rmse_gain": out["mean"][ts]["rmse_gain"],
+        "rmse_gain_of_means": _gain(out["mean"][ts]["baseline"]["pooled"]["rmse"],
+                                    out["mean"][ts]["corrected"]["pooled"]["rmse"]),
         "target_rmse_gain": ev.target_rmse_gain,
         "meets_target_rmse_gain": (out["mean"][ts]["rmse_gain"] or 0.0) >= ev.target_rmse_gain,
         "baseline_delta1": b_d1,
@@ -136,6 +138,10 @@ def summarise(folds: Mapping[str, Mapping[str, Any]], reduced: Mapping[str, Mapp
         "baseline_in_realism_band": b_d1 is not None and lo <= b_d1 <= hi,
     }
     return out
+
+
+def _gain(base: float | None, corr: float | None) -> float | None:
+    return None if base is None or corr is None or base <= 0 else (base - corr) / base
 
 
 # ----------------------------------------------------------------------------- markdown
@@ -162,7 +168,9 @@ def markdown(summary: Mapping[str, Any], params: Params, figures: Mapping[str, A
           "RMSE is of inverse depth in 1/m; δk = fraction of valid pixels with "
           "max(d_l/d*, d*/d_l) < 1.25^k. Corrected inverse depth = A/d_c − Δ* (the paper's printed "
           "\"d* = d_c − 1/Δ*\" is a typo). Metrics are pooled over every valid pixel of the held-out "
-          "sequence; means over folds are plain means of the per-fold values, as in the paper.", ""]
+          "sequence; means over folds are plain means of the per-fold values, as in the paper. "
+          "Rebuild with `dvc repro report`; numbers: `dvc metrics show`; per-range plots: "
+          "`dvc plots show`.", ""]
     m = summary["mean"][ts]
     L += [f"## Table I — depth error correction (mean of folds, scale {ts[1:]})", "",
           _row(["Model", "RMSE", "δ1", "δ2", "δ3"]), _row(["---"] * 5),
@@ -177,8 +185,10 @@ def markdown(summary: Mapping[str, Any], params: Params, figures: Mapping[str, A
     L += ["### Checks", "",
           f"- Corrected beats the baseline on every fold in RMSE and δ1 (scale {ts[1:]}): {verdict}"
           + (f" — fails on {'; '.join(fails)}" if fails else ""),
-          f"- Mean relative RMSE improvement: {_pct(c['mean_rmse_gain'])} (paper: 10 %; target "
-          f"{_pct(c['target_rmse_gain'])}): {'met' if c['meets_target_rmse_gain'] else '**not met**'}",
+          f"- Mean over folds of the relative RMSE improvement: {_pct(c['mean_rmse_gain'])} (relative "
+          f"improvement of the mean RMSE: {_pct(c['rmse_gain_of_means'])}; the paper: 10 %, "
+          f"(0.051 − 0.046) / 0.051; target {_pct(c['target_rmse_gain'])}): "
+          f"{'met' if c['meets_target_rmse_gain'] else '**not met**'}",
           f"- Realism: uncorrected δ1 on this data = {_f(c['baseline_delta1'])}; the paper's KITTI baseline "
           f"δ1 = 0.799, band {c['realism_band'][0]:.2f}–{c['realism_band'][1]:.2f}: "
           + ("inside" if c["baseline_in_realism_band"] else "**outside** (the data is "
@@ -256,7 +266,11 @@ def markdown(summary: Mapping[str, Any], params: Params, figures: Mapping[str, A
               f"{t.get('device', 'cpu')}. Network: width {params.model.width:g}, blocks {list(params.model.blocks)} "
               f"(profile `{params.profile}`). The paper: {PAPER_MS_PER_FRAME:g} ms per half-size KITTI frame "
               "(full ResNet-50 FCRN, TensorFlow).", ""]
-    L += ["## Figures", ""]
+    if figures.get("per_range"):
+        L += ["## Error by depth range (all folds pooled)", ""]
+        L += [f"![per_range]({p})" for p in figures["per_range"]] + [""]
+    L += ["## Figures", "",
+          "Frames are evenly spaced over each held-out sequence (first, middle, last; not picked).", ""]
     for f in folds:
         fig = figures.get("folds", {}).get(f, {})
         if not fig:
@@ -304,6 +318,30 @@ def _pct(v: Any) -> str:
     return "—" if v is None else f"{100 * v:.1f} %"
 
 
+def pooled_ranges(paths: Sequence[Path]) -> list[dict[str, Any]]:
+    """Per-range rows of several folds pooled by pixel count (RMSE: root of the pixel-weighted
+    mean square; δ1: pixel-weighted mean); [] if any file is missing."""
+    if not paths or not all(p.is_file() for p in paths):
+        return []
+    tables = [_load_json(p) for p in paths]
+    out = []
+    for i, row in enumerate(tables[0]):
+        r = {"depth_m": row["depth_m"], "range": row["range"]}
+        n = [t[i]["pixels"] for t in tables]
+        r["pixels"] = int(sum(n))
+        for key in [k for k in row if k.endswith("_rmse") or k.endswith("_delta1")]:
+            vals = [(t[i][key], ni) for t, ni in zip(tables, n) if ni and t[i][key] is not None]
+            tot = sum(ni for _, ni in vals)
+            if not tot:
+                r[key] = None
+            elif key.endswith("_rmse"):
+                r[key] = math.sqrt(sum(v * v * ni for v, ni in vals) / tot)
+            else:
+                r[key] = sum(v * ni for v, ni in vals) / tot
+        out.append(r)
+    return out
+
+
 def build_report(eval_root: Path, params: Params, out_dir: Path) -> dict[str, Any]:
     """Read every fold's evaluation under ``eval_root``, write ``out_dir`` (a temporary dir the
     caller publishes): ``details.json`` (the whole summary), ``metrics.json`` (its headline
@@ -326,6 +364,13 @@ def build_report(eval_root: Path, params: Params, out_dir: Path) -> dict[str, An
     if abl:
         viz.ablation_figure(abl, fig_dir / "ablation.png")
         figures["ablation"] = "figures/ablation.png"
+    figures["per_range"] = []
+    for sk in _scale_keys(folds[next(iter(folds))]):
+        rows = pooled_ranges([eval_root / f / "plots" / f"per_range_{sk}.json" for f in folds])
+        if rows:
+            name = f"figures/per_range_{sk}.png"
+            viz.per_range_figure(rows, out_dir / name, title=f"all folds pooled, scale {sk[1:]}")
+            figures["per_range"].append(name)
     for f in folds:
         src = eval_root / f / "figures"
         if not src.is_dir():

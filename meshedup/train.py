@@ -387,7 +387,9 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
                 "features": features, "channels": channels, "norm": stats.to_dict(),
                 "scale": float(tp.scale), "A": float(params.data.A), "infer_batch": int(tp.infer_batch),
                 "train_sequences": [str(p) for p in feature_stores],
-                "history": history, "params": json.loads(json.dumps(
+                # no wall-clock times in model.pt: same params and data give the same bytes
+                "history": [{k: v for k, v in h.items() if k != "epoch_s"} for h in history],
+                "params": json.loads(json.dumps(
                     {k: to_dict(params)[k] for k in ("data", "model", "train", "profile")})),
                 "init_from": str(init_from) if init_from else None,
             }

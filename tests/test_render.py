@@ -62,6 +62,20 @@ def test_plane_at_two_metres_has_inverse_depth_half(backend_name: str) -> None:
     be.close()
 
 
+def test_mesh_rgb_interpolates_vertex_colours(backend_name: str) -> None:
+    """Colours linear in x and y on the vertices stay linear across every triangle."""
+    v, f = fx.grid_plane(2.0, half=6.0, n=5)
+    colours = np.stack([(v[:, 0] + 6) / 12, (v[:, 1] + 6) / 12, np.full(len(v), 0.25)], axis=1)
+    mesh = mesh_from_arrays(v, f, colours)
+    cam = Camera(K, W, H, np.eye(4))
+    be = open_backend(backend_name, {"m": mesh}, 0.1, 200.0)
+    feats, _ = surface_features(mesh, be.ids("m", cam), cam, A=1.0)
+    x = 2.0 * pixel_rays(K, W, H)
+    np.testing.assert_allclose(feats["mesh_rgb.R"], (x[..., 0] + 6) / 12, atol=1e-6)
+    np.testing.assert_allclose(feats["mesh_rgb.G"], (x[..., 1] + 6) / 12, atol=1e-6)
+    np.testing.assert_allclose(feats["mesh_rgb.B"], 0.25, atol=1e-7)
+
+
 def test_inverse_depth_scales_with_A(backend_name: str) -> None:
     v, f = fx.grid_plane(4.0, half=9.0, n=3)
     mesh = mesh_from_arrays(v, f)
@@ -305,12 +319,12 @@ def test_stage_writes_readable_store_and_exr(tmp_path: Path) -> None:
             np.testing.assert_allclose(header["K"], g.attrs["K"])
 
 
-def test_stage_is_deterministic_and_backends_match(tmp_path: Path) -> None:
+def test_stage_is_deterministic_across_workers_and_backends_match(tmp_path: Path) -> None:
     import zarr
 
     raw, fused = _sequence(tmp_path, n=2)
     outs = {}
-    for name, overrides in (("a", ()), ("b", ()), ("rc", ("render.backend=raycast", "render.write_exr=false"))):
+    for name, overrides in (("a", ()), ("b", ("render.workers=2",)), ("rc", ("render.backend=raycast", "render.write_exr=false"))):
         out = tmp_path / f"{name}.zarr"
         _run_stage(raw, fused, out, tmp_path / f"{name}_exr", *overrides)
         outs[name] = zarr.open_group(str(out), mode="r")["s0.5"]

@@ -124,3 +124,17 @@ def test_report_stage_publishes_atomically(eval_root, tmp_path):
         run_stage("report", report._paths, report.main, ["--params", "params.yaml", str(tmp_path / "none"),
                                                           str(tmp_path / "r2")])
     assert not (tmp_path / "r2").exists() and not list(tmp_path.glob(".r2.tmp-*"))
+
+
+def test_per_range_rows_pool_by_pixel_count(tmp_path):
+    from meshedup.report import pooled_ranges
+    from meshedup.store import write_json
+
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    write_json(a, [{"depth_m": 2.5, "range": "0-5 m", "pixels": 1, "corrected_rmse": 0.2, "corrected_delta1": 0.0}])
+    write_json(b, [{"depth_m": 2.5, "range": "0-5 m", "pixels": 3, "corrected_rmse": 0.1, "corrected_delta1": 1.0}])
+    (r,) = pooled_ranges([a, b])
+    assert r["pixels"] == 4
+    assert r["corrected_rmse"] == pytest.approx(np.sqrt((0.04 + 3 * 0.01) / 4))
+    assert r["corrected_delta1"] == pytest.approx(0.75)
+    assert pooled_ranges([a, tmp_path / "missing.json"]) == []

@@ -100,17 +100,34 @@ def test_truth_points_have_stereo_disparity_f_b_over_z(exact_raw: Path) -> None:
     X0 = (np.linalg.inv(seq.poses[0]) @ np.c_[v, np.ones(len(v))].T)      # world -> cam0, (4, N)
     P2, P3 = seq.calib.P[2], seq.calib.P[3]
     x2, x3 = P2 @ X0, P3 @ X0
-    z = x2[2]
-    u2, v2, u3 = x2[0] / z, x2[1] / z, x3[0] / z
-    vis = (z > 2.0) & (u2 >= 0) & (u2 < 310) & (v2 >= 0) & (v2 < 94)
+    front = x2[2] > 2.0
+    x2, x3 = x2[:, front], x3[:, front]
+    X0 = X0[:, front]
+    u2, v2, u3 = x2[0] / x2[2], x2[1] / x2[2], x3[0] / x3[2]
+    vis = (u2 >= 0) & (u2 < 310) & (v2 >= 0) & (v2 < 94)
     assert vis.sum() > 100
     z2 = (seq.calib.T_cam2_cam0 @ X0)[2]                                  # depth in cam2
     np.testing.assert_allclose((u2 - u3)[vis], F * 0.54 / z2[vis], rtol=1e-9)
     np.testing.assert_allclose(v2[vis], (x3[1] / x3[2])[vis], atol=1e-9)  # rectified: same row
 
 
+def _cast_depth(rs: object, K: np.ndarray, pose: np.ndarray, w: int, h: int, du: float, dv: float) -> np.ndarray:
+    """(h, w) depth along the optical axis of rays through pixel (u + du, v + dv), integer centres."""
+    import open3d as o3d
+
+    u, v = np.meshgrid(np.arange(w) + du, np.arange(h) + dv)
+    d = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones((h, w))], -1) @ pose[:3, :3].T
+    rays = np.concatenate([np.broadcast_to(pose[:3, 3], d.shape), d], -1).astype(np.float32)
+    return rs.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()  # ray z-component is 1: t = depth
+
+
 def test_rendered_depth_matches_calibration_and_truth(exact_raw: Path) -> None:
-    """The renderer's cam2 depth at frame 0 equals a ray cast of truth.ply through K and P2."""
+    """cam2's rendered depth at frame 0 agrees with a ray cast of truth.ply through K and P2.
+
+    pyrender reads depth from one multisample position, up to half a pixel off the centre, so
+    each pixel's depth must lie within the depths cast through its four corners (KITTI pixel
+    centres at integers): a calibration or principal-point error of a pixel fails on the road.
+    """
     import open3d as o3d
 
     params = load_params(PARAMS, EXACT)
@@ -118,25 +135,24 @@ def test_rendered_depth_matches_calibration_and_truth(exact_raw: Path) -> None:
     seq = kitti.open_raw(exact_raw)
     rig = CameraRig(plan.scene, params.synth, params.render.platform)
     try:
-        T_cam2 = plan.trajectory.T_G_cam0[0] @ np.linalg.inv(seq.calib.T_cam_cam0(2))
-        _, depth = rig.render(T_cam2)
+        _, depth = rig.render(plan.trajectory.T_G_cam0[0] @ np.linalg.inv(seq.calib.T_cam_cam0(2)))
     finally:
         rig.close()
     assert depth.shape == (94, 310)
     v, f = _truth(exact_raw)
     rs = o3d.t.geometry.RaycastingScene()
     rs.add_triangles(o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(f.astype(np.uint32)))
-    pose2 = seq.poses_cam(2)[0]                                            # cam2 -> world
-    rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
-        o3d.core.Tensor(seq.calib.K(2)), o3d.core.Tensor(np.linalg.inv(pose2)), 310, 94)
-    t = rs.cast_rays(rays)["t_hit"].numpy()
-    dirs = rays.numpy()[..., 3:]
-    zc = t * (dirs @ pose2[:3, 2])                                         # depth along the axis
-    both = np.isfinite(zc) & (depth > 0) & (zc < 60)
-    assert both.mean() > 0.5
-    err = np.abs(depth[both] - zc[both])
-    assert np.median(err) < 0.01                                           # pixel-exact alignment
-    assert (np.isfinite(zc) == (depth > 0)).mean() > 0.98                  # same sky/no-sky pixels
+    K, pose2 = seq.calib.K(2), seq.poses_cam(2)[0]
+    z = np.stack([_cast_depth(rs, K, pose2, 310, 94, du, dv) for du in (-0.5, 0.5) for dv in (-0.5, 0.5)])
+    hit = np.all(np.isfinite(z), axis=0) & (depth > 0)
+    lo, hi = z.min(axis=0)[hit], z.max(axis=0)[hit]
+    assert hit.mean() > 0.5
+    inside = (depth[hit] >= lo * 0.999 - 1e-3) & (depth[hit] <= hi * 1.001 + 1e-3)
+    assert inside.mean() > 0.97
+    # Pixels whose whole footprint sees no surface are sky in the render too (a few see a
+    # sub-pixel pole between the corner rays).
+    sky = np.all(~np.isfinite(z), axis=0)
+    assert sky.sum() > 100 and (depth[sky] == 0).mean() > 0.99
 
 
 def test_lidar_points_land_on_truth_mesh(exact_raw: Path) -> None:

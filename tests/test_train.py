@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import os
 import socket
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +19,8 @@ from meshedup.losses import berhu
 from meshedup.model import build_model
 from meshedup.predict import Predictor
 from meshedup.train import CHECKPOINT_NAME, train_fold, train_model
+from pipeline import train as stage
+from pipeline._stage import run_stage
 
 FEATURES = ["rgb", "invdepth", "area", "normal", "edge_ratio", "view_angle"]
 
@@ -67,8 +67,12 @@ def test_resume_gives_same_weights(stores: tuple[Path, Path], tmp_path: Path) ->
     assert not (tmp_path / "ck_full").exists()  # removed once model.pt is published
 
     ck = tmp_path / "ck"
-    part = train_fold(p, "06", fdir, gdir, tmp_path / "resumed", checkpoint_dir=ck, stop_after=1)
-    assert not part.finished and part.model_path is None
+
+    def kill(epoch: int, metrics: dict) -> None:
+        raise KeyboardInterrupt("killed after the first epoch")
+
+    with pytest.raises(KeyboardInterrupt):
+        train_fold(p, "06", fdir, gdir, tmp_path / "resumed", checkpoint_dir=ck, on_epoch=kill)
     assert (ck / CHECKPOINT_NAME).is_file() and not (tmp_path / "resumed" / "model.pt").exists()
     # the resumed process starts with a different global RNG state: the checkpoint restores it
     torch.manual_seed(12345)
@@ -76,6 +80,8 @@ def test_resume_gives_same_weights(stores: tuple[Path, Path], tmp_path: Path) ->
     assert rest.finished and rest.epochs_run == 2
     assert state_equal(full.model.state_dict(), rest.model.state_dict())
     assert [h["train/loss"] for h in full.history] == [h["train/loss"] for h in rest.history]
+    # same params and data -> the same model.pt, byte for byte
+    assert (tmp_path / "full" / "model.pt").read_bytes() == (tmp_path / "resumed" / "model.pt").read_bytes()
     # DVCLive logs are complete after the resume (rebuilt from the checkpoint's history)
     tsv = (tmp_path / "resumed" / "live" / "plots" / "metrics" / "train" / "loss.tsv").read_text()
     assert len(tsv.strip().splitlines()) == 1 + 3
@@ -84,7 +90,8 @@ def test_resume_gives_same_weights(stores: tuple[Path, Path], tmp_path: Path) ->
 def test_checkpoint_of_other_run_is_ignored(stores: tuple[Path, Path], tmp_path: Path) -> None:
     fdir, gdir = stores
     ck = tmp_path / "ck"
-    train_fold(params(), "06", fdir, gdir, tmp_path / "a", checkpoint_dir=ck, stop_after=1)
+    part = train_fold(params(), "06", fdir, gdir, tmp_path / "a", checkpoint_dir=ck, stop_after=1)
+    assert not part.finished and part.model_path is None and (ck / CHECKPOINT_NAME).is_file()
     res = train_fold(params("train.lr=5e-4"), "06", fdir, gdir, tmp_path / "a", checkpoint_dir=ck)
     assert res.epochs_run == 3  # started afresh: the checkpoint had another fingerprint
 
@@ -106,7 +113,9 @@ def _free_port() -> int:
 
 def test_ddp_two_cpu_processes_agree(stores: tuple[Path, Path], tmp_path: Path) -> None:
     fdir, gdir = stores
-    mp.spawn(_ddp_worker, args=(2, _free_port(), str(fdir), str(gdir), str(tmp_path)), nprocs=2)
+    # fork: the workers inherit the imported modules (spawn would re-import torch twice)
+    mp.start_processes(_ddp_worker, args=(2, _free_port(), str(fdir), str(gdir), str(tmp_path)),
+                       nprocs=2, start_method="fork")
     a = torch.load(tmp_path / "rank0.pt", weights_only=True)
     b = torch.load(tmp_path / "rank1.pt", weights_only=True)
     assert state_equal(a, b)
@@ -118,10 +127,8 @@ def test_ddp_two_cpu_processes_agree(stores: tuple[Path, Path], tmp_path: Path) 
 def test_stage_and_predictor(stores: tuple[Path, Path], tmp_path: Path) -> None:
     fdir, gdir = stores
     mdir = tmp_path / "models" / "05"
-    cmd = [sys.executable, "-m", "pipeline.train", "--checkpoints", str(tmp_path / "ck"), "05",
-           str(fdir), str(gdir), str(mdir), *TINY_OVERRIDES]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr
+    run_stage("train", stage._paths, stage.main,
+              ["--checkpoints", str(tmp_path / "ck"), "05", str(fdir), str(gdir), str(mdir), *TINY_OVERRIDES])
     assert (mdir / "live" / "metrics.json").is_file()
     pred = Predictor.load(mdir / "model.pt")
     assert pred.features == FEATURES and pred.scale == 0.25
@@ -147,12 +154,14 @@ def test_stage_and_predictor(stores: tuple[Path, Path], tmp_path: Path) -> None:
         pred.predict(frames[0], channels)
 
 
-def test_stage_empty_fold_fails_cleanly(stores: tuple[Path, Path], tmp_path: Path) -> None:
+def test_stage_empty_fold_fails_cleanly(stores: tuple[Path, Path], tmp_path: Path,
+                                        caplog: pytest.LogCaptureFixture) -> None:
     fdir, gdir = stores
-    cmd = [sys.executable, "-m", "pipeline.train", "06", str(fdir), str(gdir), str(tmp_path / "m"),
-           *TINY_OVERRIDES, "data.sequences=[06]", "folds=[06]"]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
-    assert r.returncode == 2 and "training set is empty" in r.stderr
+    argv = ["06", str(fdir), str(gdir), str(tmp_path / "m"), *TINY_OVERRIDES,
+            "data.sequences=[06]", "folds=[06]"]
+    with pytest.raises(SystemExit) as exc:
+        run_stage("train", stage._paths, stage.main, argv)
+    assert exc.value.code == 2 and "training set is empty" in caplog.text
     assert not (tmp_path / "m" / "model.pt").exists()
 
 

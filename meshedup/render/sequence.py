@@ -242,7 +242,6 @@ def render_sequence(inputs: SequenceInputs, params: Params, store: Path,
                                 {"channels": list(CHANNELS), "units": [unit_of(c) for c in CHANNELS]}),
                     _IdWriter(g, n, (len(ID_CHANNELS), h, w), r.shard_frames),
                 )
-                t_scale = time.perf_counter()
             fw, iw = writers[scale]
             fw.append(feats)
             iw.append(ids)
@@ -252,6 +251,7 @@ def render_sequence(inputs: SequenceInputs, params: Params, store: Path,
                 dt = time.perf_counter() - t_scale
                 timing[scale_group(scale)] = dt
                 log.info("%s: %d frames in %.1f s (%.1f frames/s)", scale_group(scale), n, dt, n / dt)
+                t_scale = time.perf_counter()
             if on_frame is not None:
                 on_frame(scale, i)
     finally:

@@ -135,18 +135,28 @@ def mesh_from_arrays(vertices: np.ndarray, faces: np.ndarray, colors: Optional[n
 
 
 def load_mesh(path: Path | str) -> TriangleMesh:
-    """Read a PLY (or any open3d mesh format) into a validated :class:`TriangleMesh`."""
-    import open3d as o3d
+    """Read a PLY (vertex colours optional) into a validated :class:`TriangleMesh`.
+
+    Read with trimesh, unprocessed (``process=False``: no vertex merging or face removal), so
+    triangle ids are the file's face indices; trimesh imports in a fraction of open3d's time.
+    """
+    import trimesh
 
     path = Path(path)
     if not path.is_file():
         raise MeshError(f"{path}: mesh file not found")
-    mesh = o3d.io.read_triangle_mesh(str(path))
-    vertices = np.asarray(mesh.vertices)
-    faces = np.asarray(mesh.triangles)
-    colors = np.asarray(mesh.vertex_colors) if mesh.has_vertex_colors() else None
+    try:
+        mesh = trimesh.load(str(path), process=False, maintain_order=True, force="mesh")
+    except Exception as exc:  # trimesh raises assorted types on malformed files
+        raise MeshError(f"{path}: unreadable mesh ({type(exc).__name__}: {exc})") from exc
+    vertices = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))), dtype=np.float64)
+    faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
     if len(faces) == 0:
-        raise MeshError(f"{path}: empty or unreadable mesh ({len(vertices)} vertices, 0 triangles)")
+        raise MeshError(f"{path}: empty mesh ({len(vertices)} vertices, 0 triangles)")
+    colors = None
+    visual = getattr(mesh, "visual", None)
+    if visual is not None and getattr(visual, "kind", None) == "vertex":
+        colors = np.asarray(visual.vertex_colors, dtype=np.float64)[:, :3] / 255.0
     return mesh_from_arrays(vertices, faces, colors, name=str(path))
 
 
@@ -163,6 +173,9 @@ def surface_features(mesh: TriangleMesh, ids: np.ndarray, camera: Camera, A: flo
                      rays: Optional[np.ndarray] = None,
                      full: bool = True) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """Per-pixel features of the visible triangles (definitions in the module docstring).
+
+    Per-frame work is done once per *visible triangle* (camera-frame normal, view angle, plane,
+    barycentric basis; float64), then gathered to the pixels in one table look-up.
 
     Args:
         mesh: the rendered mesh.
@@ -189,54 +202,73 @@ def surface_features(mesh: TriangleMesh, ids: np.ndarray, camera: Camera, A: flo
     if ids.size and ids.max() >= mesh.n_triangles:
         raise ValueError(f"{mesh.name}: triangle id {int(ids.max())} >= {mesh.n_triangles} triangles")
     R, c = camera.R, camera.centre
-    pix = np.flatnonzero(ids.ravel() >= 0)
-    tri = ids.ravel()[pix].astype(np.int64)
-    ray_w = rays.reshape(-1, 3)[pix] @ R.T          # world direction, camera z component = 1
-    n_w = mesh.normal[tri]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        z = (mesh.offset[tri] - n_w @ c) / np.einsum("ij,ij->i", n_w, ray_w)
-    ok = np.isfinite(z) & (z > 0)
-    pix, tri, ray_w, n_w, z = pix[ok], tri[ok], ray_w[ok], n_w[ok], z[ok]
+    flat_ids = ids.ravel()
+    pix = np.flatnonzero(flat_ids >= 0)
+    tri = flat_ids[pix]
+    # visible triangles and each pixel's row among them (no sort: a mark-and-lookup table)
+    mark = np.zeros(mesh.n_triangles, dtype=bool)
+    mark[tri] = True
+    vis = np.flatnonzero(mark)
+    row = np.empty(mesh.n_triangles, dtype=np.int64)
+    row[vis] = np.arange(len(vis))
+    inv = row[tri]
 
-    out_ids = np.full(H * W, -1, dtype=np.int32)
-    out_ids[pix] = tri
+    # per visible triangle, camera frame: normal n_c, 1 / (n . (a - c)) (plane through a)
+    n_c = mesh.normal[vis] @ R                                   # R^T n
+    with np.errstate(divide="ignore"):
+        q = 1.0 / (mesh.offset[vis] - mesh.normal[vis] @ c)
+    plane = np.concatenate([n_c, q[:, None]], axis=1)[inv]      # (k, 4)
+    ray = rays.reshape(-1, 3)[pix]                               # camera frame, z = 1
+    invz = np.einsum("ij,ij->i", plane[:, :3], ray) * plane[:, 3]  # 1 / z
+    ok = np.isfinite(invz) & (invz > 0)
+    if not ok.all():
+        pix, inv, ray, invz = pix[ok], inv[ok], ray[ok], invz[ok]
+
     names = SURFACE_CHANNELS if full else ("invdepth",)
-    flat = {n: np.zeros(H * W, dtype=np.float32) for n in names}
-    flat["invdepth"][pix] = A / z
-    flat["valid"] = np.zeros(H * W, dtype=np.float32)
-    flat["valid"][pix] = 1.0
+    out = np.zeros((len(names) + 1, H * W), dtype=np.float32)   # + valid
+    cols: list[np.ndarray] = [A * invz]
     if full:
-        flat["area"][pix] = mesh.area[tri]
-        flat["edge_ratio"][pix] = mesh.edge_ratio[tri]
-        n_c = n_w @ R                                 # R^T n: camera frame
-        for k, axis in enumerate("XYZ"):
-            flat[f"normal.{axis}"][pix] = n_c[:, k]
-        to_cam = c - mesh.centroid[tri]
-        flat["view_angle"][pix] = np.arctan2(np.linalg.norm(np.cross(n_w, to_cam), axis=1),
-                                             np.einsum("ij,ij->i", n_w, to_cam))
-        if mesh.colors is not None:
-            rgb = _barycentric_colour(mesh, tri, c + z[:, None] * ray_w)
-            for k, ch in enumerate("RGB"):
-                flat[f"mesh_rgb.{ch}"][pix] = rgb[:, k]
-    return {n: a.reshape(H, W) for n, a in flat.items()}, out_ids.reshape(H, W)
+        to_cam = c - mesh.centroid[vis]
+        n_w = mesh.normal[vis]
+        view = np.arctan2(np.linalg.norm(np.cross(n_w, to_cam), axis=1),
+                          np.einsum("ij,ij->i", n_w, to_cam))
+        per_tri = np.stack([mesh.area[vis], n_c[:, 0], n_c[:, 1], n_c[:, 2],
+                            mesh.edge_ratio[vis], view], axis=1).astype(np.float32)[inv]
+        rgb = (_barycentric_colour(mesh, vis, inv, R, c, ray / invz[:, None])
+               if mesh.colors is not None else np.zeros((len(pix), 3)))
+        cols = [rgb[:, 0], rgb[:, 1], rgb[:, 2], A * invz, *per_tri.T]
+    out[:-1, pix] = np.stack(cols)
+    out[-1, pix] = 1.0
+    out_ids = np.full(H * W, -1, dtype=np.int32)
+    out_ids[pix] = flat_ids[pix]
+    channels = {n: out[k].reshape(H, W) for k, n in enumerate(names)}
+    channels["valid"] = out[-1].reshape(H, W)
+    return channels, out_ids.reshape(H, W)
 
 
-def _barycentric_colour(mesh: TriangleMesh, tri: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """(k, 3) vertex colours of triangles ``tri`` interpolated at world ``points`` (k, 3)."""
+def _barycentric_colour(mesh: TriangleMesh, vis: np.ndarray, inv: np.ndarray, R: np.ndarray,
+                        c: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(k, 3) vertex colours interpolated at camera-frame ``points`` (k, 3) on the triangles
+    ``vis[inv]``: per visible triangle the 2x3 least-squares map ``p - a -> (w_b, w_c)``."""
     assert mesh.colors is not None
-    f = mesh.faces[tri]
-    a, b, c = mesh.vertices[f[:, 0]], mesh.vertices[f[:, 1]], mesh.vertices[f[:, 2]]
-    v0, v1, v2 = b - a, c - a, points - a
+    f = mesh.faces[vis]
+    a = (mesh.vertices[f[:, 0]] - c) @ R
+    v0 = (mesh.vertices[f[:, 1]] - c) @ R - a
+    v1 = (mesh.vertices[f[:, 2]] - c) @ R - a
     d00 = np.einsum("ij,ij->i", v0, v0)
     d01 = np.einsum("ij,ij->i", v0, v1)
     d11 = np.einsum("ij,ij->i", v1, v1)
-    d20 = np.einsum("ij,ij->i", v2, v0)
-    d21 = np.einsum("ij,ij->i", v2, v1)
-    den = d00 * d11 - d01 * d01
     with np.errstate(divide="ignore", invalid="ignore"):
-        wb = (d11 * d20 - d01 * d21) / den
-        wc = (d00 * d21 - d01 * d20) / den
-    w = np.clip(np.nan_to_num(np.stack([1.0 - wb - wc, wb, wc], axis=1), nan=1 / 3), 0.0, 1.0)
+        den = 1.0 / (d00 * d11 - d01 * d01)
+    mb = (d11[:, None] * v0 - d01[:, None] * v1) * den[:, None]   # w_b = mb . (p - a)
+    mc = (d00[:, None] * v1 - d01[:, None] * v0) * den[:, None]   # w_c = mc . (p - a)
+    ca = mesh.colors[f[:, 0]]
+    table = np.concatenate([a, mb, mc, ca, mesh.colors[f[:, 1]] - ca, mesh.colors[f[:, 2]] - ca],
+                           axis=1)[inv]                        # (k, 18)
+    d = points - table[:, 0:3]
+    wb = np.einsum("ij,ij->i", table[:, 3:6], d)
+    wc = np.einsum("ij,ij->i", table[:, 6:9], d)
+    w = np.nan_to_num(np.stack([1.0 - wb - wc, wb, wc], axis=1), nan=1.0 / 3.0)
+    w = np.clip(w, 0.0, 1.0)
     w /= np.maximum(w.sum(axis=1, keepdims=True), 1e-12)
-    cols = mesh.colors[f]                            # (k, 3 vertices, 3 channels)
-    return np.einsum("kv,kvc->kc", w, cols)
+    return table[:, 9:12] + w[:, 1:2] * table[:, 12:15] + w[:, 2:3] * table[:, 15:18]

@@ -60,14 +60,24 @@ def shade(normals: np.ndarray, lighting: Lighting) -> np.ndarray:
     return lin ** (1.0 / 2.2)
 
 
-def _primitive(pyrender: Any, part: "_Merged", scene: Scene, cache: dict) -> Any:
-    """One pyrender primitive for a (material-merged) part; tint x lighting as COLOR_0."""
+def _primitive(pyrender: Any, part: "_Merged", scene: Scene, cache: dict,
+               R_light: np.ndarray | None = None) -> Any:
+    """One pyrender primitive for a (material-merged) part; tint x lighting as COLOR_0.
+
+    ``R_light`` rotates the part's normals into G for lighting (a moving car's first pose; its
+    baked lighting does not follow its small heading changes).
+    """
     tile = np.asarray(scene.tiles[part.material], dtype=np.float64)
     if part.material not in cache:
+        h, w = scene.textures[part.material].shape[:2]
+        if (3 * w) % 4:
+            # pyrender leaves GL_UNPACK_ALIGNMENT at 4: other widths read past each row.
+            raise ValueError(f"texture '{part.material}': width {w} px is not a multiple of 4")
         tex = pyrender.Texture(source=scene.textures[part.material], source_channels="RGB")
         cache[part.material] = pyrender.MetallicRoughnessMaterial(
             baseColorTexture=tex, metallicFactor=0.0, roughnessFactor=1.0)
-    mult = part.colours * shade(part.normals, scene.lighting)[:, None]
+    normals = part.normals if R_light is None else part.normals @ R_light.T
+    mult = part.colours * shade(normals, scene.lighting)[:, None]
     color = np.hstack([mult, np.ones((len(mult), 1))]).astype(np.float32)
     return pyrender.Primitive(positions=part.vertices.astype(np.float32),
                               normals=part.normals.astype(np.float32),
@@ -115,7 +125,8 @@ class CameraRig:
         self.scene.add(pyrender.Mesh([_primitive(pyrender, m, scene, cache) for m in _merge(scene.static)]))
         self.cars = []
         for car in scene.moving:
-            mesh = pyrender.Mesh([_primitive(pyrender, m, scene, cache) for m in _merge(car.parts)])
+            mesh = pyrender.Mesh([_primitive(pyrender, m, scene, cache, car.poses[0][:3, :3])
+                                  for m in _merge(car.parts)])
             self.cars.append((self.scene.add(mesh, pose=car.poses[0]), car))
         # +0.5 px: GL samples pixel centres at half-integers.
         cam = pyrender.IntrinsicsCamera(cfg.focal, cfg.focal, cfg.cx + 0.5, cfg.cy + 0.5,

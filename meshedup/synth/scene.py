@@ -20,12 +20,20 @@ from meshedup.synth.trajectory import Centreline, lane_centre, uniform
 
 ROAD = "road"
 
-# Colour palettes (sRGB multipliers of a material's texture): facades, cars.
-WALL_TINTS = ((1.0, 0.97, 0.90), (0.95, 0.95, 0.95), (1.0, 0.92, 0.75), (0.95, 0.85, 0.82),
-              (0.80, 0.85, 0.90), (0.75, 0.75, 0.72), (0.98, 0.90, 0.85))
-CAR_TINTS = ((0.95, 0.95, 0.95), (0.12, 0.12, 0.13), (0.65, 0.66, 0.68), (0.70, 0.10, 0.08),
-             (0.12, 0.22, 0.55), (0.15, 0.35, 0.20), (0.85, 0.80, 0.65))
-GLASS_TINT = (0.7, 0.7, 0.75)
+GAP = 0.01
+"""Offset (m) that keeps a surface off a coplanar neighbour (no z-fighting): tyre discs."""
+
+
+def _tint(values: list[float], what: str) -> tuple[float, float, float]:
+    if len(values) != 3:
+        raise ValueError(f"synth.scene.{what} must have 3 values, got {values}")
+    return (float(values[0]), float(values[1]), float(values[2]))
+
+
+def _pick(rng: np.random.Generator, palette: list[list[float]], what: str) -> tuple[float, float, float]:
+    if not palette:
+        raise ValueError(f"synth.scene.{what} is empty")
+    return _tint(palette[int(rng.integers(len(palette)))], what)
 
 
 @dataclass
@@ -109,22 +117,23 @@ def car_parts(cfg: SynthConfig, rng: np.random.Generator) -> tuple[list[Part], t
     sc = cfg.scene
     L, W, H = (float(uniform(rng, r)) for r in (sc.car_length, sc.car_width, sc.car_height))
     wr = sc.wheel_radius
-    tint = CAR_TINTS[int(rng.integers(len(CAR_TINTS)))]
+    tint = _pick(rng, sc.car_tints, "car_tints")
     I = np.eye(3)
-    clearance = 0.5 * wr
-    belt = clearance + 0.55 * (H - clearance)
+    clearance = sc.car_clearance
+    belt = clearance + sc.car_belt * (H - clearance)
     body = box(np.array([-L / 2, -W / 2, clearance]), I, (L, W, belt - clearance), "paint", tint)
-    c0, c1 = -0.3 * L, 0.2 * L
-    inset = 0.06 * W
-    cabin = box(np.array([c0, -W / 2 + inset, belt]), I, (c1 - c0, W - 2 * inset, H - belt), "glass", GLASS_TINT)
+    c0, c1 = sc.car_cabin[0] * L, sc.car_cabin[1] * L
+    inset = sc.car_cabin_inset * W
+    cabin = box(np.array([c0, -W / 2 + inset, belt]), I, (c1 - c0, W - 2 * inset, H - belt), "glass",
+                _tint(sc.glass_tint, "glass_tint"))
     wheels = []
-    axle = L / 2 - 1.3 * wr
+    axle = L / 2 - sc.axle_inset * wr
     for x in (-axle, axle):
         for side in (-1.0, 1.0):
             # Disc just outside the body side so the visible tyre is not coplanar with it.
-            y0 = side * (W / 2 + 0.01)
-            wheels.append(cylinder(np.array([x, y0 - side * 0.22, wr]), np.array([0.0, side, 0.0]),
-                                   wr, 0.22, cfg.scene.cylinder_segments, "rubber"))
+            y0 = side * (W / 2 + GAP)
+            wheels.append(cylinder(np.array([x, y0 - side * sc.tyre_width, wr]), np.array([0.0, side, 0.0]),
+                                   wr, sc.tyre_width, sc.cylinder_segments, "rubber"))
     return [body, cabin, concat(wheels)], (L, W, H)
 
 
@@ -158,7 +167,8 @@ def _building(cfg: SynthConfig, rng: np.random.Generator, line: Centreline, s0: 
     pier = (L - cols * ww) / (cols + 1)
     r = sc.relief_depth
     wall = tx.WALLS[int(rng.integers(len(tx.WALLS)))]
-    tint = WALL_TINTS[int(rng.integers(len(WALL_TINTS)))]
+    tint = _pick(rng, sc.wall_tints, "wall_tints")
+    glass_tint = _tint(sc.glass_tint, "glass_tint")
     door_col = int(rng.integers(cols))
 
     def at(x: float, y: float, z: float) -> np.ndarray:
@@ -184,7 +194,7 @@ def _building(cfg: SynthConfig, rng: np.random.Generator, line: Centreline, s0: 
             if z0 > z:
                 walls.append(box(at(x0, 0.0, z), R, (ww, r, z0 - z), wall, tint))
             pane = quad(at(x0, r, z0), R[:, 0], R[:, 2], ww, z1 - z0,
-                        "glass" if kind == "glass" else "wood", GLASS_TINT if kind == "glass" else tint)
+                        "glass" if kind == "glass" else "wood", glass_tint if kind == "glass" else tint)
             (glass if kind == "glass" else doors).append(pane)
             z = z1
         if H > z:
@@ -209,7 +219,7 @@ def _fence(cfg: SynthConfig, rng: np.random.Generator, line: Centreline, s0: flo
     n_panels = max(1, int(np.ceil((s1 - s0) / sc.fence_post_spacing)))
     ss = np.linspace(s0, s1, n_panels + 1)
     parts: list[Part] = []
-    tint = tuple(float(x) for x in rng.uniform(0.6, 1.0, 3))
+    tint = _tint(list(uniform(rng, sc.fence_tint, 3)), "fence_tint")
     post = 2.0 * sc.slat_width
     for a, b in zip(ss[:-1], ss[1:]):
         pa, pb = line.offset(a, side * d, z0), line.offset(b, side * d, z0)
@@ -217,12 +227,13 @@ def _fence(cfg: SynthConfig, rng: np.random.Generator, line: Centreline, s0: flo
         L = float(np.linalg.norm(ex))
         R = frame_from_x(ex)
         parts.append(box(pa - 0.5 * post * (R[:, 0] + R[:, 1]), R, (post, post, h + 0.1), "wood", tint))
-        for zr in (0.2 * h, 0.8 * h):
-            parts.append(box(pa + zr * UP + sc.slat_depth * R[:, 1], R, (L, sc.slat_depth, 0.08), "wood", tint))
+        for zr in sc.fence_rails:
+            parts.append(box(pa + zr * h * UP + sc.slat_depth * R[:, 1], R, (L, sc.slat_depth, sc.rail_height),
+                             "wood", tint))
         pitch = sc.slat_width + sc.slat_gap
         x = 0.5 * post + sc.slat_gap
         while x + sc.slat_width <= L - 0.5 * post:
-            parts.append(box(pa + x * R[:, 0] + 0.05 * UP, R, (sc.slat_width, sc.slat_depth, h - 0.05), "wood", tint))
+            parts.append(box(pa + x * R[:, 0], R, (sc.slat_width, sc.slat_depth, h), "wood", tint))
             x += pitch
     return [concat(parts)]
 
@@ -237,14 +248,20 @@ def build_scene(cfg: SynthConfig, line: Centreline, s_start: float, s_end: float
 
     rng_tex, rng_layout, rng_light, rng_moving = gen(11), gen(12), gen(13), gen(14)
     strength = cfg.texture_strength
-    textures = {name: fn(rng_tex, sc.texture_px, strength, sc.texture_tile) for name, fn in tx.MATERIALS.items()}
+    if len(sc.brick_size) != 2:
+        raise ValueError(f"synth.scene.brick_size must be [length, height], got {sc.brick_size}")
+    if sc.texture_px % 4:
+        raise ValueError(f"synth.scene.texture_px must be a multiple of 4, got {sc.texture_px}")
+    textures = tx.materials(rng_tex, sc.texture_px, strength, sc.texture_tile,
+                            (sc.brick_size[0], sc.brick_size[1]), sc.panel_size, sc.paving_slab)
     tiles = {name: (sc.texture_tile, sc.texture_tile) for name in textures}
     lanes_half = sc.lanes * sc.lane_width / 2.0
     road_half = lanes_half + sc.parking_width
     lane_lines = [lane_centre(cfg, k) + sc.lane_width / 2.0 for k in range(sc.lanes - 1)]
-    width_px = max(4, int(round(2 * road_half / sc.road_texel)))
+    # Width a multiple of 4 pixels: OpenGL's default unpack alignment reads RGB rows in 4 bytes.
+    width_px = 4 * max(1, int(round(2 * road_half / sc.road_texel / 4)))
     length_px = max(4, int(round(sc.dash_period / sc.road_texel)))
-    textures[ROAD] = tx.road(rng_tex, width_px, length_px, strength, sc.road_texel, road_half,
+    textures[ROAD] = tx.road(rng_tex, width_px, length_px, strength, 2 * road_half / width_px, road_half,
                              lane_lines, [-lanes_half, lanes_half], sc.line_width, sc.dash_length)
     tiles[ROAD] = (2 * road_half, sc.dash_period)
 
@@ -305,17 +322,18 @@ def build_scene(cfg: SynthConfig, line: Centreline, s_start: float, s_end: float
             pos += L + float(uniform(rng_layout, sc.car_spacing))
 
         # Street-light poles near the curb, arm over the road.
-        d_pole = side * (d_curb + 0.5)
+        d_pole = side * (d_curb + sc.pole_curb_offset)
+        pole_tint = _tint(sc.pole_tint, "pole_tint")
+        arm_len, arm_h = sc.pole_arm
         pos = s_start + float(uniform(rng_layout, sc.pole_spacing))
         while pos < s_end:
             h = float(uniform(rng_layout, sc.pole_height))
             base = line.offset(pos, d_pole, sc.curb_height)
-            static.append(cylinder(base, UP, sc.pole_radius, h, sc.cylinder_segments,
-                                   "concrete", (0.6, 0.62, 0.65)))
+            static.append(cylinder(base, UP, sc.pole_radius, h, sc.cylinder_segments, "concrete", pole_tint))
             toward = np.append(-side * line.normal(pos), 0.0)
             R = frame_from_x(toward)
-            static.append(box(base + (h - 0.15) * UP - sc.pole_radius * R[:, 1], R,
-                              (1.5, 2 * sc.pole_radius, 0.15), "concrete", (0.6, 0.62, 0.65)))
+            static.append(box(base + (h - arm_h) * UP - sc.pole_radius * R[:, 1], R,
+                              (arm_len, 2 * sc.pole_radius, arm_h), "concrete", pole_tint))
             counts["poles"] += 1
             pos += float(uniform(rng_layout, sc.pole_spacing))
 
@@ -325,7 +343,7 @@ def build_scene(cfg: SynthConfig, line: Centreline, s_start: float, s_end: float
             th = float(uniform(rng_layout, sc.trunk_height))
             tr = float(uniform(rng_layout, sc.trunk_radius))
             cr = float(uniform(rng_layout, sc.crown_radius))
-            base = line.offset(pos, side * (d_sw - min(0.8, sw / 3.0)), sc.curb_height)
+            base = line.offset(pos, side * (d_sw - min(sc.tree_edge_offset, sw / 3.0)), sc.curb_height)
             static.append(cylinder(base, UP, tr, th + 0.5 * cr, sc.cylinder_segments, "bark"))
             static.append(blob(rng_layout, base + (th + 0.8 * cr) * UP, (cr, cr, 0.9 * cr),
                                sc.blob_roughness, sc.blob_subdivisions, "leaves"))

@@ -12,8 +12,6 @@ is laid out across the road and along one dash period (see :func:`road`).
 
 from __future__ import annotations
 
-from typing import Callable
-
 import numpy as np
 
 Texture = np.ndarray
@@ -56,10 +54,11 @@ def plaster(rng: np.random.Generator, px: int, strength: float) -> Texture:
     return _finish(_colour((0.86, 0.84, 0.80), shade), strength)
 
 
-def brick(rng: np.random.Generator, px: int, strength: float, tile: float) -> Texture:
-    """Rich texture: running-bond bricks (0.25 x 0.075 m courses) with mortar joints."""
-    rows = max(1, int(round(tile / 0.075)))
-    cols = max(1, int(round(tile / 0.25)))
+def brick(rng: np.random.Generator, px: int, strength: float, tile: float,
+          size: tuple[float, float] = (0.25, 0.075)) -> Texture:
+    """Rich texture: running-bond bricks of ``size`` (length, height) m with mortar joints."""
+    rows = max(1, int(round(tile / size[1])))
+    cols = max(1, int(round(tile / size[0])))
     y, x = np.mgrid[0:px, 0:px] / px
     r = np.floor(y * rows).astype(int)
     xs = x * cols + 0.5 * (r % 2)
@@ -73,9 +72,9 @@ def brick(rng: np.random.Generator, px: int, strength: float, tile: float) -> Te
     return _finish(rgb, strength)
 
 
-def panels(rng: np.random.Generator, px: int, strength: float, tile: float) -> Texture:
-    """Medium texture: concrete panels (tile/2 m) with dark joints and stains."""
-    n = 2
+def panels(rng: np.random.Generator, px: int, strength: float, tile: float, size: float = 1.5) -> Texture:
+    """Medium texture: square concrete panels of side ``size`` m with dark joints and stains."""
+    n = max(1, int(round(tile / size)))
     y, x = np.mgrid[0:px, 0:px] / px
     joint = ((y * n) % 1.0 < 0.012 * tile) | ((x * n) % 1.0 < 0.012 * tile)
     shade = 1.0 + 0.07 * fbm(rng, (px, px), 2.2) + 0.03 * fbm(rng, (px, px), 0.5)
@@ -104,9 +103,9 @@ def roof(rng: np.random.Generator, px: int, strength: float) -> Texture:
     return _finish(_colour((0.30, 0.29, 0.30), shade), strength)
 
 
-def paving(rng: np.random.Generator, px: int, strength: float, tile: float) -> Texture:
-    """Sidewalk: 0.3 m square slabs with joints and per-slab shade."""
-    n = max(1, int(round(tile / 0.3)))
+def paving(rng: np.random.Generator, px: int, strength: float, tile: float, size: float = 0.3) -> Texture:
+    """Sidewalk: square slabs of side ``size`` m with joints and per-slab shade."""
+    n = max(1, int(round(tile / size)))
     y, x = np.mgrid[0:px, 0:px] / px
     r, c = np.floor(y * n).astype(int), np.floor(x * n).astype(int)
     slab = rng.normal(0.0, 0.06, (n, n))[r, c]
@@ -179,24 +178,28 @@ def road(rng: np.random.Generator, width_px: int, length_px: int, strength: floa
     return _finish(rgb, strength)
 
 
-MaterialFn = Callable[[np.random.Generator, int, float, float], Texture]
+def materials(rng: np.random.Generator, px: int, strength: float, tile: float,
+              brick_size: tuple[float, float], panel_size: float, paving_slab: float) -> dict[str, Texture]:
+    """Every square tiling material by name, (px, px, 3) uint8, drawn in a fixed order from ``rng``.
 
-MATERIALS: dict[str, MaterialFn] = {
-    "plaster": lambda g, px, s, tile: plaster(g, px, s),
-    "brick": brick,
-    "panels": panels,
-    "glass": lambda g, px, s, tile: glass(g, px, s),
-    "wood": lambda g, px, s, tile: wood(g, px, s),
-    "roof": lambda g, px, s, tile: roof(g, px, s),
-    "paving": paving,
-    "concrete": lambda g, px, s, tile: concrete(g, px, s),
-    "grass": lambda g, px, s, tile: grass(g, px, s),
-    "leaves": lambda g, px, s, tile: leaves(g, px, s),
-    "bark": lambda g, px, s, tile: bark(g, px, s),
-    "paint": lambda g, px, s, tile: paint(g, px, s),
-    "rubber": lambda g, px, s, tile: rubber(g, px, s),
-}
-"""Square tiling materials by name: ``fn(rng, px, strength, tile_m) -> (px, px, 3) uint8``."""
+    ``tile`` is the surface side (m) one image covers; sizes of bricks, panels, slabs in m.
+    """
+    return {
+        "plaster": plaster(rng, px, strength),
+        "brick": brick(rng, px, strength, tile, brick_size),
+        "panels": panels(rng, px, strength, tile, panel_size),
+        "glass": glass(rng, px, strength),
+        "wood": wood(rng, px, strength),
+        "roof": roof(rng, px, strength),
+        "paving": paving(rng, px, strength, tile, paving_slab),
+        "concrete": concrete(rng, px, strength),
+        "grass": grass(rng, px, strength),
+        "leaves": leaves(rng, px, strength),
+        "bark": bark(rng, px, strength),
+        "paint": paint(rng, px, strength),
+        "rubber": rubber(rng, px, strength),
+    }
+
 
 WALLS = ("plaster", "brick", "panels")
 """Facade materials a building chooses from."""

@@ -1,0 +1,109 @@
+"""Benchmark of the evaluation harness (prints figures and ratios; not a test).
+
+1. The median-filter reference corrector (``meshedup.metrics.median_reference``, which ignores
+   pixels without a surface) per half-size frame, beside ``scipy.ndimage.median_filter`` on the
+   same frame (which lets the 0 of "no surface" into the window) — the ratio is the price of
+   handling holes correctly.
+2. Metric accumulation (``MetricAccumulator.add``) per half-size frame, beside one plain numpy
+   RMSE over the same pixels.
+3. Inference per half-size frame (``Predictor.predict``, random weights) of the network of the
+   ``cpu`` profile and of the ``paper`` profile (full ResNet-50 FCRN) on this machine, beside the
+   paper's 72 ms.
+
+Usage::
+
+    python bench/bench_eval.py              # half-size KITTI frame (0.5 x 1241 x 376)
+    python bench/bench_eval.py --repeats 10
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from typing import Callable
+
+import numpy as np
+
+from meshedup.config import load_params
+from meshedup.metrics import MetricAccumulator, correct, median_reference
+from meshedup.render.features import CHANNELS
+
+
+def _time(fn: Callable[[], object], repeats: int) -> float:
+    fn()  # warm-up
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts)) * 1e3
+
+
+def _frame(h: int, w: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A street-like camera / laser inverse-depth pair: ground plane, sky, a hole, noise."""
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[0:h, 0:w]
+    horizon = int(0.4 * h)
+    inv_l = np.where(yy > horizon, 0.02 + 0.6 * (yy - horizon) / (h - horizon), 0).astype(np.float32)
+    inv_c = np.where(inv_l > 0, inv_l + rng.normal(0, 0.01, (h, w)), 0).astype(np.float32).clip(0)
+    inv_c[-h // 5:, : w // 10] = 0  # a mesh hole
+    return inv_c, inv_l
+
+
+def _predictor(profile: str, threads: int):
+    import torch
+
+    from meshedup.data import NormStats
+    from meshedup.model import build_model
+    from meshedup.predict import Predictor
+    from meshedup.render.features import channels_of
+
+    p = load_params("params.yaml", [f"profile={profile}"])
+    chans = channels_of(p.data.features)
+    torch.manual_seed(0)
+    model = build_model(len(chans), p.model.width, p.model.blocks, p.model.crelu).eval()
+    torch.set_num_threads(threads)
+    stats = NormStats(chans, np.zeros(len(chans)), np.ones(len(chans)))
+    return Predictor(model, list(p.data.features), chans, p.train.scale, stats, batch=1), p
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--scale", type=float, default=0.5)
+    args = ap.parse_args()
+    params = load_params("params.yaml")
+    ev = params.evaluate
+    h, w = int(round(params.synth.image_height * args.scale)), int(round(params.synth.image_width * args.scale))
+    inv_c, inv_l = _frame(h, w)
+    print(f"frame {w} x {h} (scale {args.scale:g}), median of {args.repeats} runs")
+
+    import scipy.ndimage as ndi
+
+    ours = _time(lambda: median_reference(inv_c, ev.median_filter), args.repeats)
+    base = _time(lambda: ndi.median_filter(inv_c, ev.median_filter), args.repeats)
+    print(f"1. median reference {ev.median_filter}x{ev.median_filter}: hole-aware {ours:.1f} ms/frame, "
+          f"scipy.ndimage.median_filter {base:.1f} ms/frame, ratio {ours / base:.1f}x")
+
+    corr, cl = correct(inv_c, median_reference(inv_c, ev.median_filter), params.data.A / params.render.zfar)
+    mask = (inv_c > 0) & (inv_l > 0)
+    acc = MetricAccumulator(params.data.A, ev.thresholds, ev.depth_cap, ev.range_edges)
+    t_acc = _time(lambda: acc.add(corr, inv_l, mask, inv_c, cl), args.repeats)
+    t_np = _time(lambda: np.sqrt(np.mean((corr[mask] - inv_l[mask]) ** 2)), args.repeats)
+    print(f"2. metrics per frame: MetricAccumulator.add {t_acc:.2f} ms, plain numpy RMSE {t_np:.2f} ms, "
+          f"ratio {t_acc / t_np:.1f}x (all metrics, ranges, per-frame values)")
+
+    feats = np.zeros((1, len(CHANNELS), h, w), np.float32)
+    feats[0, CHANNELS.index("invdepth")] = inv_c
+    res = {}
+    for profile in ("cpu", "paper"):
+        pred, p = _predictor(profile, params.train.threads)
+        res[profile] = _time(lambda: pred.predict(feats, CHANNELS), args.repeats)
+        print(f"3. inference, {profile} profile (width {p.model.width:g}, blocks {list(p.model.blocks)}): "
+              f"{res[profile]:.1f} ms/frame on {params.train.threads} CPU threads")
+    print(f"   paper/cpu network ratio {res['paper'] / res['cpu']:.1f}x; the paper reports 72 ms per half-size "
+          f"frame (TensorFlow, its GPU); the full network here takes {res['paper'] / 72.0:.1f}x that")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,150 @@
+"""Benchmark of the reconstruction stages (not a test): stereo and both fusion volumes.
+
+Prints, on the first ``--frames`` frames of a raw sequence (default ``data/raw/00``):
+
+- stereo: seconds per frame (``stereo.workers`` = 1, and 2 when ``--workers 2``);
+- fusion, per volume (camera, laser): seconds per frame of the stage's loop (read, prepare,
+  integrate) beside a bare loop of ``volume.integrate`` over the same prepared frames into a
+  fresh volume, in the same run; the ratio is the stage's overhead (aim <= 1.2; the laser's
+  includes projecting each scan into its virtual views, the camera's reading depth and PNG);
+- mesh extraction seconds vs frames integrated (open3d's legacy extraction is single-threaded).
+
+Usage: ``python bench/bench_recon.py [--raw data/raw/00] [--frames 30] [--workers 2]``.
+Wall seconds on a shared machine are noisy; CPU seconds (all threads) are printed beside them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from meshedup import fusion
+from meshedup.config import load_params
+from meshedup.kitti import KittiSequence, open_raw
+from meshedup.stereo import depth_frames
+from meshedup.store import FrameWriter, create_group
+
+
+class Clock:
+    """Wall and process-CPU seconds of a block."""
+
+    def __enter__(self) -> "Clock":
+        self.w0, self.c0 = time.perf_counter(), time.process_time()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.wall = time.perf_counter() - self.w0
+        self.cpu = time.process_time() - self.c0
+
+
+class Head(KittiSequence):
+    """The first ``n`` frames of a sequence."""
+
+    def __init__(self, seq: KittiSequence, n: int) -> None:
+        super().__init__(root=seq.root, seq=seq.seq, meta=seq.meta)
+        self.n = min(n, len(seq))
+
+    def __len__(self) -> int:
+        return self.n
+
+    @property
+    def poses(self) -> np.ndarray:  # type: ignore[override]
+        return super().poses[: self.n]
+
+
+def bench_stereo(seq: KittiSequence, params, workers: list[int], store: Path) -> None:  # noqa: ANN001
+    n = len(seq)
+    w, h = seq.image_size
+    ref = None
+    for nw in workers:
+        cfg = type(params.stereo)(**{**params.stereo.__dict__, "workers": nw})
+        with Clock() as c:
+            frames = list(depth_frames(seq, cfg))
+        print(f"stereo  workers={nw}: {c.wall / n:.3f} s/frame wall, {c.cpu / n:.3f} s/frame CPU "
+              f"(main process) [{w}x{h}, {cfg.num_disparities} disparities, {cfg.mode}, "
+              f"lr_check={cfg.lr_check}]")
+        if ref is None:
+            ref = frames
+            g = create_group(store)
+            wr = FrameWriter(g, "depth", n, (h, w), params.stereo.shard_frames)
+            for f in frames:
+                wr.append(f)
+            wr.close()
+        else:
+            same = all(np.array_equal(a, b) for a, b in zip(ref, frames))
+            print(f"        identical to workers={workers[0]}: {same}")
+
+
+def bench_volume(name: str, make_inputs, volume_factory, n: int) -> None:  # noqa: ANN001
+    stats = fusion.VolumeStats(frames=n)
+    vol = volume_factory()
+    kept: list = []
+
+    def recording():  # noqa: ANN202
+        for i, item in make_inputs():
+            kept.append(item)
+            yield i, item
+
+    with Clock() as stage:
+        fusion.integrate_all(vol, recording(), stats, name)
+    bare = volume_factory()
+    items = [x for it in kept for x in (it if isinstance(it, list) else [it]) if x.valid > 0]
+    with Clock() as loop:
+        for x in items:
+            bare.integrate(x.rgbd, x.intrinsic, x.extrinsic)
+    ratio = stage.wall / loop.wall
+    print(f"fusion  {name:6s}: stage {stage.wall / n:.3f} s/frame wall ({stage.cpu / n:.3f} CPU), "
+          f"bare integrate loop {loop.wall / n:.3f} s/frame wall ({loop.cpu / n:.3f} CPU), "
+          f"overhead ratio {ratio:.2f} [{len(items)} depth images]")
+
+
+def bench_extraction(name: str, make_inputs, volume_factory, n: int, marks: list[int]) -> None:  # noqa: ANN001
+    vol = volume_factory()
+    done = 0
+    for i, item in make_inputs():
+        for x in item if isinstance(item, list) else [item]:
+            if x.valid:
+                vol.integrate(x.rgbd, x.intrinsic, x.extrinsic)
+        done = i + 1
+        if done in marks:
+            with Clock() as c:
+                mesh = vol.extract_triangle_mesh()
+            print(f"extract {name:6s}: {done:3d} frames -> {len(mesh.triangles):7d} triangles in "
+                  f"{c.wall:.3f} s wall ({c.cpu:.3f} CPU)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--raw", type=Path, default=Path("data/raw/00"))
+    ap.add_argument("--params", type=Path, default=Path("params.yaml"))
+    ap.add_argument("--frames", type=int, default=30)
+    ap.add_argument("--workers", type=int, default=1, help="also time stereo with this many workers")
+    ap.add_argument("overrides", nargs="*")
+    args = ap.parse_args()
+    params = load_params(args.params, args.overrides)
+    seq = Head(open_raw(args.raw), args.frames)
+    n = len(seq)
+    print(f"{args.raw}: {n} frames")
+    with tempfile.TemporaryDirectory() as tmp:
+        store = Path(tmp) / "stereo.zarr"
+        bench_stereo(seq, params, sorted({1, args.workers}), store)
+        cfg = params.fusion
+        depth = fusion.open_depth(store, n, seq.image_size)
+        cam_inputs = lambda: fusion.camera_inputs(seq, depth, store, cfg)  # noqa: E731
+        las_inputs = lambda: itertools.islice(fusion.laser_inputs(seq, cfg), n)  # noqa: E731
+        cam_vol = lambda: fusion.new_volume(cfg, True, cfg.camera_stride)  # noqa: E731
+        las_vol = lambda: fusion.new_volume(cfg, False, cfg.laser_stride)  # noqa: E731
+        bench_volume("camera", cam_inputs, cam_vol, n)
+        bench_volume("laser", las_inputs, las_vol, n)
+        marks = sorted({max(1, n // 4), max(1, n // 2), n})
+        bench_extraction("camera", cam_inputs, cam_vol, n, marks)
+        bench_extraction("laser", las_inputs, las_vol, n, marks)
+
+
+if __name__ == "__main__":
+    main()
