@@ -8,10 +8,12 @@ stages:
         - pipeline/synthesize.py
         - meshedup/synth
         - meshedup/kitti.py
+        - meshedup/render/gl.py
       params:
         - data.source
         - data.kitti_root
         - synth
+        - render.platform
       outs:
         - data/raw/${item}
 

@@ -71,6 +71,7 @@ synth:
     segment_length: [25.0, 70.0]
     curve_radius: [60.0, 200.0]
     straight_prob: 0.35
+    centreline_step: 0.25
   scene:
     margin_behind: 25.0
     margin_ahead: 90.0
@@ -175,14 +176,14 @@ fusion:
   voxel_length: 0.2
   sdf_trunc: 0.6
   depth_max: 40.0
-  laser_depth_max: 80.0
+  laser_depth_max: 50.0
   laser_min_depth: 2.0
   laser_views: 6
   laser_view_fov_deg: 60.0
   laser_fov_up_deg: 2.0
   laser_fov_down_deg: -24.9
-  laser_pixel_deg_x: 0.25
-  laser_pixel_deg_y: 0.5
+  laser_pixel_deg_x: 0.18
+  laser_pixel_deg_y: 0.43
   laser_stride: 1
   camera_stride: 4
   volume_unit_resolution: 16

@@ -81,26 +81,27 @@ def bench_stereo(seq: KittiSequence, params, workers: list[int], store: Path) ->
 
 
 def bench_volume(name: str, make_inputs, volume_factory, n: int) -> None:  # noqa: ANN001
+    """Stage loop (read + prepare + integrate) vs a bare ``volume.integrate`` loop over the same
+    prepared images. The bare loop runs once before (warm-up: allocator, OpenMP pool) and once
+    after the stage loop; the ratio uses the faster bare run."""
+    items = [x for _, it in make_inputs() for x in (it if isinstance(it, list) else [it]) if x.valid > 0]
+
+    def bare() -> Clock:
+        vol = volume_factory()
+        with Clock() as c:
+            for x in items:
+                vol.integrate(x.rgbd, x.intrinsic, x.extrinsic)
+        return c
+
+    first = bare()
     stats = fusion.VolumeStats(frames=n)
     vol = volume_factory()
-    kept: list = []
-
-    def recording():  # noqa: ANN202
-        for i, item in make_inputs():
-            kept.append(item)
-            yield i, item
-
     with Clock() as stage:
-        fusion.integrate_all(vol, recording(), stats, name)
-    bare = volume_factory()
-    items = [x for it in kept for x in (it if isinstance(it, list) else [it]) if x.valid > 0]
-    with Clock() as loop:
-        for x in items:
-            bare.integrate(x.rgbd, x.intrinsic, x.extrinsic)
-    ratio = stage.wall / loop.wall
+        fusion.integrate_all(vol, make_inputs(), stats, name)
+    loop = min(first, bare(), key=lambda c: c.wall)
     print(f"fusion  {name:6s}: stage {stage.wall / n:.3f} s/frame wall ({stage.cpu / n:.3f} CPU), "
           f"bare integrate loop {loop.wall / n:.3f} s/frame wall ({loop.cpu / n:.3f} CPU), "
-          f"overhead ratio {ratio:.2f} [{len(items)} depth images]")
+          f"overhead ratio {stage.wall / loop.wall:.2f} [{len(items)} depth images]")
 
 
 def bench_extraction(name: str, make_inputs, volume_factory, n: int, marks: list[int]) -> None:  # noqa: ANN001

@@ -20,10 +20,14 @@ render stage's schema) to a temporary folder.
 
 from __future__ import annotations
 
-import argparse
-import platform
-import tempfile
-import time
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as pipeline/train.py (before torch loads)
+
+import argparse  # noqa: E402
+import platform  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
 from pathlib import Path
 from typing import Callable
 
@@ -32,7 +36,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from meshedup.config import Params, load_params
-from meshedup.data import CropDataset, SequenceFrames, compute_stats, expand_features
+from meshedup.data import CropDataset, SequenceFrames, collate, compute_stats, expand_features
 from meshedup.losses import berhu
 from meshedup.model import build_model, count_parameters, fold_batchnorm, pad_to_stride
 
@@ -101,7 +105,8 @@ def loader_rate(ds: CropDataset, batch: int, epochs: int = 2) -> float:
     t = time.perf_counter()
     for e in range(epochs):
         ds.set_epoch(e)
-        for x, _, _ in DataLoader(ds, batch_size=batch, shuffle=True, num_workers=0):
+        for x, _, _ in DataLoader(ds, batch_size=batch, shuffle=True, num_workers=0,
+                                     collate_fn=collate):
             n += x.shape[0]
     return n / (time.perf_counter() - t)
 

@@ -89,6 +89,8 @@ class SynthVehicleConfig:
     """[min, max] radius of a curved segment, metres."""
     straight_prob: float = 0.35
     """Probability that a road segment is straight."""
+    centreline_step: float = 0.25
+    """Arc-length sampling of the road centreline (poses interpolate it), metres."""
 
 
 @dataclass
@@ -360,8 +362,9 @@ class FusionConfig:
     """TSDF truncation distance, metres."""
     depth_max: float = 40.0
     """Camera depth integrated up to this distance, metres."""
-    laser_depth_max: float = 80.0
-    """Laser depth integrated up to this distance, metres."""
+    laser_depth_max: float = 50.0
+    """Laser returns integrated up to this range, metres (beyond the camera's ``depth_max`` so
+    the laser mesh covers all the camera mesh has; farther returns are sparse and slow)."""
     laser_min_depth: float = 2.0
     """Laser returns closer than this (the vehicle itself) are dropped, metres."""
     laser_views: int = 6
@@ -373,13 +376,13 @@ class FusionConfig:
     """Highest lidar elevation the virtual views must cover, degrees (HDL-64E: +2)."""
     laser_fov_down_deg: float = -24.9
     """Lowest lidar elevation the virtual views must cover, degrees (HDL-64E: -24.9)."""
-    laser_pixel_deg_x: float = 0.25
-    """Azimuth size of a virtual-view pixel at the view centre, degrees. Coarser than the lidar's
-    azimuth step (HDL-64E 360/2048 = 0.18) also at the view edge (x cos^2 of the half fov), so
-    nearly every pixel holds a return and the TSDF has no stripes."""
-    laser_pixel_deg_y: float = 0.5
-    """Elevation size of a virtual-view pixel at the view centre, degrees; coarser than the ring
-    spacing (HDL-64E 26.9/63 = 0.43) as far as the view edges allow."""
+    laser_pixel_deg_x: float = 0.18
+    """Azimuth size of a virtual-view pixel at the view centre, degrees: the lidar's azimuth step
+    (HDL-64E 360/2048 = 0.18), so a pixel holds about one return. Coarser pixels leave fewer
+    empty pixels but bias grazing surfaces (one return's depth stands for the whole footprint)."""
+    laser_pixel_deg_y: float = 0.43
+    """Elevation size of a virtual-view pixel at the view centre, degrees: the lidar's ring
+    spacing (HDL-64E 26.9/63 = 0.43)."""
     laser_stride: int = 1
     """open3d depth sampling stride for block allocation (1 so sparse depth allocates)."""
     camera_stride: int = 4

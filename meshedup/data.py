@@ -302,3 +302,10 @@ class FrameDataset(Dataset):
         return (torch.from_numpy(np.ascontiguousarray(feat, dtype=np.float32)),
                 torch.from_numpy(pad_frame(delta, mode="zero")),
                 torch.from_numpy(pad_frame(mask, mode="zero")))
+
+
+def collate(batch: Sequence[tuple[torch.Tensor, ...]]) -> tuple[torch.Tensor, ...]:
+    """Stack items with numpy (single-threaded): torch's default collate runs ``torch.stack``
+    on the intra-op thread pool, which is many times slower on a busy 2-core machine."""
+    return tuple(torch.from_numpy(np.stack([item[k].numpy() for item in batch]))
+                 for k in range(len(batch[0])))

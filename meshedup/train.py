@@ -49,7 +49,7 @@ from torch.utils.data import DataLoader
 
 from meshedup import store
 from meshedup.config import Params, to_dict
-from meshedup.data import (CropDataset, DataError, FrameDataset, SequenceFrames, compute_stats,
+from meshedup.data import (CropDataset, DataError, FrameDataset, SequenceFrames, collate, compute_stats,
                            expand_features, split_frames)
 from meshedup.losses import berhu
 from meshedup.model import FCRN, build_model, count_parameters
@@ -93,6 +93,8 @@ def _init_dist(device: torch.device) -> _Dist:
     if world <= 1:
         return _Dist()
     created = False
+    if device.type == "cuda":
+        torch.cuda.set_device(device)
     if not dist.is_initialized():
         dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
         created = True
@@ -288,7 +290,8 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
         stats = compute_stats(sources, train_frames)
         crops = CropDataset(sources, train_frames, stats, tp.crop_height, tp.crop_width,
                             tp.crops_per_frame, tp.seed, tp.hflip)
-        val_loader = DataLoader(FrameDataset(sources, val_frames, stats), batch_size=tp.infer_batch)
+        val_loader = DataLoader(FrameDataset(sources, val_frames, stats), batch_size=tp.infer_batch,
+                                collate_fn=collate)
         log.info("data: %d training crops/epoch from %d frames, %d validation frames, %s (%.1f s)",
                  len(crops), sum(map(len, train_frames)), sum(map(len, val_frames)),
                  "cached" if all(s.cached for s in sources) else "lazy", time.perf_counter() - t0)
@@ -305,8 +308,12 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
         gamma = tp.lr_low / lr0 if lr0 > 0 else 1.0
         sched = torch.optim.lr_scheduler.MultiStepLR(optim, milestones=[n_epochs], gamma=gamma)
 
+        pdict = to_dict(params)
         fingerprint = hashlib.sha256(json.dumps({
-            "model": to_dict(params)["model"], "train": to_dict(params)["train"], "A": params.data.A,
+            "model": pdict["model"], "A": params.data.A,
+            # settings that do not change the result may differ between a run and its resume
+            "train": {k: v for k, v in pdict["train"].items()
+                      if k not in ("cache_mb", "num_workers", "infer_batch")},
             "features": features, "epochs": [n_epochs, n_low, lr0],
             "stores": [[str(f), _store_identity(f), str(g), _store_identity(g)]
                        for f, g in zip(feature_stores, gt_stores)],
@@ -346,7 +353,7 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
             batches = [order[i:i + per_rank] for i in range(0, len(order), per_rank)]
             if len(batches) > 1 and len(batches[-1]) == 1:
                 batches.pop()  # BatchNorm cannot train on one sample with a 1x1 bottleneck
-            loader = DataLoader(crops, batch_sampler=batches, num_workers=tp.num_workers)
+            loader = DataLoader(crops, batch_sampler=batches, num_workers=tp.num_workers, collate_fn=collate)
             net.train()
             losses = []
             for x, delta, mask in loader:
@@ -387,10 +394,12 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
                 "features": features, "channels": channels, "norm": stats.to_dict(),
                 "scale": float(tp.scale), "A": float(params.data.A), "infer_batch": int(tp.infer_batch),
                 "train_sequences": [str(p) for p in feature_stores],
-                # no wall-clock times in model.pt: same params and data give the same bytes
-                "history": [{k: v for k, v in h.items() if k != "epoch_s"} for h in history],
-                "params": json.loads(json.dumps(
-                    {k: to_dict(params)[k] for k in ("data", "model", "train", "profile")})),
+                # no wall-clock times in model.pt, and a JSON round trip so that pickle's
+                # memo (shared key strings) is the same whether or not the run was resumed:
+                # same params and data give the same bytes
+                "history": json.loads(json.dumps(
+                    [{k: v for k, v in h.items() if k != "epoch_s"} for h in history])),
+                "params": json.loads(json.dumps({k: pdict[k] for k in ("data", "model", "train", "profile")})),
                 "init_from": str(init_from) if init_from else None,
             }
             result.model_path = out_dir / "model.pt"

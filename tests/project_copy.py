@@ -27,7 +27,7 @@ TINY: dict[str, object] = {
     "synth.focal": 179.714,
     "synth.cx": 151.798,
     "synth.cy": 46.304,
-    "synth.lidar_azimuth_steps": 512,
+    "synth.lidar.azimuth_steps": 512,
     "stereo.num_disparities": 48,
     "render.scales": [0.5, 1.0],
     "evaluate.scales": [0.5, 1.0],

@@ -141,7 +141,7 @@ def camera_image(scene, K: np.ndarray, T_world_cam: np.ndarray, size: tuple[int,
     return img, np.where(hit, t, 0.0).reshape(h, w).astype(np.float32)
 
 
-def lidar_scan(scene, T_world_velo: np.ndarray, rings: int = 64, steps: int = 1024,  # noqa: ANN001
+def lidar_scan(scene, T_world_velo: np.ndarray, rings: int = 64, steps: int = 2048,  # noqa: ANN001
                up: float = 2.0, down: float = -24.9, max_range: float = 120.0) -> np.ndarray:
     """(N, 4) float32 velodyne-frame points (x, y, z, reflectance) of a perfect lidar."""
     el = np.radians(np.linspace(down, up, rings))
@@ -166,7 +166,7 @@ def trajectory(n: int, step: float = 1.0, yaw_deg: float = 1.0) -> np.ndarray:
 
 def write_scene_raw(raw_dir: Path, mesh: tuple[np.ndarray, np.ndarray] | None = None,
                     n: int = 4, seq: str = "00", size: tuple[int, int] = (WIDTH, HEIGHT),
-                    truth: bool = True, lidar_steps: int = 1024) -> kitti.KittiSequence:
+                    truth: bool = True, lidar_steps: int = 2048) -> kitti.KittiSequence:
     """Write a raw-stage folder of ``mesh`` (default :func:`street`) and open it."""
     import open3d as o3d
 

@@ -272,3 +272,55 @@ def test_failed_stage_leaves_no_output(street: dict[str, Path], tmp_path: Path,
     with pytest.raises(SystemExit):
         run(street["raw"], street["stereo"], out)
     assert no_output(out)
+
+
+def test_scan_goes_to_exactly_one_view_each() -> None:
+    cfg = params().fusion
+    views = fusion.laser_views(cfg)
+    rng = np.random.default_rng(0)
+    az = rng.uniform(-np.pi, np.pi, 5000)
+    el = np.radians(rng.uniform(cfg.laser_fov_down_deg + 0.5, cfg.laser_fov_up_deg - 0.5, 5000))
+    r = rng.uniform(5, 40, 5000)
+    pts = np.stack([r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az), r * np.sin(el)], -1)
+    imgs = fusion.scan_depth_images(pts, views, cfg)
+    assert [i.shape for i in imgs] == [(v.height, v.width) for v in views]
+    filled = sum(int(np.count_nonzero(i)) for i in imgs)
+    # Random points rarely share a pixel: nearly all land, none twice.
+    assert 0.97 * len(pts) <= filled <= len(pts)
+    # Depth along each view's axis is range * cos(angle to the axis) <= range.
+    assert max(i.max() for i in imgs) <= 40.0
+
+
+# ----------------------------------------------------------------------------- quality
+def test_true_depth_of_a_plane_and_back_projection() -> None:
+    verts, tris = rf.quad([[-50, -50, 5], [50, -50, 5], [50, 50, 5], [-50, 50, 5]])
+    scene = quality.scene_of(legacy_mesh(verts, tris))
+    K = rf.calib().K(2)
+    T = np.eye(4)
+    T[:3, 3] = [0.3, 0.0, 1.0]  # camera 1 m along z: the plane is 4 m in front
+    d = quality.true_depth(scene, K, T, rf.WIDTH, rf.HEIGHT, stride=2)
+    assert d.shape == ((rf.HEIGHT + 1) // 2, (rf.WIDTH + 1) // 2)
+    np.testing.assert_allclose(d, 4.0, rtol=1e-5)
+    p = quality.backproject(d, K, T, stride=2)
+    np.testing.assert_allclose(p[:, 2], 5.0, atol=1e-5)
+
+
+def test_stereo_quality_counts() -> None:
+    truth = [np.full((2, 4), 10.0, np.float32)]
+    truth[0][1, 3] = 0.0  # no surface (sky)
+    est = np.array([[10.0, 10.5, 13.0, 0.0], [10.0, 0.0, 7.0, 20.0]], np.float32)
+    q = quality.stereo_quality([est], truth, 1.0, 60.0, stride=1, ratio_threshold=1.25)
+    # 7 pixels with truth; 5 of them valid; |err| = 0, .5, 3, 0, 3 -> median 0.5;
+    # ratios 1, 1.05, 1.3, 1, 1.43 -> 2 of 5 above 1.25; the sky pixel's 20 m is spurious (1/6).
+    assert q["valid_fraction"] == pytest.approx(5 / 7)
+    assert q["median_abs_error"] == pytest.approx(0.5)
+    assert q["ratio_outlier_fraction"] == pytest.approx(2 / 5)
+    assert q["spurious_fraction"] == pytest.approx(1 / 6)
+
+
+def test_sensor_fov_band() -> None:
+    T = np.eye(4)[None]
+    pts = np.array([[10.0, 0, 0], [10.0, 0, 1.0], [10.0, 0, -3.0], [1.0, 0, 0], [0, 70.0, 0]])
+    # elevations 0, 5.7, -16.7 degrees; ranges 10, 10, 10.4, 1, 70
+    seen = quality.in_sensor_fov(pts, T, -24.9, 2.0, 2.0, 50.0)
+    np.testing.assert_array_equal(seen, [True, False, True, False, False])

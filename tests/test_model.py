@@ -46,8 +46,8 @@ def table3_parameter_count(F: int) -> int:
 def paper_net() -> FCRN:
     p = load_params("params.yaml", ["profile=paper"])
     assert p.model.width == 1.0 and list(p.model.blocks) == [3, 4, 6, 3]
-    torch.manual_seed(0)
-    return build_model(len(channels_of(p.data.features)), p.model.width, p.model.blocks, p.model.crelu)
+    with torch.device("meta"):  # shapes and counts only: no memory, no initialisation cost
+        return build_model(len(channels_of(p.data.features)), p.model.width, p.model.blocks, p.model.crelu)
 
 
 def test_paper_parameter_count_matches_table3(paper_net: FCRN) -> None:
@@ -59,7 +59,8 @@ def test_paper_parameter_count_matches_table3(paper_net: FCRN) -> None:
 
 def test_encoder_is_resnet50() -> None:
     # torchvision's resnet50 has 25,557,032 parameters, of which fc holds 2048*1000 + 1000.
-    net = FCRN(FCRNSpec(3))
+    with torch.device("meta"):
+        net = FCRN(FCRNSpec(3))
     enc = sum(p.numel() for name, p in net.named_parameters()
               if name.split(".")[0] in ("conv1", "bn1", "layer1", "layer2", "layer3", "layer4"))
     assert enc == 25_557_032 - 2_049_000
@@ -68,7 +69,7 @@ def test_encoder_is_resnet50() -> None:
 
 
 def test_paper_net_table3_shapes(paper_net: FCRN) -> None:
-    x = torch.zeros(1, PAPER_F, 64, 96)
+    x = torch.zeros(1, PAPER_F, 64, 96, device="meta")
     paper_net.eval()
     seen = {}
     hooks = [getattr(paper_net, n).register_forward_hook(

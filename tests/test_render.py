@@ -388,18 +388,18 @@ def test_sigkill_leaves_only_a_temporary(tmp_path: Path) -> None:
     import sys
     import time
 
-    raw, fused = _sequence(tmp_path, n=16, w=320, h=240)
+    raw, fused = _sequence(tmp_path, n=10, w=256, h=192)
     out, exr = tmp_path / "f.zarr", tmp_path / "exr"
     cmd = [sys.executable, "-m", "pipeline.render", "--params", str(PARAMS), str(raw), str(fused),
            str(out), str(exr), "render.backend=raycast", "render.scales=[1.0]"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 60
-    while time.time() < deadline and not list(tmp_path.glob(".exr.tmp-*/s1/000001.exr")):
-        time.sleep(0.02)
+    while time.time() < deadline and not list(tmp_path.glob(".exr.tmp-*/s1/000000.exr")):
+        time.sleep(0.005)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     assert not out.exists() and not exr.exists()
     assert list(tmp_path.glob(".f.zarr.tmp-*"))
-    subprocess.run(cmd[:-2] + ["render.backend=raycast", "render.scales=[0.25]"], check=True,
-                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    assert out.exists() and not list(tmp_path.glob(".f.zarr.tmp-*"))
+    _run_stage(raw, fused, out, exr, "render.scales=[0.25]")
+    assert out.exists() and exr.exists()
+    assert not list(tmp_path.glob(".*.tmp-*"))

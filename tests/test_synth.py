@@ -154,6 +154,27 @@ def test_rendered_depth_matches_calibration_and_truth(exact_raw: Path) -> None:
     sky = np.all(~np.isfinite(z), axis=0)
     assert sky.sum() > 100 and (depth[sky] == 0).mean() > 0.99
 
+    # The written stereo pair obeys P2/P3: image_3 sampled at u - f b / z reproduces image_2.
+    import cv2
+
+    left = seq.image(2, 0).astype(np.float32)
+    right = seq.image(3, 0).astype(np.float32)
+    vv, uu = np.mgrid[0:94, 0:310].astype(np.float32)
+    disp = np.where(depth > 0, F * 0.54 / np.maximum(depth, 1e-6), 0).astype(np.float32)
+    grad = np.abs(cv2.Sobel(left.mean(axis=2), cv2.CV_32F, 1, 0))
+    ok = (depth > 0) & (uu - disp > 2) & (grad > 20)
+
+    def err(shift: float) -> float:
+        warped = cv2.remap(right, uu - disp + shift, vv, cv2.INTER_LINEAR)
+        return float(np.median(np.abs(warped - left).max(axis=2)[ok]))
+
+    assert ok.sum() > 200
+    # Aligned to sensor noise (max over RGB of |N(0, 2 sqrt 2)| has median ~4.3 grey levels);
+    # a one-pixel disparity error doubles it.
+    noise = params.synth.image_noise
+    assert err(0.0) < 2.5 * noise
+    assert err(0.0) < 0.6 * min(err(-1.0), err(1.0))
+
 
 def test_lidar_points_land_on_truth_mesh(exact_raw: Path) -> None:
     import open3d as o3d
@@ -267,3 +288,24 @@ def test_textures_tile_and_strength_scales_contrast() -> None:
     strong = tx.brick(np.random.default_rng(1), 64, 1.0, 3.0).astype(float)
     flat = tx.brick(np.random.default_rng(1), 64, 0.0, 3.0).astype(float)
     assert strong.std() > 10 and flat.std(axis=(0, 1)).max() < 0.6
+
+
+def test_moving_cars_move_and_are_not_in_truth(exact_raw: Path) -> None:
+    params = load_params(PARAMS, TINY + ["synth.moving_cars=2"])
+    plan = plan_sequence(params.synth, "00")
+    assert len(plan.scene.moving) == 2 and plan.scene.layout["moving_cars"] == 2
+    for car in plan.scene.moving:
+        travel = np.linalg.norm(car.poses[1:, :3, 3] - car.poses[:-1, :3, 3], axis=1)
+        lo, hi = params.synth.scene.moving_car_speed
+        assert np.all((travel > 0.9 * lo) & (travel < 1.1 * hi))
+    static = load_params(PARAMS, EXACT)
+    n_static = sum(len(p.faces) for p in plan_sequence(static.synth, "00").scene.static)
+    assert sum(len(p.faces) for p in plan.scene.static) == n_static  # moving cars not in the static set
+
+
+@pytest.mark.parametrize("override, key", [("synth.frames=0", "synth.frames"),
+                                           ("synth.scene.lanes=1", "synth.scene.lanes"),
+                                           ("synth.lidar.offset=[0.0,1.0]", "synth.lidar.offset")])
+def test_bad_synth_params_fail_naming_the_key(tmp_path: Path, override: str, key: str) -> None:
+    with pytest.raises(ValueError, match=key.replace(".", r"\.")):
+        _generate(tmp_path / "raw", TINY + [override])

@@ -135,6 +135,17 @@ class _FrameSource:
         self.backend = open_backend(r.backend, self.meshes, r.znear, r.zfar, r.platform)
         self.seq = open_raw(inputs.raw_dir)
         self._views: dict[float, tuple[np.ndarray, int, int, np.ndarray]] = {}
+        self._image: tuple[int, np.ndarray] | None = None
+
+    def image(self, i: int) -> np.ndarray:
+        """image_2 of frame ``i`` (the last one is cached: all scales of a frame come together)."""
+        if self._image is None or self._image[0] != i:
+            image = self.seq.image(2, i)
+            if (image.shape[1], image.shape[0]) != (self.inputs.width, self.inputs.height):
+                raise ValueError(f"{self.seq.image_path(2, i)}: size {image.shape[1]}x{image.shape[0]} "
+                                 f"!= {self.inputs.width}x{self.inputs.height}")
+            self._image = (i, image)
+        return self._image[1]
 
     def view(self, scale: float) -> tuple[np.ndarray, int, int, np.ndarray]:
         if scale not in self._views:
@@ -146,11 +157,7 @@ class _FrameSource:
         scale, i = item
         K, w, h, rays = self.view(scale)
         camera = Camera(K, w, h, self.inputs.poses[i])
-        image = self.seq.image(2, i)
-        if (image.shape[1], image.shape[0]) != (self.inputs.width, self.inputs.height):
-            raise ValueError(f"{self.seq.image_path(2, i)}: size {image.shape[1]}x{image.shape[0]} "
-                             f"!= {self.inputs.width}x{self.inputs.height}")
-        feats, ids = render_frame(self.backend, self.meshes, camera, image, self.A, rays)
+        feats, ids = render_frame(self.backend, self.meshes, camera, self.image(i), self.A, rays)
         if self.exr_dir is not None:
             from meshedup.exr import frame_path, write_frame
 
@@ -225,44 +232,49 @@ def render_sequence(inputs: SequenceInputs, params: Params, store: Path,
     root = create_group(store, common)
     if exr_dir is not None:
         Path(exr_dir).mkdir(parents=True, exist_ok=True)
-    items = [(float(s), i) for s in r.scales for i in range(n)]
+    scales = [float(s) for s in r.scales]
     writers: dict[float, tuple[Any, Any]] = {}
-    timing: dict[str, float] = {}
+    for scale in scales:
+        K, w, h = scale_intrinsics(inputs.K, inputs.width, inputs.height, scale)
+        g = create_group(store, {**common, "K": K, "scale": scale, "width": w, "height": h},
+                         group=scale_group(scale))
+        writers[scale] = (
+            FrameWriter(g, "features", n, (len(CHANNELS), h, w), r.shard_frames,
+                        {"channels": list(CHANNELS), "units": [unit_of(c) for c in CHANNELS]}),
+            _IdWriter(g, n, (len(ID_CHANNELS), h, w), r.shard_frames),
+        )
+    # frame-major: each image is decoded once for all scales
+    items = [(scale, i) for i in range(n) for scale in scales]
+    seconds = {scale_group(s): 0.0 for s in scales}
     renderer = ""
-    t_scale = time.perf_counter()
     frames = _rendered(inputs, params, exr_dir, items)
+    t_last = t_start = time.perf_counter()
     try:
         for (scale, i), (feats, ids, renderer) in zip(items, progress(frames, desc="render", total=len(items))):
-            if scale not in writers:
-                K, w, h = scale_intrinsics(inputs.K, inputs.width, inputs.height, scale)
-                g = create_group(store, {**common, "K": K, "scale": scale, "width": w, "height": h},
-                                 group=scale_group(scale))
-                writers[scale] = (
-                    FrameWriter(g, "features", n, (len(CHANNELS), h, w), r.shard_frames,
-                                {"channels": list(CHANNELS), "units": [unit_of(c) for c in CHANNELS]}),
-                    _IdWriter(g, n, (len(ID_CHANNELS), h, w), r.shard_frames),
-                )
             fw, iw = writers[scale]
             fw.append(feats)
             iw.append(ids)
-            if i == n - 1:
-                fw.close()
-                iw.close()
-                dt = time.perf_counter() - t_scale
-                timing[scale_group(scale)] = dt
-                log.info("%s: %d frames in %.1f s (%.1f frames/s)", scale_group(scale), n, dt, n / dt)
-                t_scale = time.perf_counter()
+            now = time.perf_counter()
+            seconds[scale_group(scale)] += now - t_last
+            t_last = now
             if on_frame is not None:
                 on_frame(scale, i)
     finally:
         close = getattr(frames, "close", None)
         if close is not None:
             close()
+    for fw, iw in writers.values():
+        fw.close()
+        iw.close()
+    total = time.perf_counter() - t_start
+    for name, dt in seconds.items():
+        log.info("%s: %d frames in %.1f s (%.1f frames/s, first frame's setup included)",
+                 name, n, dt, n / dt)
     root.attrs.update({"gl_renderer": renderer})
     for scale in writers:
         create_group(store, {"gl_renderer": renderer}, group=scale_group(scale))
-    return {"frames": n, "scales": [float(s) for s in r.scales], "seconds": timing,
-            "fps": {k: n / v for k, v in timing.items()}, "backend": r.backend,
+    return {"frames": n, "scales": scales, "seconds": seconds, "total_seconds": total,
+            "fps": {k: n / v for k, v in seconds.items()}, "backend": r.backend,
             "gl_renderer": renderer}
 
 

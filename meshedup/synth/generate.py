@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +26,7 @@ from meshedup.store import write_json
 from meshedup.synth.camera import CameraRig, add_noise, make_calib, to_grey
 from meshedup.synth.lidar import Lidar, true_T_cam0_velo, written_T_cam0_velo
 from meshedup.synth.scene import Scene, build_scene, truth_mesh
-from meshedup.synth.trajectory import Trajectory, make_centreline, make_trajectory
+from meshedup.synth.trajectory import Trajectory, make_centreline, make_trajectory, travel
 
 # Random streams (independent generators per purpose, so one change does not shift the rest).
 STREAM_LINE, STREAM_TRAJ, STREAM_CALIB, STREAM_IMAGE, STREAM_LIDAR = 1, 2, 3, 4, 5
@@ -45,7 +45,7 @@ def seed_of(cfg: SynthConfig, seq: str) -> int:
 
 
 @dataclass
-class Sequence:
+class SynthPlan:
     """Everything of one synthetic sequence before sensors run."""
 
     seq: str
@@ -55,27 +55,27 @@ class Sequence:
     calib: kitti.Calib
     """The calibration written to calib.txt (Tr with the calibration error)."""
     T_cam0_velo_true: np.ndarray
-    timings: dict[str, float] = field(default_factory=dict)
 
 
-def plan_sequence(cfg: SynthConfig, seq: str) -> Sequence:
+def plan_sequence(cfg: SynthConfig, seq: str) -> SynthPlan:
     """Street, trajectory, scene and calibration of ``seq`` (no rendering)."""
     if cfg.frames < 1:
         raise ValueError(f"synth.frames must be >= 1, got {cfg.frames}")
     seed = seed_of(cfg, seq)
     sc = cfg.scene
-    path_len = cfg.step * cfg.frames * (1.0 + 4.0 * cfg.vehicle.step_jitter)
-    s_start, s_end = -sc.margin_behind, path_len + sc.margin_ahead
+    rng_traj = np.random.default_rng([seed, STREAM_TRAJ])
+    s = travel(cfg, rng_traj)
+    s_start, s_end = -sc.margin_behind, float(s[-1]) + sc.margin_ahead
     line = make_centreline(cfg, np.random.default_rng([seed, STREAM_LINE]), s_start - sc.strip_step,
-                           s_end + sc.strip_step, min(0.25, sc.strip_step))
-    traj = make_trajectory(cfg, line, np.random.default_rng([seed, STREAM_TRAJ]))
+                           s_end + sc.strip_step, cfg.vehicle.centreline_step)
+    traj = make_trajectory(cfg, line, s, rng_traj)
     scene = build_scene(cfg, line, s_start, s_end, cfg.frames, seed)
     T_true = true_T_cam0_velo(cfg)
     calib = make_calib(cfg, written_T_cam0_velo(cfg, np.random.default_rng([seed, STREAM_CALIB])))
-    return Sequence(seq, seed, traj, scene, calib, T_true)
+    return SynthPlan(seq, seed, traj, scene, calib, T_true)
 
 
-def write_truth_ply(path: Path, seqd: Sequence) -> None:
+def write_truth_ply(path: Path, seqd: SynthPlan) -> None:
     """The true static mesh (world frame, vertex colours) as binary PLY."""
     import open3d as o3d
 

@@ -22,6 +22,8 @@ ROAD = "road"
 
 GAP = 0.01
 """Offset (m) that keeps a surface off a coplanar neighbour (no z-fighting): tyre discs."""
+FACADE_SAMPLES = 7
+"""Points of the curved sidewalk edge checked against a straight facade (none may lie in front)."""
 
 
 def _tint(values: list[float], what: str) -> tuple[float, float, float]:
@@ -152,7 +154,7 @@ def _building(cfg: SynthConfig, rng: np.random.Generator, line: Centreline, s0: 
     ey = R[:, 1]
     if np.dot(ey, out_dir) < 0:
         raise AssertionError("facade frame does not face the street")
-    ss = np.linspace(s0, s1, 7)
+    ss = np.linspace(s0, s1, FACADE_SAMPLES)
     q = line.offset(ss, side * d_front * np.ones_like(ss))
     push = max(0.0, float(np.max((q - pa) @ ey)))
     origin = pa + push * ey
@@ -242,6 +244,10 @@ def build_scene(cfg: SynthConfig, line: Centreline, s_start: float, s_end: float
                 seed: int) -> Scene:
     """Build the street between arc lengths s_start..s_end (m) for a ``frames``-long sequence."""
     sc = cfg.scene
+    if sc.lanes < 1:
+        raise ValueError(f"synth.scene.lanes must be >= 1, got {sc.lanes}")
+    if cfg.moving_cars > 0 and sc.lanes < 2:
+        raise ValueError("synth.moving_cars needs synth.scene.lanes >= 2 (they use the oncoming lane)")
 
     def gen(stream: int) -> np.random.Generator:
         return np.random.default_rng([seed, stream])

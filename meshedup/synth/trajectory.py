@@ -112,12 +112,16 @@ def lane_centre(cfg: SynthConfig, lane: int) -> float:
     return (lane + 0.5 - sc.lanes / 2.0) * sc.lane_width
 
 
-def make_trajectory(cfg: SynthConfig, line: Centreline, rng: np.random.Generator) -> Trajectory:
-    """Ego vehicle in the rightmost lane, ~``cfg.step`` m per frame, with slow wobbles."""
+def travel(cfg: SynthConfig, rng: np.random.Generator) -> np.ndarray:
+    """(frames,) arc length of each frame along the street, m: 0, then ~``cfg.step`` per frame."""
+    steps = cfg.step * (1.0 + cfg.vehicle.step_jitter * rng.standard_normal(max(cfg.frames - 1, 0)))
+    return np.concatenate([[0.0], np.cumsum(np.maximum(steps, 0.0))])
+
+
+def make_trajectory(cfg: SynthConfig, line: Centreline, s: np.ndarray, rng: np.random.Generator) -> Trajectory:
+    """Ego vehicle in the rightmost lane at arc lengths ``s`` (frames,), with slow wobbles."""
     v = cfg.vehicle
-    n = cfg.frames
-    steps = cfg.step * (1.0 + v.step_jitter * rng.standard_normal(max(n - 1, 0)))
-    s = np.concatenate([[0.0], np.cumsum(np.maximum(steps, 0.0))])
+    n = len(s)
 
     def wobble(amp: float) -> np.ndarray:
         period = float(uniform(rng, v.wobble_period))

@@ -1,0 +1,83 @@
+"""The whole DVC pipeline, as a user runs it, on a tiny configuration (CPU, a few minutes).
+
+One fresh project copy: ``dvc repro`` builds every stage; a second ``dvc status`` is clean;
+``dvc exp run -S train.lr=...`` reruns only the stages downstream of training; the metrics,
+plots and experiment tables DVC shows are there.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from pathlib import Path
+
+import pytest
+
+from project_copy import make_copy, run
+
+pytestmark = pytest.mark.slow
+
+
+def _stages_run(output: str) -> list[str]:
+    return re.findall(r"Running stage '([^']+)'", output)
+
+
+@pytest.fixture(scope="module")
+def project(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    proj = make_copy(tmp_path_factory.mktemp("e2e") / "proj")
+    res = run(["dvc", "repro"], proj)
+    ran = _stages_run(res.stdout)
+    assert {s.split("@")[0] for s in ran} >= {
+        "synthesize", "stereo", "fuse", "render", "groundtruth", "train", "evaluate", "report"}
+    run(["git", "add", "-A"], proj)
+    run(["git", "commit", "-qm", "repro"], proj)
+    return proj
+
+
+def test_outputs_exist_and_metrics_are_finite(project: Path):
+    for seq in ("00", "05", "06"):
+        assert (project / f"data/raw/{seq}/dataset/poses/{seq}.txt").is_file()
+        assert (project / f"data/fused/{seq}/camera.ply").is_file()
+        assert (project / f"data/features/{seq}.zarr/zarr.json").is_file()
+        assert (project / f"data/gt/{seq}.zarr/zarr.json").is_file()
+    for fold in ("06", "05", "00"):
+        assert (project / f"data/models/{fold}/model.pt").is_file()
+        assert (project / f"data/eval/{fold}/metrics.json").is_file()
+    assert (project / "data/report/report.md").read_text().strip()
+    metrics = json.loads((project / "data/report/metrics.json").read_text())
+    numbers = [v for v in _leaves(metrics) if isinstance(v, float)]
+    assert numbers and all(math.isfinite(v) for v in numbers)
+
+
+def _leaves(d):
+    if isinstance(d, dict):
+        for v in d.values():
+            yield from _leaves(v)
+    elif isinstance(d, list):
+        for v in d:
+            yield from _leaves(v)
+    else:
+        yield d
+
+
+def test_second_repro_runs_nothing(project: Path):
+    assert "up to date" in run(["dvc", "status"], project).stdout
+    res = run(["dvc", "repro"], project)
+    assert _stages_run(res.stdout) == []
+
+
+def test_dvc_shows_metrics_and_plots(project: Path):
+    shown = run(["dvc", "metrics", "show", "--json"], project).stdout
+    assert "data/report/metrics.json" in shown and "data/eval/06/metrics.json" in shown
+    plots = run(["dvc", "plots", "show", "--json"], project).stdout
+    assert "data/models/06/live/plots/metrics" in plots
+
+
+def test_exp_run_with_train_param_reruns_only_downstream(project: Path):
+    res = run(["dvc", "exp", "run", "-S", "train.lr=3e-4", "-n", "lr3e-4"], project)
+    kinds = {s.split("@")[0] for s in _stages_run(res.stdout)}
+    assert "train" in kinds
+    assert kinds <= {"train", "evaluate", "finetune", "report"}, kinds
+    table = run(["dvc", "exp", "show", "--json"], project).stdout
+    assert "lr3e-4" in table
