@@ -37,10 +37,14 @@ stages:
       deps:
         - pipeline/fuse.py
         - meshedup/fusion.py
+        - meshedup/quality.py
+        - meshedup/preview.py
         - data/raw/${item}
         - data/stereo/${item}.zarr
       params:
         - fusion
+        - stereo.min_depth
+        - stereo.max_depth
       outs:
         - data/fused/${item}
 
@@ -51,6 +55,7 @@ stages:
       deps:
         - pipeline/render.py
         - meshedup/render
+        - meshedup/exr.py
         - data/raw/${item}
         - data/fused/${item}
       params:

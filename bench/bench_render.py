@@ -5,7 +5,8 @@
    same run (the ratio is the cost of exact features over "just rasterise").
 2. Peak memory (max RSS of a fresh ``python -m pipeline.render`` process) for N and 2N frames:
    streaming frame by frame, it must stay flat. Also the stage's wall time with and without EXR.
-3. pyrender vs raycast triangle-id agreement on the same views.
+3. pyrender vs raycast triangle-id agreement on the same views, raw and after the exact
+   refinement (``meshedup.render.triangles.refine_ids``; the stored ids are refined).
 
 Usage::
 
@@ -31,7 +32,7 @@ from meshedup.render import fixtures as fx
 from meshedup.render.backends import open_backend
 from meshedup.render.camera import Camera, pixel_rays, scale_intrinsics
 from meshedup.render.sequence import open_inputs, render_frame
-from meshedup.render.triangles import load_mesh, mesh_from_arrays
+from meshedup.render.triangles import load_mesh, refine_ids
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -71,7 +72,7 @@ def speed(raw: Path, fused: Path, params, frames: int) -> None:
     backends = {name: open_backend(name, meshes, params.render.znear, params.render.zfar,
                                    params.render.platform) for name in ("pyrender", "raycast")}
     print(f"\n{'scale':>6} {'size':>9} {'depth-only GL':>14} {'full pyrender':>14} {'full raycast':>13} "
-          f"{'ratio GL':>9} {'ratio rc':>9} {'id agree':>9}")
+          f"{'ratio GL':>9} {'ratio rc':>9} {'ids agree raw / refined':>24}")
     for scale in params.render.scales:
         K, w, h = scale_intrinsics(inputs.K, inputs.width, inputs.height, scale)
         rays = pixel_rays(K, w, h)
@@ -80,15 +81,17 @@ def speed(raw: Path, fused: Path, params, frames: int) -> None:
         base = _fps(lambda i: gl_be.depth("camera", cams[i]), n)
         full = {name: _fps(lambda i, b=b: render_frame(b, meshes, cams[i], image, 1.0, rays), n)
                 for name, b in backends.items()}
-        agree, cover = 0, 0
+        agree, agree_raw, cover = 0, 0, 0
         for cam in cams[:: max(1, n // 5)]:
-            a, b = gl_be.ids("camera", cam), backends["raycast"].ids("camera", cam)
+            a0, b0 = gl_be.ids("camera", cam), backends["raycast"].ids("camera", cam)
+            a, b = (refine_ids(meshes["camera"], x, cam, rays) for x in (a0, b0))
             both = (a >= 0) & (b >= 0)
             agree += int((a[both] == b[both]).sum())
+            agree_raw += int((a0[both] == b0[both]).sum())
             cover += int(both.sum())
         print(f"{scale:>6g} {f'{w}x{h}':>9} {base:>10.1f} f/s {full['pyrender']:>10.1f} f/s "
               f"{full['raycast']:>9.1f} f/s {full['pyrender'] / base:>9.3f} {full['raycast'] / base:>9.3f} "
-              f"{100 * agree / max(cover, 1):>8.3f}%")
+              f"{100 * agree_raw / max(cover, 1):>14.3f}% / {100 * agree / max(cover, 1):.3f}%")
     print(f"pyrender GL renderer: {backends['pyrender'].renderer}")
     for b in backends.values():
         b.close()

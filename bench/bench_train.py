@@ -121,6 +121,7 @@ def main() -> None:
     ap.add_argument("--paper-steps", type=int, default=2, help="timed steps, paper network")
     ap.add_argument("--infer-reps", type=int, default=3)
     ap.add_argument("--compile", action="store_true", help="also time torch.compile (slow to build)")
+    ap.add_argument("--infer-only", action="store_true", help="skip the loader and training parts")
     a = ap.parse_args()
     p = load_params(a.params)
     paper = load_params(a.params, ["profile=paper"])
@@ -131,6 +132,13 @@ def main() -> None:
           f"torch {torch.__version__}, threads {torch.get_num_threads()}, F={F}, "
           f"batch {p.train.batch_size} x {p.train.crop_height}x{p.train.crop_width}")
 
+    if not a.infer_only:
+        bench_training(a, p, paper, ch)
+    bench_inference(a, paper, F)
+
+
+def bench_training(a: argparse.Namespace, p: Params, paper: Params, ch: list[str]) -> None:
+    F = len(ch)
     # ---- loader
     with tempfile.TemporaryDirectory() as tmp:
         if a.features_dir:
@@ -158,7 +166,7 @@ def main() -> None:
     n_cpu = count_parameters(build_model(F, p.model.width, p.model.blocks, p.model.crelu))
     print(f"train cpu-profile net (width {p.model.width}, blocks {list(p.model.blocks)}, "
           f"{n_cpu:,} params): {cpu_rate:7.1f} samples/s")
-    bf16_ok = DEV.type == "cuda" or torch.ops.mkldnn._is_mkldnn_bf16_supported()
+    bf16_ok = bf16_available()
     if bf16_ok:
         r = train_rate(p, p.model.width, list(p.model.blocks), F, a.steps, bf16=True)
         print(f"train cpu-profile net, bf16 autocast:          {r:7.1f} samples/s ({r / cpu_rate:.2f}x fp32)")
@@ -167,7 +175,15 @@ def main() -> None:
     for mode, r in rates.items():
         print(f"ratio loader({mode}) / model: cpu-profile {r / cpu_rate:6.1f}, paper {r / paper_rate:8.1f}")
 
+
+
+def bf16_available() -> bool:
+    return DEV.type == "cuda" or bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+
+
+def bench_inference(a: argparse.Namespace, paper: Params, F: int) -> None:
     # ---- inference, paper network, one half-size KITTI frame
+    bf16_ok = bf16_available()
     torch.manual_seed(0)
     net = build_model(F, paper.model.width, paper.model.blocks, paper.model.crelu).to(DEV)
     net.train()
@@ -196,10 +212,18 @@ def main() -> None:
         ("  + channels_last", lambda: run(cl, xcl, "inference"), 1e-3),
     ]
     if bf16_ok:
+        import copy
+
+        cl16 = copy.deepcopy(cl).to(torch.bfloat16)
+        x16 = xcl.to(torch.bfloat16)
         variants.append(("  + channels_last + bf16 autocast", lambda: run(cl, xcl, "inference", True), 5e-2))
+        variants.append(("  + channels_last + bf16 weights", lambda: run(cl16, x16, "inference"), 5e-2))
     if a.compile:
         comp = torch.compile(cl)
         variants.append(("  + channels_last + torch.compile", lambda: run(comp, xcl, "inference"), 1e-3))
+        if bf16_ok:
+            comp16 = torch.compile(cl16)
+            variants.append(("  + channels_last + bf16 weights + compile", lambda: run(comp16, x16, "inference"), 5e-2))
     scale = float(ref.abs().max())
     for name, fn, tol in variants:
         try:

@@ -3,8 +3,8 @@
 Subcommands (argparse; add one with a ``_add_<name>`` function registered in :data:`COMMANDS`):
 
 - ``meshedup inspect PATH``: summarise any project zarr store — groups, arrays (shape, dtype,
-  dimension names, chunks, shards), per-channel value ranges, mean and fraction of non-zero
-  (valid) pixels, and the attributes.
+  dimension names, chunks, shards), per-channel value ranges, mean and valid fraction
+  (non-zero pixels; ids >= 0), and the attributes.
 - ``meshedup inspect PATH --export-frame N --out DIR``: also write PNG previews of frame N of
   every frame array: ``DIR/<group>/<array>/<channel>.png`` plus one contact sheet per array
   (``DIR/<group>/<array>.png``, with colour bars). Signed channels (values on both sides of 0,
@@ -47,8 +47,11 @@ def _frame(arr: Any, i: int, store: Path) -> np.ndarray:
 
 
 def channel_stats(arr: Any, store: Path) -> list[dict[str, Any]]:
-    """Per channel of a (frame, [channel,] y, x) array: min, max, mean and non-zero fraction
-    over all frames (streamed one frame at a time); non-finite values are counted."""
+    """Per channel of a (frame, [channel,] y, x) array: min, max, mean and ``valid`` fraction
+    over all frames (streamed one frame at a time); non-finite values are counted. ``valid`` is
+    the fraction of non-zero pixels (0 = no surface / invalid), or of ids >= 0 for integer
+    arrays (-1 = none)."""
+    integer = np.issubdtype(arr.dtype, np.integer)
     names = _channels(arr)
     C = len(names)
     lo, hi = np.full(C, np.inf), np.full(C, -np.inf)
@@ -63,10 +66,10 @@ def channel_stats(arr: Any, store: Path) -> list[dict[str, Any]]:
             lo = np.fmin(lo, np.nanmin(g, axis=1))
             hi = np.fmax(hi, np.nanmax(g, axis=1))
             total += np.nansum(g, axis=1)
-        nonzero += (finite & (f != 0)).sum(axis=1)
+        nonzero += ((f >= 0) if integer else (finite & (f != 0))).sum(axis=1)
         count += f.shape[1]
     return [{"channel": n, "min": float(lo[k]), "max": float(hi[k]),
-             "mean": float(total[k] / max(count, 1)), "nonzero": float(nonzero[k] / max(count, 1)),
+             "mean": float(total[k] / max(count, 1)), "valid": float(nonzero[k] / max(count, 1)),
              "nonfinite": int(nonfinite[k])} for k, n in enumerate(names)]
 
 
@@ -107,11 +110,11 @@ def summarise(path: Path, out: Callable[[str], None] = print) -> None:
         for k, v in sorted(arr.attrs.items()):
             out(f"    @{k}: {_short(v)}")
         if arr.ndim in (3, 4) and arr.shape[0] > 0:
-            out(f"    {'channel':<16} {'min':>11} {'max':>11} {'mean':>11} {'nonzero':>8}")
+            out(f"    {'channel':<16} {'min':>11} {'max':>11} {'mean':>11} {'valid':>8}")
             for s in channel_stats(arr, path):
                 bad = f"  ({s['nonfinite']} non-finite!)" if s["nonfinite"] else ""
                 out(f"    {s['channel']:<16} {s['min']:>11.5g} {s['max']:>11.5g} {s['mean']:>11.5g} "
-                    f"{100 * s['nonzero']:>7.2f}%{bad}")
+                    f"{100 * s['valid']:>7.2f}%{bad}")
 
 
 # ----------------------------------------------------------------------------- previews

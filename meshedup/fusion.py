@@ -26,7 +26,7 @@ from typing import Any, Iterable, Iterator
 
 import numpy as np
 
-from meshedup.config import FusionConfig
+from meshedup.config import FusionConfig, Params, to_dict
 from meshedup.kitti import KittiSequence
 from meshedup.progress import progress
 from meshedup.store import StoreError, open_group, read_frames
@@ -112,35 +112,34 @@ def laser_views(cfg: FusionConfig) -> list[LaserView]:
 def _zbuffer(u: np.ndarray, v: np.ndarray, z: np.ndarray, width: int, height: int) -> np.ndarray:
     """(H, W) float32: the smallest ``z`` per pixel (u, v integer columns/rows), 0 = none."""
     inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
-    pix, z = v[inside] * width + u[inside], z[inside]
-    order = np.lexsort((z, pix))  # by pixel, then nearest first
-    pix, z = pix[order], z[order]
-    first = np.ones(len(pix), bool)
-    first[1:] = pix[1:] != pix[:-1]
-    depth = np.zeros(height * width, np.float32)
-    depth[pix[first]] = z[first]
+    depth = np.full(height * width, np.inf, np.float32)
+    np.minimum.at(depth, v[inside] * width + u[inside], z[inside])
+    depth[np.isinf(depth)] = 0.0
     return depth.reshape(height, width)
 
 
 def _view_points(view: LaserView, pts: np.ndarray) -> np.ndarray:
-    """(H, W) depth image of velodyne points (N, 3) already chosen for ``view``."""
-    R, t = view.T_velo_view[:3, :3], view.T_velo_view[:3, 3]
+    """(H, W) depth image of velodyne points (N, 3) float32 already chosen for ``view``."""
+    R = view.T_velo_view[:3, :3].astype(np.float32)
+    t = view.T_velo_view[:3, 3].astype(np.float32)
     p = (pts - t) @ R  # velodyne -> view: R^T (p - t)
     z = p[:, 2]
     front = z > 1e-6
     p, z = p[front], z[front]
-    u = np.floor(view.K[0, 0] * p[:, 0] / z + view.K[0, 2]).astype(np.int64)
-    v = np.floor(view.K[1, 1] * p[:, 1] / z + view.K[1, 2]).astype(np.int64)
+    K = view.K
+    u = np.floor(np.float32(K[0, 0]) * p[:, 0] / z + np.float32(K[0, 2])).astype(np.int64)
+    v = np.floor(np.float32(K[1, 1]) * p[:, 1] / z + np.float32(K[1, 2])).astype(np.int64)
     return _zbuffer(u, v, z, view.width, view.height)
 
 
 def _in_range(points: np.ndarray, min_depth: float, max_depth: float) -> np.ndarray:
-    pts = np.asarray(points, dtype=np.float64)
+    """(M, 3) float32 of the points (N, 3+) with range in [min_depth, max_depth] (NaN dropped)."""
+    pts = np.asarray(points)
     if pts.ndim != 2 or pts.shape[1] < 3:
         raise FusionError(f"laser points must be (N, 3+), got {pts.shape}")
-    pts = pts[:, :3]
-    rng = np.linalg.norm(pts, axis=1)
-    return pts[np.isfinite(rng) & (rng >= min_depth) & (rng <= max_depth)]
+    pts = np.ascontiguousarray(pts[:, :3], dtype=np.float32)
+    r2 = np.einsum("ij,ij->i", pts, pts)
+    return pts[(r2 >= min_depth ** 2) & (r2 <= max_depth ** 2)]
 
 
 def project_points(points: np.ndarray, view: LaserView, min_depth: float,
@@ -163,10 +162,9 @@ def scan_depth_images(points: np.ndarray, views: list[LaserView], cfg: FusionCon
     k = np.floor(az / fov + n / 2.0).astype(np.int64)
     if n * fov >= 2 * np.pi - 1e-9:
         k %= n
-    out = []
-    for j, view in enumerate(views):
-        out.append(_view_points(view, pts[k == j]))
-    return out
+    order = np.argsort(k, kind="stable")
+    bounds = np.searchsorted(k[order], np.arange(n + 1))
+    return [_view_points(view, pts[order[bounds[j]:bounds[j + 1]]]) for j, view in enumerate(views)]
 
 
 # ----------------------------------------------------------------------------- volumes
@@ -361,7 +359,7 @@ def write_mesh(path: Path, mesh: Any) -> None:
 
 
 # ----------------------------------------------------------------------------- the stage
-def run(raw_dir: Path, stereo_path: Path, out: Path, params: Any) -> dict[str, Any]:
+def run(raw_dir: Path, stereo_path: Path, out: Path, params: Params) -> dict[str, Any]:
     """Fuse both volumes of ``raw_dir`` and write camera.ply, laser.ply, the previews and
     report.json into ``out`` (a temporary directory; the caller publishes it atomically).
 
@@ -369,7 +367,6 @@ def run(raw_dir: Path, stereo_path: Path, out: Path, params: Any) -> dict[str, A
     meshedup.quality): accuracy/completeness of both meshes and the stereo depth's errors.
     Returns the report.
     """
-    from meshedup.config import to_dict
     from meshedup.kitti import open_raw
     from meshedup.preview import preview_pose, write_preview
     from meshedup.store import write_json
@@ -388,15 +385,21 @@ def run(raw_dir: Path, stereo_path: Path, out: Path, params: Any) -> dict[str, A
         "sequence": seq.seq, "source": seq.meta, "params": to_dict(params)["fusion"],
         "camera": {**mesh_summary(camera), **cam_stats.report()},
         "laser": {**mesh_summary(laser), **las_stats.report()},
-        "laser_views": [{"width": v.width, "height": v.height, "K": v.K} for v in laser_views(cfg)[:1]],
+        "laser_view": _view_summary(laser_views(cfg), cfg),
         "quality": truth_quality(raw_dir, seq, stereo_path, camera, laser, params),
     }
     write_json(out / "report.json", report)
     return report
 
 
+def _view_summary(views: list[LaserView], cfg: FusionConfig) -> dict[str, Any]:
+    v = views[0]
+    return {"count": len(views), "fov_deg": cfg.laser_view_fov_deg, "width": v.width,
+            "height": v.height, "K": v.K}
+
+
 def truth_quality(raw_dir: Path, seq: KittiSequence, stereo_path: Path, camera: Any, laser: Any,
-                  params: Any) -> dict[str, Any]:
+                  params: Params) -> dict[str, Any]:
     """The ``quality`` section of report.json, or a note when there is no truth (real KITTI)."""
     from meshedup import quality as q
 

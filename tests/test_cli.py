@@ -38,10 +38,10 @@ def test_inspect_summarises_channels(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert "array features: shape [2, 3, 6, 8] float32 dims ['frame', 'channel', 'y', 'x']" in out
     stats = {s["channel"]: s for s in channel_stats(open_group(store, "s0.5")["features"], store)}
     assert stats["invdepth"]["min"] == 0 and stats["invdepth"]["max"] == 1.5
-    assert stats["valid"]["nonzero"] == pytest.approx(0.5)
+    assert stats["valid"]["valid"] == pytest.approx(0.5)
     assert stats["delta"]["min"] == -0.25 and stats["delta"]["mean"] == pytest.approx(0.25)
     depth = channel_stats(open_group(store)["depth"], store)[0]
-    assert depth["nonzero"] == pytest.approx(0.5) and depth["max"] == 2.0
+    assert depth["valid"] == pytest.approx(0.5) and depth["max"] == 2.0
 
 
 def test_export_frame_writes_previews(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

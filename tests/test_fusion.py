@@ -210,14 +210,32 @@ def test_camera_and_laser_meshes_coincide(street: dict[str, Path]) -> None:
 
 
 def test_real_data_skips_quality(street: dict[str, Path], tmp_path: Path) -> None:
-    import shutil
+    from meshedup.kitti import open_raw
 
     raw = tmp_path / "raw"
-    shutil.copytree(street["raw"], raw)
-    (raw / "truth.ply").unlink()
-    run(raw, street["stereo"], tmp_path / "fused")
-    r = json.loads((tmp_path / "fused" / "report.json").read_text())
-    assert "skipped" in r["quality"]
+    raw.mkdir()
+    (raw / "meta.json").write_text((street["raw"] / "meta.json").read_text())
+    (raw / "dataset").symlink_to(street["raw"] / "dataset")
+    q = fusion.truth_quality(raw, open_raw(raw), street["stereo"], None, None, params())
+    assert "truth.ply" in q["skipped"]
+
+
+def test_rerun_is_identical(street: dict[str, Path], tmp_path: Path) -> None:
+    """Same inputs and params: byte-identical meshes and previews; the report differs only in
+    its timings."""
+    out = tmp_path / "again"
+    run(street["raw"], street["stereo"], out)
+    for name in ("camera.ply", "laser.ply", "camera.png", "laser.png"):
+        assert (out / name).read_bytes() == (street["out"] / name).read_bytes(), name
+
+    def untimed(path: Path) -> dict:
+        r = json.loads(path.read_text())
+        for k in ("camera", "laser"):
+            r[k] = {a: b for a, b in r[k].items() if not a.startswith("seconds")}
+        r["quality"].pop("seconds")
+        return r
+
+    assert untimed(out / "report.json") == untimed(street["out"] / "report.json")
 
 
 def no_output(out: Path) -> bool:

@@ -168,34 +168,53 @@ def test_near_and_far_planes_clip(backend_name: str) -> None:
 
 # ----------------------------------------------------------------------------- cross-check
 def test_pyrender_and_raycast_agree_on_a_fused_mesh() -> None:
-    """TSDF mesh with triangles of 3-6 pixels, as the fused meshes at the pipeline's scales.
+    """A TSDF mesh whose triangles are 1-3 pixels wide (denser than the pipeline's meshes).
 
-    Ids differ only where a pixel centre lies within ~1/256 pixel of an edge (OpenGL snaps
-    vertices to its sub-pixel grid), so the agreement grows with the triangles' size in pixels.
+    Raw ids differ where a pixel centre lies within ~1/256 pixel of an edge (OpenGL snaps
+    vertices to its sub-pixel grid; the ray caster rounds in float32); the exact float64
+    refinement (:func:`refine_ids`, applied to both, as stored) removes those differences.
     """
-    v, f, c = fx.fused_like_mesh(voxel=0.15)
+    v, f, c = fx.fused_like_mesh(voxel=0.08)
     mesh = mesh_from_arrays(v, f, c)
     gl_be = open_backend("pyrender", {"m": mesh}, 0.1, 200.0)
     rc_be = open_backend("raycast", {"m": mesh}, 0.1, 200.0)
-    agree = covered = 0
+    agree = agree_raw = covered = 0
     rel = []
-    for scale, pose in ((2.0, _pose(0.0)), (3.0, _pose(6.0, (0.3, -0.2, 0.4))), (4.0, _pose(-4.0))):
+    for scale, pose in ((1.0, _pose(0.0)), (2.0, _pose(6.0, (0.3, -0.2, 0.4))), (3.0, _pose(-4.0))):
         Ks, w, h = scale_intrinsics(K, W, H, scale)
         cam = Camera(Ks, w, h, pose)
-        a, b = gl_be.ids("m", cam), rc_be.ids("m", cam)
+        a0, b0 = gl_be.ids("m", cam), rc_be.ids("m", cam)
+        fa, a = surface_features(mesh, a0, cam, 1.0)
+        fb, b = surface_features(mesh, b0, cam, 1.0)
         both = (a >= 0) & (b >= 0)
-        assert ((a >= 0) != (b >= 0)).mean() < 0.005       # coverage agrees too
+        assert ((a >= 0) != (b >= 0)).mean() < 0.002       # coverage agrees too
         agree += int((a[both] == b[both]).sum())
+        agree_raw += int((a0[both] == b0[both]).sum())
         covered += int(both.sum())
-        fa, _ = surface_features(mesh, a, cam, 1.0)
-        fb, _ = surface_features(mesh, b, cam, 1.0)
         rel.append(np.abs(fa["invdepth"][both] / fb["invdepth"][both] - 1))
         # the OpenGL depth buffer agrees with the exact ray-plane depth
         depth = gl_be.render("m", cam)[1]
-        np.testing.assert_allclose(depth[a >= 0], 1 / fa["invdepth"][a >= 0], rtol=1e-3)
+        np.testing.assert_allclose(depth[a0 >= 0], 1 / fa["invdepth"][a0 >= 0], rtol=1e-3)
     assert covered > 10000
+    assert agree_raw / covered >= 0.99
     assert agree / covered >= 0.999, f"ids agree on {100 * agree / covered:.3f}% of pixels"
     assert np.median(np.concatenate(rel)) < 1e-3
+
+
+def test_refinement_fixes_ids_off_by_an_edge() -> None:
+    """Ids moved across an edge, or lost at a silhouette, are put back by the exact test."""
+    v, f = fx.grid_plane(3.0, half=2.0, n=6)
+    mesh = mesh_from_arrays(v, f)
+    cam = Camera(K, W, H, np.eye(4))
+    truth = open_backend("raycast", {"m": mesh}, 0.1, 200.0).ids("m", cam)
+    edge = np.zeros_like(truth, dtype=bool)                   # pixels beside another triangle
+    edge[:, 1:] |= truth[:, 1:] != truth[:, :-1]
+    wrong = truth.copy()
+    wrong[:, 1:][edge[:, 1:]] = truth[:, :-1][edge[:, 1:]]    # take the left neighbour's id
+    assert (wrong != truth).sum() > 50
+    from meshedup.render.triangles import refine_ids
+
+    np.testing.assert_array_equal(refine_ids(mesh, wrong, cam), truth)
 
 
 def test_scaled_intrinsics_keep_pixel_centres() -> None:
@@ -333,7 +352,7 @@ def test_stage_is_deterministic_across_workers_and_backends_match(tmp_path: Path
     np.testing.assert_array_equal(outs["a"]["ids"][:], outs["b"]["ids"][:])
     a, b = np.asarray(outs["a"]["ids"][:]), np.asarray(outs["rc"]["ids"][:])
     both = (a >= 0) & (b >= 0)
-    assert (a[both] == b[both]).mean() > 0.995
+    assert (a[both] == b[both]).mean() > 0.999
 
 
 def test_pose_count_mismatch_names_the_file(tmp_path: Path) -> None:
@@ -403,3 +422,35 @@ def test_sigkill_leaves_only_a_temporary(tmp_path: Path) -> None:
     _run_stage(raw, fused, out, exr, "render.scales=[0.25]")
     assert out.exists() and exr.exists()
     assert not list(tmp_path.glob(".*.tmp-*"))
+
+
+_OSMESA_SCRIPT = """
+import numpy as np
+from meshedup.render import fixtures as fx
+from meshedup.render.backends import open_backend
+from meshedup.render.camera import Camera
+from meshedup.render.triangles import mesh_from_arrays
+v, f, c = fx.fused_like_mesh(voxel=0.15)
+m = mesh_from_arrays(v, f, c)
+K = np.array([[156.0, 0, 91.4], [0, 150.0, 75.8], [0, 0, 1]])
+cam = Camera(K, 192, 144, np.eye(4))
+gl_be = open_backend("pyrender", {"m": m}, 0.1, 200.0, platform="osmesa")
+a, b = gl_be.ids("m", cam), open_backend("raycast", {"m": m}, 0.1, 200.0).ids("m", cam)
+both = (a >= 0) & (b >= 0)
+import os
+print(os.environ["PYOPENGL_PLATFORM"], both.sum(), (a[both] == b[both]).mean())
+"""
+
+
+def test_osmesa_platform_gives_the_same_ids() -> None:
+    """The OSMesa fallback rasterises ids as exactly as EGL (own process: the platform is
+    chosen once per process)."""
+    import subprocess
+    import sys
+
+    res = subprocess.run([sys.executable, "-c", _OSMESA_SCRIPT], capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    platform, covered, agree = res.stdout.split()
+    # one view of ~10k pixels: sub-pixel snapping (see the EGL cross-check) moves a few edges
+    assert platform == "osmesa" and int(covered) > 5000 and float(agree) >= 0.998

@@ -152,6 +152,17 @@ def test_stage_and_predictor(stores: tuple[Path, Path], tmp_path: Path) -> None:
         pred.predict(frames, channels, disabled=["colour"])
     with pytest.raises(DataError, match="shape"):
         pred.predict(frames[0], channels)
+    # a model file whose normalisation disagrees with its channels, or is not a model
+    ck = torch.load(mdir / "model.pt", weights_only=True)
+    ck["norm"]["channels"] = list(reversed(ck["norm"]["channels"]))
+    torch.save(ck, tmp_path / "bad.pt")
+    with pytest.raises(DataError, match="disagree with the saved normalisation"):
+        Predictor.load(tmp_path / "bad.pt")
+    (tmp_path / "junk.pt").write_bytes(b"not a model")
+    with pytest.raises(DataError, match="junk.pt"):
+        Predictor.load(tmp_path / "junk.pt")
+    with pytest.raises(FileNotFoundError, match="missing.pt"):
+        Predictor.load(tmp_path / "missing.pt")
 
 
 def test_stage_empty_fold_fails_cleanly(stores: tuple[Path, Path], tmp_path: Path,

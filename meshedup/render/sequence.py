@@ -55,8 +55,8 @@ def resample_rgb(image: np.ndarray, width: int, height: int) -> np.ndarray:
 
 
 def render_frame(backend: Backend, meshes: Mapping[str, TriangleMesh], camera: Camera,
-                 image: np.ndarray, A: float,
-                 rays: Optional[np.ndarray] = None) -> tuple[np.ndarray, np.ndarray]:
+                 image: np.ndarray, A: float, rays: Optional[np.ndarray] = None,
+                 depth_range: tuple[float, float] = (0.0, np.inf)) -> tuple[np.ndarray, np.ndarray]:
     """All channels of one view.
 
     Args:
@@ -66,6 +66,7 @@ def render_frame(backend: Backend, meshes: Mapping[str, TriangleMesh], camera: C
         image: (H0, W0, 3) uint8 real image_2 of this frame (any size; resampled to the view).
         A: inverse-depth scale.
         rays: optional cached :func:`pixel_rays` of ``camera``.
+        depth_range: the backend's (znear, zfar), metres.
 
     Returns:
         ``(features (C, H, W) float32 in CHANNELS order, ids (2, H, W) int32)``.
@@ -73,9 +74,9 @@ def render_frame(backend: Backend, meshes: Mapping[str, TriangleMesh], camera: C
     if rays is None:
         rays = pixel_rays(camera.K, camera.width, camera.height)
     cam_f, cam_ids = surface_features(meshes["camera"], backend.ids("camera", camera), camera, A,
-                                      rays, full=True)
+                                      rays, full=True, depth_range=depth_range)
     las_f, las_ids = surface_features(meshes["laser"], backend.ids("laser", camera), camera, A,
-                                      rays, full=False)
+                                      rays, full=False, depth_range=depth_range)
     rgb = resample_rgb(image, camera.width, camera.height) * cam_f["valid"]
     chans = dict(cam_f)
     chans.update({"rgb.R": rgb[0], "rgb.G": rgb[1], "rgb.B": rgb[2],
@@ -131,6 +132,7 @@ class _FrameSource:
 
         r = params.render
         self.inputs, self.A, self.exr_dir = inputs, float(params.data.A), exr_dir
+        self.depth_range = (float(r.znear), float(r.zfar))
         self.meshes = {"camera": load_mesh(inputs.camera_ply), "laser": load_mesh(inputs.laser_ply)}
         self.backend = open_backend(r.backend, self.meshes, r.znear, r.zfar, r.platform)
         self.seq = open_raw(inputs.raw_dir)
@@ -157,7 +159,8 @@ class _FrameSource:
         scale, i = item
         K, w, h, rays = self.view(scale)
         camera = Camera(K, w, h, self.inputs.poses[i])
-        feats, ids = render_frame(self.backend, self.meshes, camera, self.image(i), self.A, rays)
+        feats, ids = render_frame(self.backend, self.meshes, camera, self.image(i), self.A, rays,
+                                  self.depth_range)
         if self.exr_dir is not None:
             from meshedup.exr import frame_path, write_frame
 

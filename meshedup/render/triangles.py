@@ -60,6 +60,7 @@ class TriangleMesh:
         edge_ratio: (F,) longest / shortest edge (0 for degenerate triangles).
         centroid: (F, 3) triangle centroids.
         offset: (F,) plane offsets ``normal . a``.
+        adjacency: (F, 3) the triangle across each edge (a-b, b-c, c-a), -1 on the border.
     """
 
     name: str
@@ -71,6 +72,7 @@ class TriangleMesh:
     edge_ratio: np.ndarray
     centroid: np.ndarray
     offset: np.ndarray
+    adjacency: np.ndarray
 
     @property
     def n_triangles(self) -> int:
@@ -131,7 +133,21 @@ def mesh_from_arrays(vertices: np.ndarray, faces: np.ndarray, colors: Optional[n
         ratio = np.where(shortest > 0, edges.max(axis=1) / shortest, 0.0)
     return TriangleMesh(name=name, vertices=v, faces=f, colors=c, normal=normal, area=0.5 * norm,
                         edge_ratio=ratio, centroid=tri.mean(axis=1),
-                        offset=np.einsum("ij,ij->i", normal, a))
+                        offset=np.einsum("ij,ij->i", normal, a), adjacency=_adjacency(f, len(v)))
+
+
+def _adjacency(faces: np.ndarray, n_vertices: int) -> np.ndarray:
+    """(F, 3) index of the triangle sharing each edge (first other one if non-manifold), -1 if none."""
+    F = len(faces)
+    e = np.stack([faces, np.roll(faces, -1, axis=1)], axis=2).reshape(-1, 2)   # (3F, 2)
+    key = np.minimum(e[:, 0], e[:, 1]) * n_vertices + np.maximum(e[:, 0], e[:, 1])
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    same = np.flatnonzero(ks[1:] == ks[:-1])          # consecutive half-edges on one edge
+    adj = np.full(3 * F, -1, dtype=np.int64)
+    i, j = order[same], order[same + 1]
+    adj[i], adj[j] = j // 3, i // 3
+    return adj.reshape(F, 3)
 
 
 def load_mesh(path: Path | str) -> TriangleMesh:
@@ -169,9 +185,104 @@ def sha256(path: Path | str) -> str:
     return h.hexdigest()
 
 
+_NEIGHBOURS = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
+
+
+def refine_ids(mesh: TriangleMesh, ids: np.ndarray, camera: Camera,
+               rays: Optional[np.ndarray] = None,
+               depth_range: tuple[float, float] = (0.0, np.inf)) -> np.ndarray:
+    """Make every pixel's id the triangle its ray passes through, by an exact float64 test.
+
+    A rasteriser decides coverage on a sub-pixel grid (vertices snapped to 1/256 pixel on
+    llvmpipe) and a float32 ray caster has its own rounding, so a pixel centre within ~1e-3
+    pixel of an edge can get the neighbouring triangle. Each covered pixel whose ray misses its
+    triangle (scalar triple products of the ray with the triangle's edges, camera frame,
+    float64), and each empty pixel beside a covered one, gets instead the nearest triangle the
+    ray does pass through among its 8 neighbours' triangles and the 3 triangles across its own
+    triangle's edges (unchanged if none). Both backends' ids are refined alike, so they agree
+    up to coplanar overlaps (z-fighting) and triangles no nearby pixel saw.
+
+    Args:
+        mesh: the rendered mesh.
+        ids: (H, W) integer triangle ids, -1 for none.
+        camera: the view.
+        rays: optional (H, W, 3) pixel rays (camera frame, z = 1).
+        depth_range: (znear, zfar) metres: candidates outside are clipped as the renderer clips.
+
+    Returns:
+        (H, W) int32 refined ids.
+    """
+    H, W = camera.height, camera.width
+    if rays is None:
+        from meshedup.render.camera import pixel_rays
+
+        rays = pixel_rays(camera.K, W, H)
+    flat = np.asarray(ids, dtype=np.int64).ravel()
+    out = flat.astype(np.int32)
+    covered = np.flatnonzero(flat >= 0)
+    if covered.size == 0:
+        return out.reshape(H, W)
+    mark = np.zeros(mesh.n_triangles, dtype=bool)
+    mark[flat[covered]] = True
+    vis = np.flatnonzero(mark)
+    row = np.full(mesh.n_triangles, -1, dtype=np.int64)
+    row[vis] = np.arange(len(vis))
+    R, c = camera.R, camera.centre
+    f = mesh.faces[vis]
+    a, b, cc = ((mesh.vertices[f[:, k]] - c) @ R for k in range(3))
+    edges = np.stack([np.cross(a, b), np.cross(b, cc), np.cross(cc, a)], axis=1)   # (m, 3, 3)
+    ray_flat = rays.reshape(-1, 3)
+
+    def inside_own(rows: np.ndarray, px: np.ndarray) -> np.ndarray:
+        """Does the ray of pixel ``px`` pass through visible triangle ``vis[rows]``?"""
+        sgn = np.einsum("kej,kj->ke", edges[rows], ray_flat[px])
+        return (sgn >= 0).all(axis=1) | (sgn <= 0).all(axis=1)
+
+    def hit_any(tris: np.ndarray, px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(ray of ``px`` passes through triangle ``tris``, its camera z) for any triangles."""
+        r = ray_flat[px]
+        ft = mesh.faces[tris]
+        pa, pb, pc = ((mesh.vertices[ft[:, k]] - c) @ R for k in range(3))
+        sgn = np.stack([np.einsum("kj,kj->k", np.cross(pa, pb), r),
+                        np.einsum("kj,kj->k", np.cross(pb, pc), r),
+                        np.einsum("kj,kj->k", np.cross(pc, pa), r)], axis=1)
+        inside = (sgn >= 0).all(axis=1) | (sgn <= 0).all(axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            z = (mesh.offset[tris] - mesh.normal[tris] @ c) / \
+                np.einsum("kj,kj->k", mesh.normal[tris] @ R, r)
+        return inside & np.isfinite(z) & (z > 0) & (z >= znear) & (z <= zfar), z
+
+    znear, zfar = depth_range
+    inside = inside_own(row[flat[covered]], covered)
+    img = flat.reshape(H, W)
+    pad = np.pad(img, 1, constant_values=-1)
+    near_covered = np.zeros((H, W), dtype=bool)
+    for dy, dx in _NEIGHBOURS:
+        near_covered |= pad[1 + dy:1 + dy + H, 1 + dx:1 + dx + W] >= 0
+    todo = np.concatenate([covered[~inside], np.flatnonzero((img < 0) & near_covered)])
+    if todo.size == 0:
+        return out.reshape(H, W)
+    ty, tx = np.divmod(todo, W)
+    own = flat[todo]
+    cands = [pad[1 + ty + dy, 1 + tx + dx] for dy, dx in _NEIGHBOURS]
+    adj = mesh.adjacency[np.maximum(own, 0)]
+    cands += [np.where(own >= 0, adj[:, k], -1) for k in range(3)]
+    best, best_z = own.copy(), np.full(todo.size, np.inf)
+    for cand in cands:
+        sel = np.flatnonzero((cand >= 0) & (cand != own))
+        if sel.size == 0:
+            continue
+        ok, z = hit_any(cand[sel], todo[sel])
+        better = ok & (z < best_z[sel])
+        best[sel[better]], best_z[sel[better]] = cand[sel[better]], z[better]
+    out[todo] = best
+    return out.reshape(H, W)
+
+
 def surface_features(mesh: TriangleMesh, ids: np.ndarray, camera: Camera, A: float,
-                     rays: Optional[np.ndarray] = None,
-                     full: bool = True) -> tuple[dict[str, np.ndarray], np.ndarray]:
+                     rays: Optional[np.ndarray] = None, full: bool = True,
+                     refine: bool = True, depth_range: tuple[float, float] = (0.0, np.inf)
+                     ) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """Per-pixel features of the visible triangles (definitions in the module docstring).
 
     Per-frame work is done once per *visible triangle* (camera-frame normal, view angle, plane,
@@ -184,6 +295,8 @@ def surface_features(mesh: TriangleMesh, ids: np.ndarray, camera: Camera, A: flo
         A: inverse-depth scale (inverse depth = A / z, z in metres).
         rays: optional (H, W, 3) :func:`~meshedup.render.camera.pixel_rays` of ``camera`` (cache).
         full: all of :data:`SURFACE_CHANNELS`; False gives only ``invdepth`` (the laser mesh).
+        refine: first snap ids to the exact ray-triangle test (:func:`refine_ids`).
+        depth_range: (znear, zfar) of the renderer, metres (for the refinement).
 
     Returns:
         ``(channels, ids)``: ``channels`` maps each channel name (and ``valid``) to an (H, W)
@@ -201,6 +314,8 @@ def surface_features(mesh: TriangleMesh, ids: np.ndarray, camera: Camera, A: flo
         raise ValueError(f"rays must be ({H}, {W}, 3), got {rays.shape}")
     if ids.size and ids.max() >= mesh.n_triangles:
         raise ValueError(f"{mesh.name}: triangle id {int(ids.max())} >= {mesh.n_triangles} triangles")
+    if refine:
+        ids = refine_ids(mesh, ids, camera, rays, depth_range)
     R, c = camera.R, camera.centre
     flat_ids = ids.ravel()
     pix = np.flatnonzero(flat_ids >= 0)
