@@ -81,7 +81,7 @@ stages:
   train:
     foreach: ${folds}
     do:
-      cmd: python -m pipeline.train ${item} data/features data/gt data/models/${item} --checkpoints data/checkpoints/${item}
+      cmd: python -m pipeline.train --checkpoints data/checkpoints/${item} ${item} data/features data/gt data/models/${item}
       deps:
         - pipeline/train.py
         - meshedup/train.py

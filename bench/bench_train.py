@@ -28,17 +28,16 @@ import argparse  # noqa: E402
 import platform  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
-from pathlib import Path
-from typing import Callable
+from pathlib import Path  # noqa: E402
+from typing import Callable  # noqa: E402
 
-import numpy as np
-import torch
-from torch.utils.data import DataLoader
+import torch  # noqa: E402
+from torch.utils.data import DataLoader  # noqa: E402
 
-from meshedup.config import Params, load_params
-from meshedup.data import CropDataset, SequenceFrames, collate, compute_stats, expand_features
-from meshedup.losses import berhu
-from meshedup.model import build_model, count_parameters, fold_batchnorm, pad_to_stride
+from meshedup.config import Params, load_params  # noqa: E402
+from meshedup.data import CropDataset, SequenceFrames, collate, compute_stats, expand_features  # noqa: E402
+from meshedup.losses import berhu  # noqa: E402
+from meshedup.model import build_model, count_parameters, fold_batchnorm, pad_to_stride  # noqa: E402
 
 DEV = torch.device("cuda" if torch.cuda.is_available() else "cpu")
 

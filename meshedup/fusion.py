@@ -14,6 +14,17 @@ Both use open3d's legacy ``ScalableTSDFVolume`` (voxel ``fusion.voxel_length``, 
   sampling stride ``fusion.laser_stride`` (1) so that sparse depth still allocates every block it
   touches (open3d's default stride of 4 skips most returns of a sparse image).
 
+Defaults (params.yaml ``fusion``): 6 views of 60 degrees cover the full azimuth; pixels of
+0.18 x 0.43 degrees at the view centre match the HDL-64E's azimuth step (360/2048) and ring
+spacing (26.9/63), so a pixel holds about one return (coarser pixels fill more pixels but bias
+grazing surfaces such as the road, since one return's depth then stands for a long footprint).
+Each return goes to exactly one view (by azimuth sector); the nearest return wins a pixel.
+
+Known TSDF behaviour worth knowing when reading the meshes: with truncation ``sdf_trunc`` the
+projective TSDF bulges convex edges outwards by up to about the truncation (voxels just beyond
+an edge lie behind the other face for cameras that see that face), and marching cubes chamfers
+edges by up to a voxel; faces themselves are exact to a fraction of a voxel (tests/test_fusion).
+
 Every function that can be handed bad data raises :class:`FusionError` naming the input.
 """
 

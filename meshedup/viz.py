@@ -14,11 +14,19 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
-from matplotlib.colors import Normalize
+from matplotlib.colors import SymLogNorm
 from matplotlib.figure import Figure
 
 PERCENTILE = 99.0
-"""Colour ranges span the 99th percentile of the shown values (robust to a few outliers)."""
+"""Inverse-depth colour ranges span the 99th percentile of the shown values (robust to outliers)."""
+
+ERROR_PERCENTILE = 99.0
+"""Signed-error colour ranges span the 99th percentile of |Δgt| ..."""
+
+ERROR_LINEAR_PERCENTILE = 50.0
+"""... on a symmetric-log scale, linear up to the median |Δgt|: the errors are heavy-tailed
+(median ~0.002 1/m, 99th percentile ~0.3 1/m), and small broad errors (a biased road) should
+stay visible beside gross ones at object borders, as in the paper's figures."""
 
 META = {"Software": None}  # keep PNGs byte-stable across matplotlib patch versions
 
@@ -54,15 +62,26 @@ def _cmap(name: str, bad: str) -> Any:
     return matplotlib.colormaps[name].with_extremes(bad=bad)
 
 
-def _error(ax: Any, fig: Figure, grey: np.ndarray, delta: np.ndarray, where: np.ndarray, lim: float,
+def error_norm(delta_gt: np.ndarray, A: float) -> SymLogNorm:
+    """Symmetric-log colour norm of a frame's signed errors (in 1/m, A divided out)."""
+    mag = np.abs(delta_gt[np.isfinite(delta_gt)]) / A
+    lim = max(float(np.percentile(mag, ERROR_PERCENTILE)) if mag.size else 0.0, 1e-3)
+    lin = min(max(float(np.percentile(mag, ERROR_LINEAR_PERCENTILE)) if mag.size else 0.0, 1e-4), lim / 2)
+    return SymLogNorm(linthresh=lin, linscale=0.5, vmin=-lim, vmax=lim, base=10)
+
+
+def _error(ax: Any, fig: Figure, grey: np.ndarray, delta: np.ndarray, where: np.ndarray, norm: SymLogNorm,
            title: str, A: float, legend: bool = True) -> None:
     ax.imshow(grey * 0.7, cmap="gray", vmin=0, vmax=1, interpolation="nearest")
     d = np.where(where, delta / A, np.nan)
-    alpha = np.where(where, np.clip(np.abs(d) / (lim / A), 0.0, 1.0) ** 0.5, 0.0)
-    im = ax.imshow(d, cmap="RdBu_r", norm=Normalize(-lim / A, lim / A), alpha=np.nan_to_num(alpha),
-                   interpolation="nearest")
-    cb = fig.colorbar(im, ax=ax, fraction=0.025, pad=0.01)
-    cb.set_label("Δ, 1/m")
+    alpha = np.where(where, np.clip(np.abs(np.nan_to_num(norm(d).filled(0.5)) - 0.5) * 2, 0.0, 1.0) ** 0.5, 0.0)
+    im = ax.imshow(d, cmap="RdBu_r", norm=norm, alpha=alpha, interpolation="nearest")
+    lo_k = int(np.ceil(np.log10(5 * norm.linthresh)))
+    hi_k = int(np.floor(np.log10(norm.vmax)))
+    pos = [10.0 ** k for k in range(lo_k, hi_k + 1)]
+    cb = fig.colorbar(im, ax=ax, fraction=0.025, pad=0.01, ticks=[-v for v in pos[::-1]] + [0.0] + pos)
+    cb.ax.set_yticklabels([f"{t:g}" for t in cb.get_ticks()])
+    cb.set_label("Δ, 1/m (symlog)")
     cb.solids.set_alpha(1.0)
     _title(ax, title + ("  (red: camera too close, blue: too far)" if legend else ""))
 
@@ -87,16 +106,16 @@ def correction_figure(fd: Any, A: float, path: Path, title: str = "") -> Path:
     h, w = fd.inv_c.shape
     grey = _grey(fd.rgb)
     vmax = _lim(np.concatenate([fd.inv_c[fd.inv_c > 0], fd.inv_l[fd.inv_l > 0]]), 1e-6)
-    lim = _lim(fd.delta_gt[fd.mask], 1e-3 * A)
+    norm = error_norm(fd.delta_gt[fd.mask], A)
     fw, ph = _panel_size(h, w, 2)
     fig = Figure(figsize=(fw, 3 * ph + 0.4), layout="constrained")
     axs = fig.subplots(3, 2)
     axs[0, 0].imshow(fd.rgb, interpolation="nearest")
     _title(axs[0, 0], "(a) image")
     _invdepth(axs[0, 1], fig, fd.inv_c, vmax, "(b) camera inverse depth", A)
-    _error(axs[1, 0], fig, grey, fd.delta_pred, fd.inv_c > 0, lim, "(c) predicted error Δ*", A)
+    _error(axs[1, 0], fig, grey, fd.delta_pred, fd.inv_c > 0, norm, "(c) predicted error Δ*", A)
     _invdepth(axs[1, 1], fig, fd.inv_corr, vmax, "(d) corrected inverse depth", A)
-    _error(axs[2, 0], fig, grey, fd.delta_gt, fd.mask, lim, "(e) ground-truth error Δgt", A)
+    _error(axs[2, 0], fig, grey, fd.delta_gt, fd.mask, norm, "(e) ground-truth error Δgt", A)
     _invdepth(axs[2, 1], fig, fd.inv_l, vmax, "(f) laser inverse depth", A)
     if title:
         fig.suptitle(title, fontsize=11)
@@ -123,7 +142,7 @@ def features_figure(fd: Any, path: Path, title: str = "") -> Path:
                        {"cmap": "magma", "mask": surf}))
     if "view_angle" in f:
         panels.append(("surface-to-camera angle, deg", np.degrees(f["view_angle"]),
-                       {"cmap": "twilight", "mask": surf}))
+                       {"cmap": "cividis", "mask": surf}))
     h, w = fd.inv_c.shape
     rows = -(-len(panels) // 2)
     fw, ph = _panel_size(h, w, 2)
@@ -155,11 +174,11 @@ def error_grid_figure(frames: Sequence[Any], path: Path, A: float = 1.0, title: 
     axs = np.atleast_2d(fig.subplots(len(frames), 3))
     for row, fd in zip(axs, frames):
         grey = _grey(fd.rgb)
-        lim = _lim(fd.delta_gt[fd.mask], 1e-3 * A)
+        norm = error_norm(fd.delta_gt[fd.mask], A)
         row[0].imshow(fd.rgb, interpolation="nearest")
         _title(row[0], f"(a) frame {fd.index}")
-        _error(row[1], fig, grey, fd.delta_gt, fd.mask, lim, "(b) ground-truth error", A, legend=False)
-        _error(row[2], fig, grey, fd.delta_pred, fd.inv_c > 0, lim, "(c) predicted error", A, legend=False)
+        _error(row[1], fig, grey, fd.delta_gt, fd.mask, norm, "(b) ground-truth error", A, legend=False)
+        _error(row[2], fig, grey, fd.delta_pred, fd.inv_c > 0, norm, "(c) predicted error", A, legend=False)
     fig.suptitle((title + ": " if title else "") + "signed inverse-depth error, red = camera too close, "
                  "blue = camera too far", fontsize=11)
     return _save(fig, path)

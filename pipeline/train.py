@@ -1,5 +1,6 @@
-"""Stage train: ``python -m pipeline.train <fold> <features_dir> <gt_dir> <model_dir>
-[--checkpoints DIR]``.
+"""Stage train: ``python -m pipeline.train [--checkpoints DIR] <fold> <features_dir> <gt_dir>
+<model_dir> [key=value ...]`` (options before the paths: argparse cannot take an option
+between the paths and the trailing overrides).
 
 Trains the FCRN of one leave-one-out fold (the held-out sequence ``fold``) on the other
 sequences (meshedup.train); writes ``<model_dir>/model.pt`` and DVCLive logs in

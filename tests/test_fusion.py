@@ -43,7 +43,7 @@ def test_box_mesh_lies_on_the_box_faces() -> None:
     """Exact depth images of a 3 x 2.2 x 3.4 m box from 24 views all round: every vertex of the
     fused mesh more than one voxel from a box edge lies within half a voxel of a face; the rest
     (marching cubes chamfers edges) within one voxel. Truncation 1.5 voxels: a wider band bulges
-    convex edges outwards (voxels beyond an edge lie behind the other face), see the README."""
+    convex edges outwards (voxels beyond an edge lie behind the other face; see meshedup.fusion)."""
     p = params(f"fusion.voxel_length={VOXEL}", "fusion.sdf_trunc=0.3", "fusion.camera_stride=1")
     size, ctr = np.array([3.0, 2.2, 3.4]), np.array([0.05, 0.03, 0.07])
     verts, tris = rf.box(ctr, size)

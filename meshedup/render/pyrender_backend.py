@@ -1,18 +1,19 @@
 """OpenGL triangle-id backend on pyrender offscreen (EGL, falling back to OSMesa).
 
-Each mesh is uploaded once as an unindexed triangle soup whose three vertices of triangle ``i``
-carry the colour ``i + 1`` packed into 24-bit RGB (0 = background). It is drawn with
-``RenderFlags.FLAT`` (no lighting, colour = vertex colour exactly), double-sided, and with
-``GL_MULTISAMPLE`` disabled for every draw (:func:`_id_renderer_class`): pyrender always draws into a
-4x multisample framebuffer, whose resolve would otherwise blend ids at triangle edges; with
-multisampling off every sample of a pixel gets the pixel-centre fragment, so the resolve is
-exact. Pixel centres: pyrender's projection puts pixel ``u`` at ``[u, u + 1]``, so the principal
+Each mesh is uploaded once as one indexed primitive (its own vertices and faces) and drawn with
+``RenderFlags.FLAT`` through this package's own ``shaders/flat.{vert,frag}``, whose fragment
+shader writes ``gl_PrimitiveID + 1`` (the face index, for one indexed draw) packed into 24-bit
+RGB (0 = background). It is double-sided, and ``GL_MULTISAMPLE`` is disabled for every draw
+(:func:`_id_renderer_class`): pyrender always draws into a 4x multisample framebuffer, whose
+resolve would otherwise blend ids at triangle edges; with multisampling off every sample of a
+pixel gets the pixel-centre fragment, so the resolve is exact. Pixel centres: pyrender's projection puts pixel ``u`` at ``[u, u + 1]``, so the principal
 point passed to it is ``cx + 0.5`` (``meshedup.render.camera`` convention: centres at integers).
 """
 
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 from functools import lru_cache
 from typing import Any, Mapping
 
@@ -29,11 +30,8 @@ CV_TO_GL = np.diag([1.0, -1.0, -1.0, 1.0])
 """OpenCV camera axes (x right, y down, z forward) -> OpenGL camera axes (y up, z backward)."""
 
 
-def encode_ids(n: int) -> np.ndarray:
-    """(3 n, 4) uint8 RGBA vertex colours: triangle i's three vertices carry i + 1 in RGB."""
-    code = np.repeat(np.arange(1, n + 1, dtype=np.int64), 3)
-    return np.stack([(code >> 16) & 255, (code >> 8) & 255, code & 255,
-                     np.full_like(code, 255)], axis=1).astype(np.uint8)
+SHADER_DIR = Path(__file__).with_name("shaders")
+"""Holds ``flat.vert`` / ``flat.frag``: the triangle-id programs used for FLAT renders."""
 
 
 def decode_ids(rgba: np.ndarray) -> np.ndarray:
@@ -65,9 +63,10 @@ class PyrenderBackend:
             baseColorFactor=[1.0, 1.0, 1.0, 1.0], doubleSided=True, alphaMode="OPAQUE")
         self._nodes: dict[str, Any] = {}
         for key, mesh in self.meshes.items():
-            soup = (mesh.triangle_soup() - self.origin).reshape(-1, 3).astype(np.float32)
-            prim = pyrender.Primitive(positions=soup, color_0=encode_ids(mesh.n_triangles),
-                                      material=material, mode=pyrender.constants.GLTF.TRIANGLES)
+            prim = pyrender.Primitive(
+                positions=(mesh.vertices - self.origin).astype(np.float32),
+                indices=mesh.faces.astype(np.uint32), material=material,
+                mode=pyrender.constants.GLTF.TRIANGLES)
             self._nodes[key] = self.scene.add(pyrender.Mesh([prim]), name=key)
         self._cam_node = None
         self._renderer: Any = None
@@ -148,14 +147,33 @@ class PyrenderBackend:
 
 @lru_cache(maxsize=1)
 def _id_renderer_class() -> type:
-    """pyrender's Renderer with multisampling disabled for every draw (defined once pyrender
-    has been imported on the chosen platform)."""
+    """pyrender's Renderer with multisampling disabled for every draw and the triangle-id
+    shaders for FLAT renders (defined once pyrender has been imported on the chosen platform)."""
     pyrender = gl.import_pyrender()
     from OpenGL import GL
+
+    from pyrender.shader_program import ShaderProgramCache
 
     class IdRenderer(pyrender.Renderer):  # type: ignore[misc, valid-type]
         def _bind_and_draw_primitive(self, primitive: Any, pose: Any, program: Any, flags: Any) -> None:
             GL.glDisable(GL.GL_MULTISAMPLE)
             super()._bind_and_draw_primitive(primitive, pose, program, flags)
+
+        def _get_primitive_program(self, primitive: Any, flags: Any, program_flags: Any) -> Any:
+            if not flags & pyrender.RenderFlags.FLAT:
+                return super()._get_primitive_program(primitive, flags, program_flags)
+            if getattr(self, "_id_programs", None) is None:
+                self._id_programs = ShaderProgramCache(shader_dir=str(SHADER_DIR))
+            default, self._program_cache = self._program_cache, self._id_programs
+            try:
+                return super()._get_primitive_program(primitive, flags, program_flags)
+            finally:
+                self._program_cache = default
+
+        def delete(self) -> None:
+            if getattr(self, "_id_programs", None) is not None:
+                self._id_programs.clear()
+                self._id_programs = None
+            super().delete()
 
     return IdRenderer

@@ -173,7 +173,10 @@ _WORKER: Optional[_FrameSource] = None
 
 
 def _worker_init(inputs: SequenceInputs, params: Params, exr_dir: Optional[Path]) -> None:
+    from threadpoolctl import threadpool_limits
+
     global _WORKER
+    threadpool_limits(limits=1, user_api="blas")
     _WORKER = _FrameSource(inputs, params, exr_dir)
 
 
@@ -185,14 +188,19 @@ def _worker_render(item: tuple[float, int]) -> tuple[np.ndarray, np.ndarray, str
 def _rendered(inputs: SequenceInputs, params: Params, exr_dir: Optional[Path],
               items: Sequence[tuple[float, int]]) -> Iterator[tuple[np.ndarray, np.ndarray, str]]:
     """Frames in ``items`` order, in this process or from a pool of ``render.workers``."""
+    from threadpoolctl import threadpool_limits
+
     workers = max(1, int(params.render.workers))
     if workers == 1:
-        source = _FrameSource(inputs, params, exr_dir)
-        try:
-            for item in items:
-                yield source(item)
-        finally:
-            source.backend.close()
+        # The hot matrix products are (N, 3) @ (3, 3): a multi-threaded BLAS only adds thread
+        # hand-off (tens of ms per product on a busy 2-core machine).
+        with threadpool_limits(limits=1, user_api="blas"):
+            source = _FrameSource(inputs, params, exr_dir)
+            try:
+                for item in items:
+                    yield source(item)
+            finally:
+                source.backend.close()
         return
     ctx = multiprocessing.get_context("spawn")   # fresh GL state per worker
     with ctx.Pool(workers, initializer=_worker_init, initargs=(inputs, params, exr_dir)) as pool:
@@ -252,23 +260,19 @@ def render_sequence(inputs: SequenceInputs, params: Params, store: Path,
     renderer = ""
     frames = _rendered(inputs, params, exr_dir, items)
     t_last = t_start = time.perf_counter()
-    try:
-        for (scale, i), (feats, ids, renderer) in zip(items, progress(frames, desc="render", total=len(items))):
-            fw, iw = writers[scale]
-            fw.append(feats)
-            iw.append(ids)
-            now = time.perf_counter()
-            seconds[scale_group(scale)] += now - t_last
-            t_last = now
-            if on_frame is not None:
-                on_frame(scale, i)
-    finally:
-        close = getattr(frames, "close", None)
-        if close is not None:
-            close()
-    for fw, iw in writers.values():
-        fw.close()
-        iw.close()
+    with _BackgroundWriter(writers) as out:
+        try:
+            for (scale, i), (feats, ids, renderer) in zip(items, progress(frames, desc="render", total=len(items))):
+                out.put(scale, feats, ids)
+                now = time.perf_counter()
+                seconds[scale_group(scale)] += now - t_last
+                t_last = now
+                if on_frame is not None:
+                    on_frame(scale, i)
+        finally:
+            close = getattr(frames, "close", None)
+            if close is not None:
+                close()
     total = time.perf_counter() - t_start
     for name, dt in seconds.items():
         log.info("%s: %d frames in %.1f s (%.1f frames/s, first frame's setup included)",
@@ -279,6 +283,55 @@ def render_sequence(inputs: SequenceInputs, params: Params, store: Path,
     return {"frames": n, "scales": scales, "seconds": seconds, "total_seconds": total,
             "fps": {k: n / v for k, v in seconds.items()}, "backend": r.backend,
             "gl_renderer": renderer}
+
+
+class _BackgroundWriter:
+    """Appends frames to the stores' writers in a thread, so compression (which releases the
+    GIL) overlaps the rendering of the next frames. At most ``depth`` frames wait (memory stays
+    flat); a writer error is re-raised in the caller; leaving the block closes every writer."""
+
+    def __init__(self, writers: Mapping[float, tuple[Any, Any]], depth: int = 2) -> None:
+        import queue
+        import threading
+
+        self._writers = writers
+        self._queue: "queue.Queue[Optional[tuple[float, np.ndarray, np.ndarray]]]" = queue.Queue(depth)
+        self._error: Optional[BaseException] = None
+        self._thread = threading.Thread(target=self._run, name="store-writer", daemon=True)
+
+    def __enter__(self) -> "_BackgroundWriter":
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            if self._error is not None:
+                continue                    # drain after a failure
+            scale, feats, ids = item
+            try:
+                fw, iw = self._writers[scale]
+                fw.append(feats)
+                iw.append(ids)
+            except BaseException as exc:  # noqa: BLE001 - re-raised in the caller
+                self._error = exc
+
+    def put(self, scale: float, feats: np.ndarray, ids: np.ndarray) -> None:
+        if self._error is not None:
+            raise self._error
+        self._queue.put((scale, feats, ids))
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        self._queue.put(None)
+        self._thread.join()
+        if exc_type is None:
+            if self._error is not None:
+                raise self._error
+            for fw, iw in self._writers.values():
+                fw.close()
+                iw.close()
 
 
 class _IdWriter:

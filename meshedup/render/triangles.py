@@ -349,8 +349,8 @@ def surface_features(mesh: TriangleMesh, ids: np.ndarray, camera: Camera, A: flo
                           np.einsum("ij,ij->i", n_w, to_cam))
         per_tri = np.stack([mesh.area[vis], n_c[:, 0], n_c[:, 1], n_c[:, 2],
                             mesh.edge_ratio[vis], view], axis=1).astype(np.float32)[inv]
-        rgb = (_barycentric_colour(mesh, vis, inv, R, c, ray / invz[:, None])
-               if mesh.colors is not None else np.zeros((len(pix), 3)))
+        rgb = (_barycentric_colour(mesh, vis, inv, R, c, ray)
+               if mesh.colors is not None else np.zeros((len(pix), 3), np.float32))
         cols = [rgb[:, 0], rgb[:, 1], rgb[:, 2], A * invz, *per_tri.T]
     out[:-1, pix] = np.stack(cols)
     out[-1, pix] = 1.0
@@ -362,28 +362,19 @@ def surface_features(mesh: TriangleMesh, ids: np.ndarray, camera: Camera, A: flo
 
 
 def _barycentric_colour(mesh: TriangleMesh, vis: np.ndarray, inv: np.ndarray, R: np.ndarray,
-                        c: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """(k, 3) vertex colours interpolated at camera-frame ``points`` (k, 3) on the triangles
-    ``vis[inv]``: per visible triangle the 2x3 least-squares map ``p - a -> (w_b, w_c)``."""
+                        c: np.ndarray, rays: np.ndarray) -> np.ndarray:
+    """(k, 3) vertex colours of triangles ``vis[inv]`` interpolated where the camera-frame
+    ``rays`` (k, 3) hit them: the barycentric weights of the hit point are proportional to the
+    scalar triple products ``(b x c) . r``, ``(c x a) . r``, ``(a x b) . r`` (vertices relative
+    to the camera centre), so no hit point or plane basis is needed (perspective-correct)."""
     assert mesh.colors is not None
     f = mesh.faces[vis]
-    a = (mesh.vertices[f[:, 0]] - c) @ R
-    v0 = (mesh.vertices[f[:, 1]] - c) @ R - a
-    v1 = (mesh.vertices[f[:, 2]] - c) @ R - a
-    d00 = np.einsum("ij,ij->i", v0, v0)
-    d01 = np.einsum("ij,ij->i", v0, v1)
-    d11 = np.einsum("ij,ij->i", v1, v1)
+    a, b, cc = ((mesh.vertices[f[:, k]] - c) @ R for k in range(3))
+    edges = np.stack([np.cross(b, cc), np.cross(cc, a), np.cross(a, b)], axis=1)   # (m, 3, 3)
+    s = np.einsum("kej,kj->ke", edges[inv], rays)
     with np.errstate(divide="ignore", invalid="ignore"):
-        den = 1.0 / (d00 * d11 - d01 * d01)
-    mb = (d11[:, None] * v0 - d01[:, None] * v1) * den[:, None]   # w_b = mb . (p - a)
-    mc = (d00[:, None] * v1 - d01[:, None] * v0) * den[:, None]   # w_c = mc . (p - a)
-    ca = mesh.colors[f[:, 0]]
-    table = np.concatenate([a, mb, mc, ca, mesh.colors[f[:, 1]] - ca, mesh.colors[f[:, 2]] - ca],
-                           axis=1)[inv]                        # (k, 18)
-    d = points - table[:, 0:3]
-    wb = np.einsum("ij,ij->i", table[:, 3:6], d)
-    wc = np.einsum("ij,ij->i", table[:, 6:9], d)
-    w = np.nan_to_num(np.stack([1.0 - wb - wc, wb, wc], axis=1), nan=1.0 / 3.0)
-    w = np.clip(w, 0.0, 1.0)
-    w /= np.maximum(w.sum(axis=1, keepdims=True), 1e-12)
-    return table[:, 9:12] + w[:, 1:2] * table[:, 12:15] + w[:, 2:3] * table[:, 15:18]
+        w = s / s.sum(axis=1, keepdims=True)
+    w = np.clip(np.nan_to_num(w, nan=1.0 / 3.0), 0.0, 1.0).astype(np.float32)
+    w /= np.maximum(w.sum(axis=1, keepdims=True), np.float32(1e-12))
+    cols = mesh.colors[f].astype(np.float32)                        # (m, 3 vertices, 3 channels)
+    return np.einsum("kv,kvc->kc", w, cols[inv])
