@@ -187,6 +187,7 @@ fusion:
   laser_stride: 1
   camera_stride: 4
   volume_unit_resolution: 16
+  prefetch: 2
   quality_pixel_stride: 4
   quality_sample_voxel: 0.1
   completeness_tol: 0.2

@@ -4,13 +4,16 @@ Prints, on the first ``--frames`` frames of a raw sequence (default ``data/raw/0
 
 - stereo: seconds per frame (``stereo.workers`` = 1, and 2 when ``--workers 2``);
 - fusion, per volume (camera, laser): seconds per frame of the stage's loop (read, prepare,
-  integrate) beside a bare loop of ``volume.integrate`` over the same prepared frames into a
-  fresh volume, in the same run; the ratio is the stage's overhead (aim <= 1.2; the laser's
-  includes projecting each scan into its virtual views, the camera's reading depth and PNG);
+  integrate; preparation runs ``fusion.prefetch`` frames ahead in a thread) beside a bare
+  loop of ``volume.integrate`` over the same prepared frames into a fresh volume, in the same
+  run; the ratio is the stage's overhead (aim <= 1.2; the laser's includes projecting each
+  scan into its virtual views, the camera's reading depth and PNG);
 - mesh extraction seconds vs frames integrated (open3d's legacy extraction is single-threaded).
 
 Usage: ``python bench/bench_recon.py [--raw data/raw/00] [--frames 30] [--workers 2]``.
 Wall seconds on a shared machine are noisy; CPU seconds (all threads) are printed beside them.
+On a busy machine run it with ``OMP_NUM_THREADS=1`` (open3d's OpenMP threads spin while
+waiting, which inflates CPU time under contention): the CPU ratios then measure work.
 """
 
 from __future__ import annotations
@@ -80,7 +83,7 @@ def bench_stereo(seq: KittiSequence, params, workers: list[int], store: Path) ->
             print(f"        identical to workers={workers[0]}: {same}")
 
 
-def bench_volume(name: str, make_inputs, volume_factory, n: int) -> None:  # noqa: ANN001
+def bench_volume(name: str, make_inputs, volume_factory, n: int, ahead: int) -> None:  # noqa: ANN001
     """Stage loop (read + prepare + integrate) vs a bare ``volume.integrate`` loop over the same
     prepared images. The bare loop runs once before (warm-up: allocator, OpenMP pool) and once
     after the stage loop; the ratio uses the faster bare run."""
@@ -97,11 +100,12 @@ def bench_volume(name: str, make_inputs, volume_factory, n: int) -> None:  # noq
     stats = fusion.VolumeStats(frames=n)
     vol = volume_factory()
     with Clock() as stage:
-        fusion.integrate_all(vol, make_inputs(), stats, name)
+        fusion.integrate_all(vol, make_inputs(), stats, name, ahead)
     loop = min(first, bare(), key=lambda c: c.wall)
     print(f"fusion  {name:6s}: stage {stage.wall / n:.3f} s/frame wall ({stage.cpu / n:.3f} CPU), "
           f"bare integrate loop {loop.wall / n:.3f} s/frame wall ({loop.cpu / n:.3f} CPU), "
-          f"overhead ratio {stage.wall / loop.wall:.2f} [{len(items)} depth images]")
+          f"overhead ratio {stage.wall / loop.wall:.2f} wall, {stage.cpu / loop.cpu:.2f} CPU "
+          f"[{len(items)} depth images]")
 
 
 def bench_extraction(name: str, make_inputs, volume_factory, n: int, marks: list[int]) -> None:  # noqa: ANN001
@@ -140,8 +144,8 @@ def main() -> None:
         las_inputs = lambda: itertools.islice(fusion.laser_inputs(seq, cfg), n)  # noqa: E731
         cam_vol = lambda: fusion.new_volume(cfg, True, cfg.camera_stride)  # noqa: E731
         las_vol = lambda: fusion.new_volume(cfg, False, cfg.laser_stride)  # noqa: E731
-        bench_volume("camera", cam_inputs, cam_vol, n)
-        bench_volume("laser", las_inputs, las_vol, n)
+        bench_volume("camera", cam_inputs, cam_vol, n, cfg.prefetch)
+        bench_volume("laser", las_inputs, las_vol, n, cfg.prefetch)
         marks = sorted({max(1, n // 4), max(1, n // 2), n})
         bench_extraction("camera", cam_inputs, cam_vol, n, marks)
         bench_extraction("laser", las_inputs, las_vol, n, marks)

@@ -389,6 +389,9 @@ class FusionConfig:
     """open3d depth sampling stride for the camera volume."""
     volume_unit_resolution: int = 16
     """Voxels per side of an open3d volume unit (block)."""
+    prefetch: int = 2
+    """Frames read and prepared ahead in a background thread while the volume integrates
+    (0 = none; results do not depend on it)."""
     quality_pixel_stride: int = 4
     """Quality vs truth: true depth is ray cast at every n-th pixel of cam2 (both axes)."""
     quality_sample_voxel: float = 0.1

@@ -30,6 +30,8 @@ Every function that can be handed bad data raises :class:`FusionError` naming th
 
 from __future__ import annotations
 
+import queue
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -290,10 +292,52 @@ def laser_inputs(seq: KittiSequence, cfg: FusionConfig) -> Iterator[tuple[int, l
         yield i, out
 
 
+def prefetch(items: Iterable[Any], depth: int) -> Iterator[Any]:
+    """Yield ``items`` in order while a background thread prepares up to ``depth`` ahead (PNG and
+    zarr decoding and numpy release the GIL, so preparing frame i+1 overlaps integrating frame i).
+    An exception in the producer is re-raised here; ``depth`` 0 iterates in this thread."""
+    if depth <= 0:
+        yield from items
+        return
+    q: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+    done = object()
+
+    def produce() -> None:
+        try:
+            for x in items:
+                while not stop.is_set():
+                    try:
+                        q.put((x, None), timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            q.put((done, None))
+        except BaseException as exc:  # noqa: BLE001 - handed to the consumer
+            q.put((done, exc))
+
+    worker = threading.Thread(target=produce, name="fusion-prefetch", daemon=True)
+    worker.start()
+    try:
+        while True:
+            x, exc = q.get()
+            if exc is not None:
+                raise exc
+            if x is done:
+                return
+            yield x
+    finally:
+        stop.set()
+        worker.join(timeout=5)
+
+
 def integrate_all(volume: Any, frames: Iterable[tuple[int, Integration | list[Integration]]],
-                  stats: VolumeStats, desc: str) -> VolumeStats:
-    """Integrate every frame's image(s) into ``volume``; frames with no valid depth are skipped."""
-    it = iter(frames)
+                  stats: VolumeStats, desc: str, ahead: int = 0) -> VolumeStats:
+    """Integrate every frame's image(s) into ``volume`` in order (frames prepared ``ahead`` in a
+    background thread, see :func:`prefetch`); frames with no valid depth are skipped."""
+    it = iter(prefetch(frames, ahead))
     bar = progress(desc=desc, total=stats.frames)
     while True:
         t0 = time.perf_counter()
@@ -340,7 +384,7 @@ def fuse_camera(seq: KittiSequence, stereo_path: Path, cfg: FusionConfig) -> tup
     depth = open_depth(stereo_path, len(seq), seq.image_size)
     volume = new_volume(cfg, color=True, stride=cfg.camera_stride)
     stats = integrate_all(volume, camera_inputs(seq, depth, stereo_path, cfg),
-                          VolumeStats(frames=len(seq)), f"fuse camera {seq.seq}")
+                          VolumeStats(frames=len(seq)), f"fuse camera {seq.seq}", cfg.prefetch)
     return extract_mesh(volume, f"camera volume from {stereo_path}", stats), stats
 
 
@@ -348,7 +392,7 @@ def fuse_laser(seq: KittiSequence, cfg: FusionConfig) -> tuple[Any, VolumeStats]
     """The laser mesh from the velodyne scans."""
     volume = new_volume(cfg, color=False, stride=cfg.laser_stride)
     stats = integrate_all(volume, laser_inputs(seq, cfg), VolumeStats(frames=len(seq)),
-                          f"fuse laser {seq.seq}")
+                          f"fuse laser {seq.seq}", cfg.prefetch)
     return extract_mesh(volume, f"laser volume from {seq.seq_dir / 'velodyne'}", stats), stats
 
 

@@ -29,6 +29,7 @@ TINY: dict[str, object] = {
     "synth.cy": 46.304,
     "synth.lidar.azimuth_steps": 512,
     "stereo.num_disparities": 48,
+    "fusion.laser_pixel_deg_x": 0.7,
     "render.scales": [0.5, 1.0],
     "evaluate.scales": [0.5, 1.0],
     "train.scale": 0.5,

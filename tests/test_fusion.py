@@ -342,3 +342,18 @@ def test_sensor_fov_band() -> None:
     # elevations 0, 5.7, -16.7 degrees; ranges 10, 10, 10.4, 1, 70
     seen = quality.in_sensor_fov(pts, T, -24.9, 2.0, 2.0, 50.0)
     np.testing.assert_array_equal(seen, [True, False, True, False, False])
+
+
+def test_prefetch_keeps_order_and_raises_producer_errors() -> None:
+    assert list(fusion.prefetch(iter(range(50)), 2)) == list(range(50))
+    assert list(fusion.prefetch(iter(range(5)), 0)) == list(range(5))
+
+    def broken():  # noqa: ANN202
+        yield 1
+        raise fusion.FusionError("frame 1 is bad")
+
+    got = []
+    with pytest.raises(fusion.FusionError, match="frame 1 is bad"):
+        for x in fusion.prefetch(broken(), 2):
+            got.append(x)
+    assert got == [1]

@@ -6,15 +6,19 @@ shader writes ``gl_PrimitiveID + 1`` (the face index, for one indexed draw) pack
 RGB (0 = background). It is double-sided, and ``GL_MULTISAMPLE`` is disabled for every draw
 (:func:`_id_renderer_class`): pyrender always draws into a 4x multisample framebuffer, whose
 resolve would otherwise blend ids at triangle edges; with multisampling off every sample of a
-pixel gets the pixel-centre fragment, so the resolve is exact. Pixel centres: pyrender's projection puts pixel ``u`` at ``[u, u + 1]``, so the principal
-point passed to it is ``cx + 0.5`` (``meshedup.render.camera`` convention: centres at integers).
+pixel gets the pixel-centre fragment, so the resolve is exact (the same holds on OSMesa, where
+``RenderFlags.SEG`` does not work). The ids are then refined by an exact float64 ray-triangle
+test (:func:`meshedup.render.triangles.refine_ids`) against OpenGL's sub-pixel snapping.
+
+Pixel centres: pyrender's projection puts pixel ``u`` at ``[u, u + 1]``, so the principal point
+passed to it is ``cx + 0.5`` (``meshedup.render.camera`` convention: centres at integers).
 """
 
 from __future__ import annotations
 
 import logging
-from pathlib import Path
 from functools import lru_cache
+from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np

@@ -78,10 +78,6 @@ class TriangleMesh:
     def n_triangles(self) -> int:
         return int(self.faces.shape[0])
 
-    def triangle_soup(self) -> np.ndarray:
-        """(F, 3, 3) float64 vertex positions of every triangle."""
-        return self.vertices[self.faces]
-
 
 def mesh_from_arrays(vertices: np.ndarray, faces: np.ndarray, colors: Optional[np.ndarray] = None,
                      name: str = "mesh") -> TriangleMesh:
