@@ -142,7 +142,8 @@ def machine_info() -> dict[str, Any]:
 
 def time_inference(predictor: PredictorLike, inputs: ScaleInputs, features_store: Path,
                    repeats: int) -> dict[str, Any]:
-    """Median wall time of ``repeats`` single-frame predictions (after one warm-up), ms."""
+    """Median (and minimum) wall time of ``repeats`` single-frame predictions after one warm-up,
+    ms. On a shared machine the minimum is the least disturbed figure."""
     frame = store.read_frames(inputs.features, slice(0, 1), features_store).astype(np.float32)
     predictor.predict(frame, inputs.channels)
     times = []
@@ -150,7 +151,8 @@ def time_inference(predictor: PredictorLike, inputs: ScaleInputs, features_store
         t0 = time.perf_counter()
         predictor.predict(frame, inputs.channels)
         times.append((time.perf_counter() - t0) * 1e3)
-    return {"ms_per_frame": float(np.median(times)), "ms_all": [round(t, 3) for t in times],
+    return {"ms_per_frame": float(np.median(times)), "ms_min": float(np.min(times)),
+            "ms_all": [round(t, 3) for t in times],
             "height": inputs.h, "width": inputs.w, "repeats": len(times), "machine": machine_info(),
             "device": str(getattr(predictor, "device", "cpu"))}
 
@@ -200,11 +202,13 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
             "fold": fold, "A": A, "far_invdepth": min_inv, "units": "A/m", "source": str(features_store),
             "model_features": list(predictor.features), "params": to_dict(params),
             "description": "delta = predicted error Δ* (estimate of A/d_c - A/d_l; the raw network "
-                           "output on every pixel); invdepth = A/d_c - Δ* where the camera mesh has a "
-                           "surface (clamped below at far_invdepth = A/render.zfar), else 0"})
+                           "output on every pixel); invdepth = A/d_c - Δ* (A/d_c = 0 in camera-mesh holes, "
+                           "so the correction may fill them), 0 where that is <= far_invdepth = "
+                           "A/render.zfar (no surface)"})
     plot_dir = out_dir / "plots"
     plot_dir.mkdir(parents=True, exist_ok=True)
-    fig_scale = max(scales)
+    # figures at the scale the model was trained for (the headline table's), else the largest
+    fig_scale = train_scale if train_scale in scales else max(scales)
     kept: list[FrameData] = []
     ablation_out: dict[str, Any] | None = None
 
@@ -250,7 +254,7 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
                 d = _check_delta(predictor.predict(feats, inp.channels, disabled=off), shape, f"ablation {key}")
                 abl_pred[key] = correct(inv_c, d, min_inv)
             for j in range(shape[0]):
-                acc["baseline"].add(inv_c[j], inv_l[j], mask[j], inv_c[j])
+                acc["baseline"].add(zero[j], inv_l[j], mask[j], inv_c[j], zclamped[j])
                 acc["corrected"].add(corr[j], inv_l[j], mask[j], inv_c[j], clamped[j])
                 acc["zero"].add(zero[j], inv_l[j], mask[j], inv_c[j], zclamped[j])
                 acc["median"].add(med[j], inv_l[j], mask[j], inv_c[j], mclamped[j])
@@ -258,7 +262,7 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
                     a.add(abl_pred[key][0][j], inv_l[j], mask[j], inv_c[j], abl_pred[key][1][j])
                 if writers:
                     writers["delta"].append(d_pred[j])
-                    writers["invdepth"].append(corr[j])
+                    writers["invdepth"].append(np.where(clamped[j], np.float32(0), corr[j]))
                 i = sl.start + j
                 if i in fig_idx:
                     kept.append(FrameData(

@@ -4,13 +4,11 @@
 ``invdepth`` channel (camera mesh) and ``A/d_l`` its ``laser_invdepth`` channel (laser mesh),
 both already scaled by the store's ``A``.
 
-Mask: the paper masks by the laser alone ("where the laser mesh has a surface"). Where the
-laser has a surface but the camera mesh has none (a hole in the camera mesh), the camera's
-inverse depth is 0 by convention, and Δgt would be ``-A/d_l``: an "error" of a surface that was
-never reconstructed, which no correction ``A/d_c - Δ*`` of that pixel can use (there is no
-camera depth to correct). We therefore use ``mask = laser_valid & valid`` (both meshes have a
-surface) and set Δgt = 0 elsewhere; the fraction of pixels that the camera mask removes is
-recorded per frame (``camera_hole_fraction``) so the choice is visible.
+Mask: as the paper (and design §4), where the laser mesh has a surface (``laser_valid``).
+Where the camera mesh has a hole there, its inverse depth is 0 by convention ("no surface"), so
+Δgt = ``-A/d_l``: the correction ``A/d_c - Δ*`` can fill the hole, and an uncorrected hole
+counts as an error in the metrics, as it does for a user of the mesh. The fraction of pixels
+that are such holes is recorded per frame (``camera_hole_fraction``).
 """
 
 from __future__ import annotations
@@ -37,12 +35,13 @@ def delta_gt(invdepth: np.ndarray, laser_invdepth: np.ndarray, valid: np.ndarray
         laser_invdepth: same shape, laser-mesh inverse depth A/d_l, A/m.
         valid, laser_valid: same shape, 1 where the camera / laser mesh has a surface.
     Returns:
-        ``delta`` float32 (A/m; 0 outside the mask) and ``mask`` uint8 (1 = both surfaces).
+        ``delta`` float32 (A/m; 0 outside the mask) and ``mask`` uint8 (1 = laser surface).
     """
     shapes = {a.shape for a in (invdepth, laser_invdepth, valid, laser_valid)}
     if len(shapes) != 1:
         raise ValueError(f"delta_gt: inputs differ in shape: {sorted(shapes)}")
-    mask = (np.asarray(valid) > 0.5) & (np.asarray(laser_valid) > 0.5)
+    mask = np.asarray(laser_valid) > 0.5
+    invdepth = np.where(np.asarray(valid) > 0.5, invdepth, 0.0)  # "no surface" is 0, exactly
     for name, a in (("invdepth", invdepth), ("laser_invdepth", laser_invdepth)):
         if not np.isfinite(a[mask]).all():
             raise ValueError(f"delta_gt: non-finite {name} on valid pixels")
@@ -90,7 +89,7 @@ def build_groundtruth(features_path: Path, out_path: Path, A: float,
             shard = int(shard_frames or (arr.shards[0] if arr.shards else 1))
             out_attrs = {"A": A, "scale": g.attrs.get("scale"), "width": w, "height": h,
                          "source": f"{features_path}/{name}/features",
-                         "mask": "laser_valid & valid (both meshes have a surface)",
+                         "mask": "laser_valid (the laser mesh has a surface)",
                          "units": {"delta": "A/m (A/d_c - A/d_l)", "mask": "1"}}
             gg = store.create_group(tmp, out_attrs, group=name)
             wd = store.FrameWriter(gg, "delta", n, (h, w), shard, {"units": "A/m"})

@@ -5,10 +5,13 @@ Conventions (design §4):
 - Inputs are *inverse-depth* images ``A/d`` (A from ``data.A``; d = camera z in metres), 0 where
   a mesh has no surface. Metrics are reported with A divided out, i.e. in 1/m (the paper's
   table uses A = 1).
-- The valid set X of a frame is ``mask & (inv_gt > 0) & (inv_c > 0)``: the ground-truth mask of
-  ``data/gt/<seq>.zarr`` (laser and camera surface present), intersected with the pixels where
-  both inverse depths really are positive (mask pixels without a surface are counted in
-  ``pixels_dropped`` so an inconsistent mask is visible, never silently used).
+- The valid set X of a frame is ``mask & (inv_gt > 0)``: the ground-truth mask of
+  ``data/gt/<seq>.zarr`` (the laser mesh has a surface; paper and design §4), intersected with
+  the pixels where the laser inverse depth really is positive (mask pixels without one are
+  counted in ``pixels_dropped`` so an inconsistent mask is visible, never silently used).
+  Holes of the camera mesh inside X count: there the uncorrected camera has no surface
+  (inverse depth 0), which :func:`correct` puts at the far plane, so a hole is an error of
+  about A/d_l, as it is for a user of the mesh; their number is ``pixels_camera_hole``.
 - RMSE = sqrt(mean_X (1/d* - 1/d_l)^2) in 1/m; δ_k = mean_X [max(d_l/d*, d*/d_l) < thr_k].
 - KITTI-style depth metrics (abs_rel, sq_rel, RMSE in metres, RMSE log) on X restricted to
   laser depths d_l <= ``depth_cap``; predicted depths are capped at ``depth_cap`` (Eigen et al.'s
@@ -19,9 +22,11 @@ Conventions (design §4):
   ``frames_empty``; a sequence with no valid pixel at all raises :class:`MetricsError`.
 
 Correction: corrected inverse depth = A/d_c - Δ* (the algebra of the paper's equation; its
-printed "d* = d_c - 1/Δ*" is a typo). Where that is below ``min_invdepth`` (≤ 0 means "beyond
-infinity", 0 < x < min means beyond the far plane), it is clamped to ``min_invdepth`` — the far
-plane, A / ``render.zfar`` — and counted (``pixels_clamped``).
+printed "d* = d_c - 1/Δ*" is a typo), at every pixel (A/d_c = 0 in a camera hole, so Δ* < 0
+fills it). Where that is below ``min_invdepth`` (≤ 0 means "beyond infinity", 0 < x < min
+means beyond the far plane), it is clamped to ``min_invdepth`` — the far plane,
+A / ``render.zfar`` — and counted (``pixels_clamped``). The baseline is ``correct(inv_c, 0)``:
+the camera mesh as it is, its holes at the far plane.
 """
 
 from __future__ import annotations
@@ -39,7 +44,7 @@ class MetricsError(ValueError):
 
 # ----------------------------------------------------------------------------- correction
 def correct(inv_c: np.ndarray, delta: np.ndarray, min_invdepth: float) -> tuple[np.ndarray, np.ndarray]:
-    """Corrected inverse depth ``inv_c - delta`` where the camera has a surface, else 0.
+    """Corrected inverse depth ``inv_c - delta``, clamped below at ``min_invdepth``.
 
     Args:
         inv_c: camera inverse depth A/d_c, any shape (e.g. ``(N, H, W)``), 0 = no surface.
@@ -47,8 +52,8 @@ def correct(inv_c: np.ndarray, delta: np.ndarray, min_invdepth: float) -> tuple[
         min_invdepth: smallest allowed corrected inverse depth (A / far plane), > 0.
 
     Returns:
-        ``(corrected, clamped)``: corrected inverse depth (float32, same shape; pixels without a
-        camera surface stay 0) and the bool mask of surface pixels clamped to ``min_invdepth``.
+        ``(corrected, clamped)``: corrected inverse depth (float32, same shape, > 0 everywhere)
+        and the bool mask of pixels clamped to ``min_invdepth`` (e.g. unfilled camera holes).
     """
     inv_c = np.asarray(inv_c, dtype=np.float32)
     delta = np.asarray(delta, dtype=np.float32)
@@ -58,9 +63,8 @@ def correct(inv_c: np.ndarray, delta: np.ndarray, min_invdepth: float) -> tuple[
         raise MetricsError(f"min_invdepth must be > 0, got {min_invdepth}")
     if not np.isfinite(delta).all():
         raise MetricsError(f"Δ has {int((~np.isfinite(delta)).sum())} non-finite values")
-    surface = inv_c > 0
-    out = np.where(surface, inv_c - delta, np.float32(0)).astype(np.float32)
-    clamped = surface & (out < min_invdepth)
+    out = (inv_c - delta).astype(np.float32)
+    clamped = out < min_invdepth
     out[clamped] = np.float32(min_invdepth)
     return out, clamped
 
@@ -134,7 +138,7 @@ class MetricAccumulator:
         n_bins = max(edges.size - 1, 0)
         # per bin: pixels, sum of squared inverse-depth error, δ1 hits
         self._bins = np.zeros((n_bins, 3), dtype=np.float64)
-        for k in ("n", "sq_inv", "n_cap", "abs_rel", "sq_rel", "sq_m", "sq_log", "clamped", "dropped"):
+        for k in ("n", "sq_inv", "n_cap", "abs_rel", "sq_rel", "sq_m", "sq_log", "clamped", "dropped", "holes"):
             self._sums[k] = 0.0
         for k in range(len(self.thresholds)):
             self._sums[f"hit{k}"] = 0.0
@@ -147,7 +151,7 @@ class MetricAccumulator:
             inv_pred: ``(H, W)`` predicted (or baseline) inverse depth A/d*.
             inv_gt: ``(H, W)`` laser inverse depth A/d_l, 0 = no surface.
             mask: ``(H, W)`` ground-truth valid mask (bool or 0/1).
-            inv_c: ``(H, W)`` camera inverse depth (defines "camera surface"); default inv_pred.
+            inv_c: ``(H, W)`` camera inverse depth, to count camera holes in X; default inv_pred.
             clamped: ``(H, W)`` bool, pixels whose corrected inverse depth was clamped.
         """
         inv_pred = np.asarray(inv_pred, dtype=np.float64)
@@ -157,13 +161,14 @@ class MetricAccumulator:
         shapes = {a.shape for a in (inv_pred, inv_gt, mask, inv_c)}
         if len(shapes) != 1 or inv_pred.ndim != 2:
             raise MetricsError(f"frame arrays must share one (H, W) shape, got {sorted(shapes)}")
-        x = mask & (inv_gt > 0) & (inv_c > 0)
+        x = mask & (inv_gt > 0)
         if not (np.isfinite(inv_pred[x]).all() and np.isfinite(inv_gt[x]).all()):
             raise MetricsError("non-finite inverse depth on valid pixels")
         if np.any(inv_pred[x] <= 0):
             raise MetricsError("predicted inverse depth <= 0 on valid pixels (clamp it with correct())")
         s = self._sums
         s["dropped"] += float((mask & ~x).sum())
+        s["holes"] += float((x & ~(inv_c > 0)).sum())
         if clamped is not None:
             s["clamped"] += float((np.asarray(clamped, bool) & x).sum())
         p, g = inv_pred[x] / self.A, inv_gt[x] / self.A  # 1/m
@@ -232,7 +237,8 @@ class MetricAccumulator:
         return {
             "pooled": pooled, "per_image": per_image, "per_range": per_range,
             "pixels": int(s["n"]), "pixels_capped": int(nc), "pixels_clamped": int(s["clamped"]),
-            "pixels_dropped": int(s["dropped"]), "frames": n_frames,
+            "pixels_dropped": int(s["dropped"]), "pixels_camera_hole": int(s["holes"]),
+            "frames": n_frames,
             "frames_empty": sum(1 for f in self._frames if f["pixels"] == 0),
         }
 

@@ -44,6 +44,16 @@ def test_inspect_summarises_channels(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert depth["valid"] == pytest.approx(0.5) and depth["max"] == 2.0
 
 
+def test_integer_ids_count_non_negative_as_valid(tmp_path: Path) -> None:
+    g = create_group(tmp_path / "i.zarr", group="s1")
+    fw = FrameWriter(g, "ids", 1, (2, 2, 2), 1, {"channels": ["camera_id", "laser_id"]}, dtype="int32")
+    fw.append(np.array([[[-1, 0], [5, -1]], [[-1, -1], [-1, 7]]], np.int32))
+    fw.close()
+    stats = channel_stats(open_group(tmp_path / "i.zarr", "s1")["ids"], tmp_path / "i.zarr")
+    assert [s["valid"] for s in stats] == [0.5, 0.25]
+    assert stats[0]["min"] == -1 and stats[1]["max"] == 7
+
+
 def test_export_frame_writes_previews(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     store = _store(tmp_path / "x.zarr")
     out = tmp_path / "png"

@@ -73,7 +73,9 @@ def test_prediction_store_schema_and_values(tmp_path):
     np.testing.assert_allclose(g["delta"][:][mask], gt["delta"][:][mask], atol=1e-7)
     np.testing.assert_allclose(g["invdepth"][:][mask], 0.5, atol=1e-6)   # = the laser plane
     assert store.open_group(out / "pred.zarr").attrs["far_invdepth"] == pytest.approx(1 / PARAMS.render.zfar)
-    no_surface = store.open_group(fs, "s0.5")["features"][:, CH.index("valid")] == 0
+    # no surface in either mesh (the oracle predicts Δ* = 0 there): stored as 0, "no surface"
+    f5 = store.open_group(fs, "s0.5")["features"]
+    no_surface = (f5[:, CH.index("valid")] == 0) & (f5[:, CH.index("laser_valid")] == 0)
     assert no_surface.any() and np.all(g["invdepth"][:][no_surface] == 0)
 
 

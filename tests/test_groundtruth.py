@@ -34,11 +34,14 @@ def test_planes_exact_and_holes_masked(tmp_path: Path, A: float) -> None:
     delta, mask = np.asarray(g["delta"][:]), np.asarray(g["mask"][:])
     assert delta.shape == (3, H, W) and delta.dtype == np.float32 and mask.dtype == np.uint8
     expected_mask = np.ones((H, W), bool)
-    expected_mask[LASER_HOLE] = False
-    expected_mask[CAMERA_HOLE] = False
+    expected_mask[LASER_HOLE] = False  # the mask is the laser's surface (paper, design §4)
+    both = expected_mask.copy()
+    both[CAMERA_HOLE] = False
     for f in range(3):
         assert np.array_equal(mask[f].astype(bool), expected_mask)
-        assert np.all(delta[f][expected_mask] == np.float32(A / 4))  # exact
+        assert np.all(delta[f][both] == np.float32(A / 4))  # exact
+        # a camera hole under a laser surface: no-surface inverse depth 0, so Δgt = -A/d_l
+        assert np.all(delta[f][CAMERA_HOLE] == np.float32(-A / 4))
         assert np.all(delta[f][~expected_mask] == 0.0)
     assert g.attrs["A"] == A and g.attrs["scale"] == 0.25
     assert g.attrs["valid_fraction"] == pytest.approx([expected_mask.mean()] * 3)
@@ -55,7 +58,7 @@ def test_delta_gt_function() -> None:
     inv = np.array([[0.5, 0.5, 0.0]], np.float32)
     linv = np.array([[0.25, 0.0, 0.1]], np.float32)
     d, m = delta_gt(inv, linv, inv > 0, linv > 0)
-    assert d.tolist() == [[0.25, 0.0, 0.0]] and m.tolist() == [[1, 0, 0]]
+    assert d.tolist() == [[0.25, 0.0, np.float32(-0.1)]] and m.tolist() == [[1, 0, 1]]
     with pytest.raises(ValueError, match="shape"):
         delta_gt(inv, linv[:, :2], inv > 0, linv > 0)
     with pytest.raises(ValueError, match="non-finite"):

@@ -63,16 +63,19 @@ def test_pooled_vs_per_image_differ():
     assert r["pixels"] == 4 and r["frames"] == 2 and r["frames_empty"] == 0
 
 
-def test_valid_set_is_mask_and_both_surfaces():
+def test_valid_set_is_mask_and_laser_surface_camera_holes_count():
     gt = np.array([[0.5, 0.5, 0.0, 0.5]])
-    pred = np.array([[0.5, 0.1, 0.5, 0.5]])
     inv_c = np.array([[0.5, 0.1, 0.5, 0.0]])
     mask = np.array([[1, 0, 1, 1]], np.uint8)        # px 2 has no laser, px 3 no camera surface
+    pred, _ = correct(inv_c, np.zeros_like(inv_c), min_invdepth=0.005)   # the baseline
     acc = _acc()
     acc.add(pred, gt, mask, inv_c)
     r = acc.result()
-    assert r["pixels"] == 1 and r["pooled"]["rmse"] == 0.0
-    assert r["pixels_dropped"] == 2                  # mask said valid, but a surface is missing
+    assert r["pixels"] == 2                          # px 0 and the camera hole px 3
+    assert r["pixels_camera_hole"] == 1
+    assert r["pooled"]["rmse"] == pytest.approx(math.sqrt((0.5 - 0.005) ** 2 / 2), rel=1e-6)
+    assert r["pooled"]["delta1"] == 0.5              # the hole is a miss
+    assert r["pixels_dropped"] == 1                  # mask said valid, but no laser surface
 
 
 def test_empty_frame_is_nan_and_left_out_all_empty_raises():
@@ -114,8 +117,10 @@ def test_correct_is_invdepth_minus_delta_and_clamps_nonpositive():
     inv_c = np.array([0.5, 0.5, 0.5, 0.0], np.float32)
     delta = np.array([0.1, 0.5, 0.7, 0.3], np.float32)
     out, clamped = correct(inv_c, delta, min_invdepth=0.005)
-    np.testing.assert_allclose(out, [0.4, 0.005, 0.005, 0.0])   # d* = A / (A/d_c - Δ*), not d_c - 1/Δ*
-    assert clamped.tolist() == [False, True, True, False]      # ≤ 0 -> far plane; no surface stays 0
+    np.testing.assert_allclose(out, [0.4, 0.005, 0.005, 0.005])  # d* = A / (A/d_c - Δ*), not d_c - 1/Δ*
+    assert clamped.tolist() == [False, True, True, True]        # ≤ 0 -> far plane (a hole too)
+    filled, cl = correct(inv_c, np.array([0, 0, 0, -0.25], np.float32), min_invdepth=0.005)
+    assert filled[3] == np.float32(0.25) and not cl[3]          # Δ* < 0 fills a camera hole
     acc = _acc()
     acc.add(out[None, :3], np.full((1, 3), 0.5), np.ones((1, 3)), inv_c[None, :3], clamped[None, :3])
     r = acc.result()

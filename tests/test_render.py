@@ -140,10 +140,12 @@ def test_no_surface_is_zero_everywhere(backend_name: str) -> None:
     feats, ids = render_frame(be, {"camera": mesh, "laser": mesh}, cam, image, A=1.0)
     none = ids[0] < 0
     assert 0 < none.mean() < 1
-    assert (feats[:, none] == 0).all()
+    mesh_channels = [i for i, c in enumerate(CHANNELS) if not c.startswith("rgb.")]
+    assert (feats[mesh_channels][:, none] == 0).all()
     assert (ids[:, none] == -1).all()
     assert (_channel(feats, "valid")[~none] == 1).all()
-    np.testing.assert_allclose(_channel(feats, "rgb.G")[~none], 200 / 255, rtol=1e-6)
+    # rgb is the real camera image: defined with or without a mesh surface
+    np.testing.assert_allclose(_channel(feats, "rgb.G"), 200 / 255, rtol=1e-6)
 
 
 def test_camera_and_laser_renders_of_one_mesh_agree_exactly(backend_name: str) -> None:

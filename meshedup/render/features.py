@@ -3,8 +3,8 @@
 A feature *group* (what ``data.features`` lists, what the ablation disables) expands to one or
 more *channels* in the ``features`` array of a feature store (``data/features/<seq>.zarr``,
 group ``s<scale>``), in this order. Units are in :data:`UNITS`. "No surface" is 0 in every
-channel, with ``valid`` (camera mesh) and ``laser_valid`` (laser mesh) masks saying which pixels
-have one.
+mesh channel, with ``valid`` (camera mesh) and ``laser_valid`` (laser mesh) masks saying which
+pixels have one; ``rgb`` is the real image_2, defined at every pixel.
 """
 
 from __future__ import annotations

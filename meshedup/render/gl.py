@@ -3,7 +3,8 @@
 PyOpenGL binds its platform (EGL, OSMesa, GLX) at first import, so :func:`offscreen_renderer`
 must run before anything imports ``OpenGL`` or ``pyrender``. ``egl`` is tried first (works on a
 GPU and on Mesa llvmpipe); if an EGL context cannot be created (probed in a subprocess, since a
-failed EGL import cannot be undone in-process), ``osmesa`` is used. Used by the synthetic camera
+failed EGL import cannot be undone in-process), ``osmesa`` is used. A ``PYOPENGL_PLATFORM``
+already set to the preferred platform is trusted as it is (set it to skip the ~1 s probe). Used by the synthetic camera
 renderer and by the feature renderer alike.
 """
 
@@ -51,6 +52,8 @@ def select_platform(preferred: str = "egl") -> str:
                 "OpenGL was imported before the headless platform was chosen; "
                 "call meshedup.render.gl.select_platform() first")
         return current
+    if current == preferred:
+        return current  # already chosen (by the user or a parent process): no probe
     order = [preferred] + [p for p in PLATFORMS if p != preferred]
     for platform in order:
         if _probe(platform):

@@ -77,7 +77,7 @@ def render_frame(backend: Backend, meshes: Mapping[str, TriangleMesh], camera: C
                                       rays, full=True, depth_range=depth_range)
     las_f, las_ids = surface_features(meshes["laser"], backend.ids("laser", camera), camera, A,
                                       rays, full=False, depth_range=depth_range)
-    rgb = resample_rgb(image, camera.width, camera.height) * cam_f["valid"]
+    rgb = resample_rgb(image, camera.width, camera.height)  # the real image: defined everywhere
     chans = dict(cam_f)
     chans.update({"rgb.R": rgb[0], "rgb.G": rgb[1], "rgb.B": rgb[2],
                   "laser_invdepth": las_f["invdepth"], "laser_valid": las_f["valid"]})
@@ -252,7 +252,9 @@ def render_sequence(inputs: SequenceInputs, params: Params, store: Path,
         writers[scale] = (
             FrameWriter(g, "features", n, (len(CHANNELS), h, w), r.shard_frames,
                         {"channels": list(CHANNELS), "units": [unit_of(c) for c in CHANNELS]}),
-            _IdWriter(g, n, (len(ID_CHANNELS), h, w), r.shard_frames),
+            FrameWriter(g, "ids", n, (len(ID_CHANNELS), h, w), r.shard_frames,
+                        {"channels": list(ID_CHANNELS), "units": "triangle index, -1 = none"},
+                        dtype="int32", dims=DIMS_IDS, fill_value=-1),
         )
     # frame-major: each image is decoded once for all scales
     items = [(scale, i) for i in range(n) for scale in scales]
@@ -332,44 +334,3 @@ class _BackgroundWriter:
             for fw, iw in self._writers.values():
                 fw.close()
                 iw.close()
-
-
-class _IdWriter:
-    """The int32 ``ids`` array: streamed like :class:`meshedup.store.FrameWriter`, with its own
-    dimension names (:data:`DIMS_IDS`)."""
-
-    def __init__(self, group: Any, n_frames: int, frame_shape: tuple[int, int, int],
-                 shard_frames: int) -> None:
-        import zarr
-        from zarr.codecs import BloscCodec
-
-        shard = max(1, min(int(shard_frames), n_frames))
-        self.array = zarr.create_array(
-            group.store_path.store, name=f"{group.path}/ids".strip("/"),
-            shape=(n_frames, *frame_shape), dtype="int32", chunks=(1, *frame_shape),
-            shards=(shard, *frame_shape), compressors=BloscCodec(cname="zstd", clevel=3),
-            dimension_names=DIMS_IDS, fill_value=-1,
-            attributes={"channels": list(ID_CHANNELS), "units": "triangle index, -1 = none"})
-        self.n_frames, self.shard, self.frame_shape = n_frames, shard, tuple(frame_shape)
-        self._buf: list[np.ndarray] = []
-        self._start = 0
-
-    def append(self, frame: np.ndarray) -> None:
-        if tuple(frame.shape) != self.frame_shape:
-            raise ValueError(f"{self.array.name}: frame shape {frame.shape} != {self.frame_shape}")
-        self._buf.append(np.asarray(frame, dtype=np.int32))
-        if len(self._buf) == self.shard:
-            self._flush()
-
-    def _flush(self) -> None:
-        if self._buf:
-            stop = self._start + len(self._buf)
-            self.array[self._start:stop] = np.stack(self._buf)
-            self._start, self._buf = stop, []
-
-    def close(self) -> None:
-        from meshedup.store import StoreError
-
-        self._flush()
-        if self._start != self.n_frames:
-            raise StoreError(f"{self.array.name}: wrote {self._start} of {self.n_frames} frames")
