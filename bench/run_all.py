@@ -19,6 +19,15 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 
+# Arguments per benchmark: on the default run's data when it exists (`dvc repro` first), and the
+# 2-workers-vs-1 comparison of the parallel frame loops.
+ARGS: dict[str, list[str]] = {
+    "bench_recon": ["--raw", "data/raw/00", "--frames", "20", "--workers", "2"],
+    "bench_render": ["--fused", "data/fused/00", "--raw", "data/raw/00", "--frames", "10"],
+    "bench_train": ["--features-dir", "data/features", "--gt-dir", "data/gt"],
+}
+NEEDS = {"bench_recon": "data/raw/00", "bench_render": "data/fused/00", "bench_train": "data/gt/00.zarr"}
+
 
 def machine() -> str:
     cpu = "unknown CPU"
@@ -58,13 +67,17 @@ def main(argv: list[str]) -> int:
     for script in scripts:
         print(f"== {script.name}", flush=True)
         t0 = time.perf_counter()
-        res = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+        args = ARGS.get(script.stem, [])
+        if script.stem in NEEDS and not (HERE.parent / NEEDS[script.stem]).exists():
+            args = []  # no pipeline data yet: the benchmark's own synthetic inputs
+        res = subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True,
                              cwd=HERE.parent)
         took = time.perf_counter() - t0
         print(res.stdout, end="")
         status = "ok" if res.returncode == 0 else f"FAILED (exit {res.returncode})"
         failed += res.returncode != 0
-        lines += [f"## {script.stem} ({status}, {took:.0f} s)", "", "```", res.stdout.rstrip()]
+        lines += [f"## {script.stem} ({status}, {took:.0f} s)", "",
+                  f"`python bench/{script.name} {' '.join(args)}`", "", "```", res.stdout.rstrip()]
         if res.returncode:
             lines.append(res.stderr.rstrip()[-3000:])
         lines += ["```", ""]

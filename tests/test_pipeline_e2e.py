@@ -7,12 +7,14 @@ plots and experiment tables DVC shows are there.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import re
 from pathlib import Path
 
 import pytest
+import yaml
 
 from project_copy import make_copy, run
 
@@ -72,6 +74,29 @@ def test_dvc_shows_metrics_and_plots(project: Path):
     assert "data/report/metrics.json" in shown and "data/eval/06/metrics.json" in shown
     plots = run(["dvc", "plots", "show", "--json"], project).stdout
     assert "data/models/06/live/plots/metrics" in plots
+
+
+def _lock_hashes(project: Path) -> dict[str, str]:
+    lock = yaml.safe_load((project / "dvc.lock").read_text())
+    return {f"{name}:{out['path']}": out.get("md5", "")
+            for name, stage in lock["stages"].items() for out in stage.get("outs", [])
+            # wall-clock timings (evaluate's timing.json, DVCLive's epoch_s) may differ
+            if "timing" not in out["path"] and "/live" not in out["path"]}
+
+
+def test_forced_rerun_is_deterministic(project: Path):
+    """Same params -> identical arrays and meshes (synthesize..groundtruth), model and metrics."""
+    meshes = [project / "data/fused/00" / n for n in ("camera.ply", "laser.ply")]
+    before_meshes = [hashlib.sha256(p.read_bytes()).hexdigest() for p in meshes]
+    before = _lock_hashes(project)
+    targets = ["synthesize@00", "stereo@00", "fuse@00", "render@00", "groundtruth@00",
+               "train@06", "evaluate@06"]
+    run(["dvc", "repro", "--force", "--single-item", *targets], project)
+    after = _lock_hashes(project)
+    # fuse's folder holds report.json with its timings: compare its meshes file by file
+    changed = [k for k in before if before[k] != after.get(k) and k != "fuse@00:data/fused/00"]
+    assert not changed, changed
+    assert [hashlib.sha256(p.read_bytes()).hexdigest() for p in meshes] == before_meshes
 
 
 def test_exp_run_with_train_param_reruns_only_downstream(project: Path):
