@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import os
 
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as pipeline/train.py (before torch loads)
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as pipeline/__init__.py (before torch loads)
 
 import argparse  # noqa: E402
 import platform  # noqa: E402

@@ -11,19 +11,12 @@ sequences (meshedup.train); writes ``<model_dir>/model.pt`` and DVCLive logs in
 
 from __future__ import annotations
 
-import os
+import argparse
+from pathlib import Path
 
-# OpenMP threads that sleep instead of spinning while they wait: on a shared 2-core machine
-# spinning threads starve each other (measured: 35 vs 2-5 samples/s with another job running).
-# Must be set before torch loads its OpenMP runtime; an explicit setting wins.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-
-import argparse  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-from meshedup.config import Params  # noqa: E402
-from meshedup.train import train_fold  # noqa: E402
-from pipeline._stage import run_stage  # noqa: E402
+from meshedup.config import Params
+from meshedup.train import train_fold
+from pipeline._stage import run_stage
 
 
 def _paths(ap: argparse.ArgumentParser) -> None:
