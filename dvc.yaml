@@ -57,7 +57,8 @@ stages:
         - meshedup/render
         - meshedup/exr.py
         - data/raw/${item}
-        - data/fused/${item}
+        - data/fused/${item}/camera.ply
+        - data/fused/${item}/laser.ply
       params:
         - data.A
         - render
@@ -97,6 +98,8 @@ stages:
         - data.A
         - model
         - train
+        - evaluate.thresholds
+        - render.zfar
         - profile
         - profiles
       outs:

@@ -11,6 +11,7 @@ profiles:
     model:
       width: 1.0
       blocks: [3, 4, 6, 3]
+      refine: 0   # the paper's FCRN exactly; 16 adds the refinement head of the cpu profile
     train:
       epochs: 250
       epochs_low: 50
@@ -52,9 +53,9 @@ synth:
   calib_error_deg: 0.1
   png_compression: 1
   lidar:
-    rings: 64
-    fov_up: 2.0
-    fov_down: -24.9
+    rings: 128
+    fov_up: 22.5
+    fov_down: -22.5
     azimuth_steps: 2048
     min_range: 2.0
     max_range: 120.0
@@ -180,10 +181,10 @@ fusion:
   laser_min_depth: 2.0
   laser_views: 6
   laser_view_fov_deg: 60.0
-  laser_fov_up_deg: 2.0
+  laser_fov_up_deg: 22.5
   laser_fov_down_deg: -24.9
   laser_pixel_deg_x: 0.18
-  laser_pixel_deg_y: 0.43
+  laser_pixel_deg_y: 0.35
   laser_stride: 1
   camera_stride: 4
   volume_unit_resolution: 16
@@ -216,6 +217,7 @@ model:
   width: 0.125
   blocks: [2, 2, 2, 2]
   crelu: true
+  refine: 16   # full-resolution refinement head (meshedup/model.py); chosen on training-data validation (README)
 
 train:
   scale: 0.25

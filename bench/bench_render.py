@@ -7,12 +7,14 @@
    streaming frame by frame, it must stay flat. Also the stage's wall time with and without EXR.
 3. pyrender vs raycast triangle-id agreement on the same views, raw and after the exact
    refinement (``meshedup.render.triangles.refine_ids``; the stored ids are refined).
+4. With ``--workers N``: the stage's wall time with ``render.workers`` = 1 and N on the same
+   frames in the same run (the parallel frame loop's speed-up) and whether the stores agree.
 
 Usage::
 
     python bench/bench_render.py                       # synthetic TSDF scene, KITTI camera
     python bench/bench_render.py --fused data/fused/00 --raw data/raw/00   # the real meshes
-    python bench/bench_render.py --frames 20 --memory-frames 8
+    python bench/bench_render.py --frames 20 --memory-frames 8 --workers 2
 """
 
 from __future__ import annotations
@@ -121,6 +123,27 @@ def memory(tmp: Path, params, frames: int, fused: Path | None, raw_real: Path | 
             print(f"{n:>7} {backend:>9} {exr:>5} {wall:>8.1f} {n * len(params.render.scales) / wall:>9.1f} {rss:>13.0f}")
 
 
+def workers(tmp: Path, params, frames: int, n_workers: int, fused: Path | None, raw_real: Path | None) -> None:
+    """Stage wall time with render.workers = 1 and ``n_workers`` (pyrender, no EXR), and whether
+    every array of the two feature stores is identical."""
+    import zarr
+
+    raw, fz = _synthetic(tmp / "w", frames, params) if fused is None else (_subset(raw_real, tmp / "w", frames), fused)
+    print(f"\nrender.workers (fresh process each, {frames} frames x scales {list(params.render.scales)}, "
+          f"pyrender, no EXR; {os.cpu_count()} CPUs):")
+    walls, stores = {}, {}
+    for nw in (1, n_workers):
+        stores[nw] = tmp / f"workers{nw}.zarr"
+        walls[nw], _ = _stage(raw, fz, stores[nw], "render.backend=pyrender", "render.write_exr=false",
+                              f"render.workers={nw}")
+        print(f"  workers={nw}: {walls[nw]:.1f} s wall, {frames / walls[nw]:.2f} frames/s")
+    a, b = zarr.open_group(stores[1], mode="r"), zarr.open_group(stores[n_workers], mode="r")
+    same = all(np.array_equal(a[k][...], b[k][...]) for k, _ in a.arrays())
+    for name, grp in a.groups():
+        same = same and all(np.array_equal(grp[k][...], b[name][k][...]) for k, _ in grp.arrays())
+    print(f"  speed-up workers={n_workers} vs 1: {walls[1] / walls[n_workers]:.2f}x; stores identical: {same}")
+
+
 def _subset(raw: Path, tmp: Path, n: int) -> Path:
     """The first ``n`` frames of a raw sequence as a new raw folder (same calibration)."""
     from meshedup.kitti import open_raw
@@ -144,6 +167,7 @@ def main() -> None:
     ap.add_argument("--raw", type=Path, help="raw sequence folder (with --fused)")
     ap.add_argument("--frames", type=int, default=20, help="frames timed per scale and backend")
     ap.add_argument("--memory-frames", type=int, default=8, help="N for the N / 2N memory runs")
+    ap.add_argument("--workers", type=int, default=1, help="also time the stage with this many workers")
     args = ap.parse_args()
     params = load_params(ROOT / "params.yaml")
     with tempfile.TemporaryDirectory() as d:
@@ -156,6 +180,8 @@ def main() -> None:
             raw, fused = args.raw, args.fused
         speed(raw, fused, params, args.frames)
         memory(tmp, params, args.memory_frames, args.fused, args.raw)
+        if args.workers > 1:
+            workers(tmp, params, 2 * args.memory_frames, args.workers, args.fused, args.raw)
 
 
 if __name__ == "__main__":

@@ -23,7 +23,7 @@ HERE = Path(__file__).resolve().parent
 # 2-workers-vs-1 comparison of the parallel frame loops.
 ARGS: dict[str, list[str]] = {
     "bench_recon": ["--raw", "data/raw/00", "--frames", "20", "--workers", "2"],
-    "bench_render": ["--fused", "data/fused/00", "--raw", "data/raw/00", "--frames", "10"],
+    "bench_render": ["--fused", "data/fused/00", "--raw", "data/raw/00", "--frames", "10", "--workers", "2"],
     "bench_train": ["--features-dir", "data/features", "--gt-dir", "data/gt"],
 }
 NEEDS = {"bench_recon": "data/raw/00", "bench_render": "data/fused/00", "bench_train": "data/gt/00.zarr"}

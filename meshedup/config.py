@@ -44,10 +44,15 @@ class DataConfig:
 
 @dataclass
 class SynthLidarConfig:
-    """Velodyne HDL-64E-like lidar of the synthetic generator (meshedup.synth.lidar)."""
+    """Spinning lidar of the synthetic generator (meshedup.synth.lidar).
+
+    The defaults here are KITTI's Velodyne HDL-64E (64 rings, +2 to -24.9 degrees); params.yaml
+    sets a 128-ring sensor of +-22.5 degrees (Ouster OS1-128-like) so the reference sees the
+    whole camera field of view (+-14.5 degrees vertically): the HDL-64E's +2 degrees cannot see
+    façades above about 3 m, which the cameras see (README, "Reconstruction")."""
 
     rings: int = 64
-    """Lidar rings (HDL-64E: 64), evenly spaced in elevation between fov_down and fov_up."""
+    """Lidar rings, evenly spaced in elevation between fov_down and fov_up."""
     fov_up: float = 2.0
     """Upper elevation of the lidar, degrees."""
     fov_down: float = -24.9
@@ -373,7 +378,9 @@ class FusionConfig:
     laser_view_fov_deg: float = 60.0
     """Horizontal field of view of each virtual laser view, degrees (views x fov = 360 covers all)."""
     laser_fov_up_deg: float = 2.0
-    """Highest lidar elevation the virtual views must cover, degrees (HDL-64E: +2)."""
+    """Highest lidar elevation the virtual views must cover, degrees (HDL-64E: +2; the synthetic
+    default sensor: +22.5). Covering more than the sensor costs only empty pixels, so one value
+    serves both."""
     laser_fov_down_deg: float = -24.9
     """Lowest lidar elevation the virtual views must cover, degrees (HDL-64E: -24.9)."""
     laser_pixel_deg_x: float = 0.18
@@ -382,7 +389,8 @@ class FusionConfig:
     empty pixels but bias grazing surfaces (one return's depth stands for the whole footprint)."""
     laser_pixel_deg_y: float = 0.43
     """Elevation size of a virtual-view pixel at the view centre, degrees: the lidar's ring
-    spacing (HDL-64E 26.9/63 = 0.43)."""
+    spacing (HDL-64E 26.9/63 = 0.43; the synthetic default 45/127 = 0.35, used for both: an
+    HDL-64E scan then leaves about one empty row in five, which TSDF integration ignores)."""
     laser_stride: int = 1
     """open3d depth sampling stride for block allocation (1 so sparse depth allocates)."""
     camera_stride: int = 4
@@ -453,6 +461,9 @@ class ModelConfig:
     """Bottleneck blocks per ResNet stage (ResNet-50: 3, 4, 6, 3)."""
     crelu: bool = True
     """Concatenated ReLU on intermediate decoder layers."""
+    refine: int = 0
+    """Channels of the full-resolution refinement head on [decoder output, input] (0 = none,
+    the paper's network; see meshedup.model)."""
 
 
 @dataclass

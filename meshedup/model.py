@@ -8,7 +8,14 @@ Layout, input ``(N, F, H, W)`` -> output ``(N, 1, H, W)`` (H, W multiples of :da
   channels at strides 4, 8, 16, 32 (a 64x96 crop reaches 2x3x2048, as in Table III);
 - decoder: five up-projection blocks (``up1``..``up5``) to 1024, 512, 256, 128, 32 channels,
   each doubling the resolution, and a final 3x3 convolution (``final``, with bias) to one
-  channel, no activation (the error Δ is signed).
+  channel, no activation (the error Δ is signed);
+- optional full-resolution refinement (``refine: R > 0``, not in the paper): the last
+  up-projection's output concatenated with the network's own input, 3x3 conv to R channels ->
+  BN -> ReLU (``refine``), then ``final``. FCRN has no skip connections, so its output is
+  smooth at the 1/32 bottleneck's scale; where the camera mesh has a hole beside a good
+  surface, the hole's large Δ bleeds a few pixels into the good surface. The refinement sees
+  each pixel's own features (hole or not) and can keep that edge sharp. ``refine: 0`` is the
+  paper's network.
 
 Up-projection (Laina et al., Fig. 2(c)): 2x un-pooling (each value to the top-left of a 2x2
 block of zeros), then two branches: 5x5 conv -> BN -> CReLU -> 3x3 conv -> BN, and 5x5 conv ->
@@ -46,6 +53,9 @@ ENCODER_CHANNELS = (256, 512, 1024, 2048)
 """Output channels of ResNet-50 stages layer1..layer4 (width 1)."""
 DECODER_CHANNELS = (1024, 512, 256, 128, 32)
 """Output channels of the five up-projection blocks (width 1, Table III)."""
+INPUT_CONVS = ("conv1.weight", "refine.0.weight")
+"""Weights that read the network input: in ``refine.0`` the input's channels follow the
+decoder's (``cat([decoder, input])``); fine-tuning on other features maps them by name."""
 STEM_CHANNELS = 64
 EXPANSION = 4
 
@@ -58,15 +68,16 @@ class FCRNSpec:
     width: float = 1.0
     blocks: tuple[int, ...] = (3, 4, 6, 3)
     crelu: bool = True
+    refine: int = 0
 
     def to_dict(self) -> dict:
         return {"in_channels": self.in_channels, "width": self.width,
-                "blocks": list(self.blocks), "crelu": self.crelu}
+                "blocks": list(self.blocks), "crelu": self.crelu, "refine": self.refine}
 
     @staticmethod
     def from_dict(d: dict) -> "FCRNSpec":
         return FCRNSpec(int(d["in_channels"]), float(d["width"]), tuple(int(b) for b in d["blocks"]),
-                        bool(d["crelu"]))
+                        bool(d["crelu"]), int(d["refine"]))
 
 
 def scaled(channels: int, width: float, even: bool = False) -> int:
@@ -180,7 +191,7 @@ class FCRN(nn.Module):
         super().__init__()
         if len(spec.blocks) != 4 or min(spec.blocks) < 1:
             raise ValueError(f"model.blocks must be 4 positive counts, got {list(spec.blocks)}")
-        if spec.in_channels < 1 or spec.width <= 0:
+        if spec.in_channels < 1 or spec.width <= 0 or spec.refine < 0:
             raise ValueError(f"bad FCRN spec {spec}")
         self.spec = spec
         w = spec.width
@@ -207,6 +218,11 @@ class FCRN(nn.Module):
             planes = scaled(out, w, even=True)
             setattr(self, f"up{i + 1}", UpProjection(inplanes, planes, spec.crelu))
             inplanes = planes
+        if spec.refine:
+            self.refine = nn.Sequential(
+                nn.Conv2d(inplanes + spec.in_channels, spec.refine, 3, padding=1, bias=False),
+                nn.BatchNorm2d(spec.refine), nn.ReLU(inplace=True))
+            inplanes = spec.refine
         self.final = nn.Conv2d(inplanes, 1, 3, padding=1, bias=True)
         self._init_weights()
 
@@ -226,10 +242,12 @@ class FCRN(nn.Module):
         if x.shape[2] % STRIDE or x.shape[3] % STRIDE:
             raise ValueError(f"FCRN input H, W must be multiples of {STRIDE}, got {tuple(x.shape[2:])}"
                              " (pad with meshedup.model.pad_to_stride)")
-        x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
-        x = self.layer4(self.layer3(self.layer2(self.layer1(x))))
-        x = self.up5(self.up4(self.up3(self.up2(self.up1(x)))))
-        return self.final(x)
+        y = self.maxpool(self.relu(self.bn1(self.conv1(x))))
+        y = self.layer4(self.layer3(self.layer2(self.layer1(y))))
+        y = self.up5(self.up4(self.up3(self.up2(self.up1(y)))))
+        if self.spec.refine:
+            y = self.refine(torch.cat([y, x], dim=1))
+        return self.final(y)
 
 
 def pad_to_stride(x: torch.Tensor, stride: int = STRIDE) -> tuple[torch.Tensor, tuple[int, int]]:
@@ -244,9 +262,10 @@ def pad_to_stride(x: torch.Tensor, stride: int = STRIDE) -> tuple[torch.Tensor, 
     return x, (h, w)
 
 
-def build_model(in_channels: int, width: float, blocks: Sequence[int], crelu: bool) -> FCRN:
+def build_model(in_channels: int, width: float, blocks: Sequence[int], crelu: bool, refine: int = 0) -> FCRN:
     """An FCRN from params (``model`` section) and the number of input channels."""
-    return FCRN(FCRNSpec(int(in_channels), float(width), tuple(int(b) for b in blocks), bool(crelu)))
+    return FCRN(FCRNSpec(int(in_channels), float(width), tuple(int(b) for b in blocks), bool(crelu),
+                         int(refine)))
 
 
 def count_parameters(model: nn.Module) -> int:
@@ -274,6 +293,9 @@ def fold_batchnorm(model: nn.Module) -> nn.Module:
         if isinstance(m, FCRN):
             fold(m.conv1, m.bn1)
             m.bn1 = nn.Identity()
+            if m.spec.refine:
+                fold(m.refine[0], m.refine[1])
+                m.refine[1] = nn.Identity()
         for mod in m.modules():
             if isinstance(mod, Bottleneck):
                 for c, b in (("conv1", "bn1"), ("conv2", "bn2"), ("conv3", "bn3")):

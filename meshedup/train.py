@@ -11,7 +11,10 @@ Schedule: ``epochs`` epochs at ``lr`` then ``epochs_low`` at ``lr_low`` (MultiSt
 per epoch), Adam with ``weight_decay`` (L2), global batch ``batch_size``. Validation: the last
 ``val_fraction`` of each *training* sequence's frames, full frames, every epoch; logged:
 ``train/loss``, ``val/loss``, ``val/rmse`` (RMSE of Δ* - Δgt over valid pixels, pooled),
-``val/rmse_zero`` (the same for Δ* = 0, the uncorrected mesh), ``lr``.
+``val/rmse_zero`` (the same for Δ* = 0, the uncorrected mesh), ``val/delta1`` and
+``val/delta1_zero`` (δ1 of the corrected and of the uncorrected inverse depth, when the
+features include ``invdepth``), ``lr``. Hyper-parameters are chosen on these, never on the
+held-out sequence.
 
 Checkpoints: after every epoch ``<checkpoint_dir>/last.pt`` is replaced atomically (temp file +
 ``os.replace``) with model, optimizer, scheduler, completed epochs, RNG states, history and a
@@ -52,7 +55,7 @@ from meshedup.config import Params, to_dict
 from meshedup.data import (CropDataset, DataError, FrameDataset, SequenceFrames, collate, compute_stats,
                            expand_features, split_frames)
 from meshedup.losses import berhu
-from meshedup.model import FCRN, build_model, count_parameters
+from meshedup.model import FCRN, INPUT_CONVS, build_model, count_parameters
 from meshedup.predict import MODEL_FORMAT, load_checkpoint
 
 log = logging.getLogger("meshedup.train")
@@ -169,12 +172,31 @@ def _reduce_mean(value: float, d: _Dist, device: torch.device) -> float:
     return float(t.item()) / d.world
 
 
+@dataclass(frozen=True)
+class ValDepth:
+    """What validation needs to score corrected inverse depth (δ1) besides Δ: where the camera
+    inverse depth sits in the normalised input and how to undo the normalisation."""
+
+    channel: int
+    mean: float
+    std: float
+    min_invdepth: float
+    """A / render.zfar: the clamp of meshedup.metrics.correct."""
+    threshold: float
+    """δ1's ratio threshold (evaluate.thresholds[0])."""
+
+
 @torch.no_grad()
-def validate(model: FCRN, loader: DataLoader, device: torch.device, c_fraction: float) -> dict[str, float]:
-    """BerHu (mean over batches) and pooled RMSE of Δ* and of Δ* = 0 on full frames."""
+def validate(model: FCRN, loader: DataLoader, device: torch.device, c_fraction: float,
+             depth: ValDepth | None = None) -> dict[str, float]:
+    """BerHu (mean over batches) and pooled RMSE of Δ* and of Δ* = 0 on full frames; with
+    ``depth``, also δ1 of the corrected inverse depth ``inv_c - Δ*`` (clamped as in evaluation)
+    against the laser's ``inv_c - Δgt``, and δ1 of the uncorrected camera mesh. These are the
+    numbers hyper-parameters are chosen on: validation frames come from training sequences."""
     was_training = model.training
     model.eval()
     losses, se, se0, n = [], 0.0, 0.0, 0
+    hits, n_depth = [0, 0], 0  # δ1 hits of corrected, of uncorrected; pixels with laser depth
     for x, delta, mask in loader:
         x, delta, mask = x.to(device), delta.to(device), mask.to(device)
         pred = model(x)[:, 0]
@@ -183,16 +205,29 @@ def validate(model: FCRN, loader: DataLoader, device: torch.device, c_fraction: 
             se += float(((pred - delta)[mask] ** 2).sum())
             se0 += float((delta[mask] ** 2).sum())
             n += int(mask.sum())
+            if depth is not None:
+                inv_c = (x[:, depth.channel] * depth.std + depth.mean)[mask]
+                inv_l = inv_c - delta[mask]
+                keep = inv_l > 0
+                inv_l = inv_l[keep]
+                for k, value in enumerate((inv_c - pred[mask], inv_c)):
+                    v = value[keep].clamp_min(depth.min_invdepth)
+                    hits[k] += int((torch.maximum(v / inv_l, inv_l / v) < depth.threshold).sum())
+                n_depth += int(keep.sum())
     model.train(was_training)
     if n == 0:
         return {}
-    return {"val/loss": float(np.mean(losses)), "val/rmse": float(np.sqrt(se / n)),
-            "val/rmse_zero": float(np.sqrt(se0 / n))}
+    out = {"val/loss": float(np.mean(losses)), "val/rmse": float(np.sqrt(se / n)),
+           "val/rmse_zero": float(np.sqrt(se0 / n))}
+    if n_depth:
+        out["val/delta1"], out["val/delta1_zero"] = hits[0] / n_depth, hits[1] / n_depth
+    return out
 
 
 def _init_from(model: FCRN, path: Path, channels: Sequence[str]) -> None:
-    """Copy weights from another model.pt; its first convolution's input channels are mapped
-    by name (a channel the old model lacks starts at zero weight)."""
+    """Copy weights from another model.pt. The convolutions that read the network input
+    (:data:`meshedup.model.INPUT_CONVS`, whose last input channels are the features) have
+    those channels mapped by name; a channel the old model lacks starts at zero weight."""
     ckpt = load_checkpoint(path)
     old = ckpt["state_dict"]
     old_channels = list(ckpt["channels"])
@@ -201,11 +236,13 @@ def _init_from(model: FCRN, path: Path, channels: Sequence[str]) -> None:
         if k not in own:
             raise DataError(f"{path}: parameter '{k}' does not exist in the new network "
                             "(model config differs)")
-        if k == "conv1.weight":
+        if k in INPUT_CONVS:
+            lead = v.shape[1] - len(old_channels)  # decoder channels before the input's
             w = torch.zeros_like(own[k])
+            w[:, :lead] = v[:, :lead]
             for j, c in enumerate(channels):
                 if c in old_channels:
-                    w[:, j] = v[:, old_channels.index(c)]
+                    w[:, lead + j] = v[:, lead + old_channels.index(c)]
             own[k] = w
         elif own[k].shape != v.shape:
             raise DataError(f"{path}: parameter '{k}' has shape {tuple(v.shape)}, new network "
@@ -288,6 +325,11 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
         if sum(len(t) for t in train_frames) == 0:
             raise DataError(f"train: no training frames in {[str(p) for p in feature_stores]}")
         stats = compute_stats(sources, train_frames)
+        val_depth = None
+        if "invdepth" in stats.channels:
+            i = stats.channels.index("invdepth")
+            val_depth = ValDepth(i, float(stats.mean[i]), float(stats.std[i]),
+                                 params.data.A / params.render.zfar, params.evaluate.thresholds[0])
         crops = CropDataset(sources, train_frames, stats, tp.crop_height, tp.crop_width,
                             tp.crops_per_frame, tp.seed, tp.hflip)
         val_loader = DataLoader(FrameDataset(sources, val_frames, stats), batch_size=tp.infer_batch,
@@ -298,7 +340,8 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
 
         # ---- model, optimiser, schedule
         torch.manual_seed(tp.seed)
-        model = build_model(len(channels), params.model.width, params.model.blocks, params.model.crelu)
+        model = build_model(len(channels), params.model.width, params.model.blocks, params.model.crelu,
+                            params.model.refine)
         if init_from:
             _init_from(model, Path(init_from), channels)
         model.to(device)
@@ -368,7 +411,7 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
             sched.step()
             _broadcast_buffers(model, d)
             if d.main:
-                metrics.update(validate(model, val_loader, device, tp.berhu_c))
+                metrics.update(validate(model, val_loader, device, tp.berhu_c, val_depth))
                 metrics["epoch_s"] = time.perf_counter() - te
                 history.append(metrics)
                 _log_epoch(live, metrics)

@@ -126,6 +126,25 @@ def test_fold_batchnorm_agrees() -> None:
         torch.testing.assert_close(fold_batchnorm(net)(x), net(x), rtol=1e-4, atol=1e-5)
 
 
+def test_refine_head_sees_each_pixel_and_folds() -> None:
+    # refine > 0 adds a full-resolution conv on [decoder output, input]; the spec round-trips
+    # through model.pt's dict and BN folding still agrees.
+    torch.manual_seed(0)
+    net = build_model(4, 0.125, [1, 1, 1, 1], True, refine=8)
+    assert FCRNSpec.from_dict(net.spec.to_dict()) == net.spec
+    assert net.refine[0].in_channels == net.up5.conv2.out_channels + 4
+    assert count_parameters(net) > count_parameters(build_model(4, 0.125, [1, 1, 1, 1], True))
+    net.train()
+    with torch.no_grad():
+        net(torch.randn(4, 4, 64, 64))
+    net.eval()
+    x = torch.randn(1, 4, 64, 96)
+    with torch.no_grad():
+        torch.testing.assert_close(fold_batchnorm(net)(x), net(x), rtol=1e-4, atol=1e-5)
+    with pytest.raises(ValueError, match="bad FCRN spec"):
+        build_model(4, 0.125, [1, 1, 1, 1], True, refine=-1)
+
+
 def test_bad_inputs() -> None:
     net = build_model(4, 0.0625, [1, 1, 1, 1], True)
     with pytest.raises(ValueError, match="multiples of 32"):

@@ -97,6 +97,10 @@ def test_forced_rerun_is_deterministic(project: Path):
     changed = [k for k in before if before[k] != after.get(k) and k != "fuse@00:data/fused/00"]
     assert not changed, changed
     assert [hashlib.sha256(p.read_bytes()).hexdigest() for p in meshes] == before_meshes
+    # render depends on the two meshes, not on fuse's whole folder (report.json has timings):
+    # fuse rerun alone leaves render up to date
+    run(["dvc", "repro", "--force", "--single-item", "fuse@00"], project)
+    assert "up to date" in run(["dvc", "status", "render@00"], project).stdout
 
 
 def test_exp_run_with_train_param_reruns_only_downstream(project: Path):

@@ -18,7 +18,7 @@ from meshedup.data import CropDataset, DataError, SequenceFrames, compute_stats,
 from meshedup.losses import berhu
 from meshedup.model import build_model
 from meshedup.predict import Predictor
-from meshedup.train import CHECKPOINT_NAME, train_fold, train_model
+from meshedup.train import CHECKPOINT_NAME, ValDepth, train_fold, train_model, validate
 from pipeline import train as stage
 from pipeline._stage import run_stage
 
@@ -189,3 +189,35 @@ def test_finetune_with_reduced_features(stores: tuple[Path, Path], tmp_path: Pat
     old = base.model.state_dict()
     new0 = torch.load(ft.model_path, weights_only=True)["state_dict"]
     assert new0["conv1.weight"].shape[1] == 7 and old["conv1.weight"].shape[1] == 10
+
+
+class _Constant(torch.nn.Module):
+    """A stand-in network that outputs a fixed Δ* map."""
+
+    def __init__(self, out: torch.Tensor) -> None:
+        super().__init__()
+        self.out = out
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.out[:, None]
+
+
+def test_validation_delta1_hand_computed() -> None:
+    # Camera plane at 2 m (inverse depth 0.5) on a 1x4 frame; laser at 1/0.45 m, 1/0.45 m, 4 m
+    # and (a camera hole, inverse depth 0) 2 m. Uncorrected ratios 1.11, 1.11, 2, hole -> far
+    # plane: δ1_zero = 2/4. Δ* = Δgt = inv_c - inv_l everywhere -> δ1 = 1.
+    inv_c = torch.tensor([[[0.5, 0.5, 0.5, 0.0]]])
+    inv_l = torch.tensor([[[0.45, 0.45, 0.25, 0.5]]])
+    mean, std = 0.3, 0.2
+    x = ((inv_c - mean) / std)[:, None]
+    delta, mask = inv_c - inv_l, torch.ones_like(inv_c, dtype=torch.bool)
+    depth = ValDepth(0, mean, std, 1 / 300.0, 1.25)
+    exact = validate(_Constant(delta), [(x, delta, mask)], torch.device("cpu"), 0.2, depth)
+    assert exact["val/delta1"] == pytest.approx(1.0)
+    assert exact["val/delta1_zero"] == pytest.approx(0.5)
+    assert exact["val/rmse"] == pytest.approx(0.0, abs=1e-7)
+    # Δ* = 0 through the same path: the corrected score equals the uncorrected one.
+    zero = validate(_Constant(torch.zeros_like(delta)), [(x, delta, mask)], torch.device("cpu"), 0.2, depth)
+    assert zero["val/delta1"] == pytest.approx(0.5) and zero["val/delta1_zero"] == pytest.approx(0.5)
+    # Without the depth description only the Δ scores are reported.
+    assert "val/delta1" not in validate(_Constant(delta), [(x, delta, mask)], torch.device("cpu"), 0.2)

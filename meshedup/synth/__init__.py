@@ -8,7 +8,7 @@ Modules, one job each:
 - :mod:`~meshedup.synth.scene`      the street: road, curbs, sidewalks, facades, cars, fences,
   poles, trees, bushes, moving cars, lighting
 - :mod:`~meshedup.synth.camera`     KITTI-like stereo calibration, pyrender rendering, noise
-- :mod:`~meshedup.synth.lidar`      HDL-64E-like ray-cast scans, the velodyne mount and Tr
+- :mod:`~meshedup.synth.lidar`      spinning-lidar ray-cast scans, the velodyne mount and Tr
 - :mod:`~meshedup.synth.generate`   :func:`generate_sequence` writes one sequence
 
 Everything comes from ``params.synth`` and ``synth.seeds[seq]``.

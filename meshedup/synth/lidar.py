@@ -1,4 +1,5 @@
-"""Velodyne HDL-64E-like lidar, ray-cast against the true scene with open3d RaycastingScene.
+"""Spinning lidar (HDL-64E or OS1-128-like, set by params), ray-cast against the true scene
+with open3d RaycastingScene.
 
 Velodyne frame (KITTI): x forward, y left, z up. ``rings`` beams evenly spaced in elevation
 from ``fov_down`` to ``fov_up``, ``azimuth_steps`` samples over 360 degrees, returns between
