@@ -247,7 +247,7 @@ evaluate:
   median_filter: 5
   ablation: [rgb, invdepth, area, normal, edge_ratio, view_angle]
   reduced_features: [rgb, invdepth, normal]
-  finetune_epochs: 2
+  finetune_epochs: 5   # chosen on fold 06 training-sequence validation (README)
   range_edges: [0.0, 5.0, 10.0, 20.0, 40.0, 80.0]
   batch_frames: 4
   shard_frames: 16

@@ -61,7 +61,7 @@ def _predictor(profile: str, threads: int):
     p = load_params("params.yaml", [f"profile={profile}"])
     chans = channels_of(p.data.features)
     torch.manual_seed(0)
-    model = build_model(len(chans), p.model.width, p.model.blocks, p.model.crelu).eval()
+    model = build_model(len(chans), p.model.width, p.model.blocks, p.model.crelu, p.model.refine).eval()
     torch.set_num_threads(threads)
     stats = NormStats(chans, np.zeros(len(chans)), np.ones(len(chans)))
     return Predictor(model, list(p.data.features), chans, p.train.scale, stats, batch=1), p

@@ -79,10 +79,15 @@ def synthetic_stores(root: Path, n: int = 60, h: int = 94, w: int = 310) -> tupl
     return fs, gs
 
 
-def train_rate(p: Params, width: float, blocks: list[int], F: int, steps: int, bf16: bool = False) -> float:
+def network(p: Params, F: int) -> torch.nn.Module:
+    """The network of a profile's ``model`` section with ``F`` input channels."""
+    return build_model(F, p.model.width, p.model.blocks, p.model.crelu, p.model.refine)
+
+
+def train_rate(p: Params, F: int, steps: int, bf16: bool = False) -> float:
     tp = p.train
     torch.manual_seed(0)
-    net = build_model(F, width, blocks, p.model.crelu).to(DEV).train()
+    net = network(p, F).to(DEV).train()
     opt = torch.optim.Adam(net.parameters(), lr=tp.lr, weight_decay=tp.weight_decay)
     x = torch.randn(tp.batch_size, F, tp.crop_height, tp.crop_width, device=DEV)
     d = torch.randn(tp.batch_size, tp.crop_height, tp.crop_width, device=DEV) * 0.05
@@ -161,15 +166,15 @@ def bench_training(a: argparse.Namespace, p: Params, paper: Params, ch: list[str
                   f"{len(ds)} crops/epoch)")
 
     # ---- training
-    cpu_rate = train_rate(p, p.model.width, list(p.model.blocks), F, a.steps)
-    n_cpu = count_parameters(build_model(F, p.model.width, p.model.blocks, p.model.crelu))
-    print(f"train cpu-profile net (width {p.model.width}, blocks {list(p.model.blocks)}, "
+    cpu_rate = train_rate(p, F, a.steps)
+    n_cpu = count_parameters(network(p, F))
+    print(f"train cpu-profile net (width {p.model.width}, blocks {list(p.model.blocks)}, refine {p.model.refine}, "
           f"{n_cpu:,} params): {cpu_rate:7.1f} samples/s")
     bf16_ok = bf16_available()
     if bf16_ok:
-        r = train_rate(p, p.model.width, list(p.model.blocks), F, a.steps, bf16=True)
+        r = train_rate(p, F, a.steps, bf16=True)
         print(f"train cpu-profile net, bf16 autocast:          {r:7.1f} samples/s ({r / cpu_rate:.2f}x fp32)")
-    paper_rate = train_rate(paper, paper.model.width, list(paper.model.blocks), F, a.paper_steps)
+    paper_rate = train_rate(paper, F, a.paper_steps)
     print(f"train paper net (140.7M params):                {paper_rate:7.2f} samples/s")
     for mode, r in rates.items():
         print(f"ratio loader({mode}) / model: cpu-profile {r / cpu_rate:6.1f}, paper {r / paper_rate:8.1f}")
@@ -184,7 +189,7 @@ def bench_inference(a: argparse.Namespace, paper: Params, F: int) -> None:
     # ---- inference, paper network, one half-size KITTI frame
     bf16_ok = bf16_available()
     torch.manual_seed(0)
-    net = build_model(F, paper.model.width, paper.model.blocks, paper.model.crelu).to(DEV)
+    net = network(paper, F).to(DEV)
     net.train()
     with torch.no_grad():  # non-trivial BN statistics so folding is tested for real
         for _ in range(2):

@@ -444,6 +444,7 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
                     [{k: v for k, v in h.items() if k != "epoch_s"} for h in history])),
                 "params": json.loads(json.dumps({k: pdict[k] for k in ("data", "model", "train", "profile")})),
                 "init_from": str(init_from) if init_from else None,
+                "world_size": d.world,
             }
             result.model_path = out_dir / "model.pt"
             _save_atomic(payload, result.model_path)

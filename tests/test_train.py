@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 import socket
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -122,6 +124,21 @@ def test_ddp_two_cpu_processes_agree(stores: tuple[Path, Path], tmp_path: Path) 
     init = build_model(a["conv1.weight"].shape[1], 0.0625, [1, 1, 1, 1], True).state_dict()
     assert not torch.equal(a["conv1.weight"], init["conv1.weight"])  # it did train
     assert (tmp_path / "model" / "model.pt").is_file()
+
+
+def test_torchrun_two_processes(stores: tuple[Path, Path], tmp_path: Path) -> None:
+    # The README's multi-GPU command, on CPU (gloo): torchrun -> pipeline.train with 2 ranks.
+    fdir, gdir = stores
+    mdir = tmp_path / "models" / "05"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node=2",
+           "-m", "pipeline.train", "--checkpoints", str(tmp_path / "ck"), "05", str(fdir), str(gdir),
+           str(mdir), *TINY_OVERRIDES, "train.epochs=1", "train.epochs_low=0"]
+    res = subprocess.run(cmd, cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True,
+                         timeout=600, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert res.returncode == 0, res.stderr[-3000:]
+    ckpt = torch.load(mdir / "model.pt", weights_only=False)
+    assert ckpt["world_size"] == 2
+    assert (mdir / "live" / "metrics.json").is_file() and not (tmp_path / "ck").exists()
 
 
 def test_stage_and_predictor(stores: tuple[Path, Path], tmp_path: Path) -> None:
