@@ -33,7 +33,7 @@ data:
   features: [rgb, invdepth, area, normal, edge_ratio, view_angle]
 
 synth:
-  frames: 60
+  frames: 50
   seeds: {"00": 0, "05": 5, "06": 6}
   image_width: 1241
   image_height: 376
@@ -211,7 +211,7 @@ render:
   zfar: 200.0
   write_exr: true
   shard_frames: 16
-  workers: 1
+  workers: 2   # frame pool; identical output, 1.28x on 2 cores (bench/results.md)
 
 model:
   width: 0.125
@@ -221,7 +221,7 @@ model:
 
 train:
   scale: 0.25
-  epochs: 10
+  epochs: 7   # 7 + 3: same validation scores as 10 + 3 (README), 20 % less time
   epochs_low: 3
   lr: 1.0e-3
   lr_low: 1.0e-4

@@ -40,6 +40,7 @@ TINY: dict[str, object] = {
     "train.crop_width": 64,
     "model.width": 0.125,
     "evaluate.finetune_epochs": 1,
+    "render.workers": 1,
 }
 
 
