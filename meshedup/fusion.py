@@ -17,8 +17,9 @@ Both use open3d's legacy ``ScalableTSDFVolume`` (voxel ``fusion.voxel_length``, 
 Defaults (params.yaml ``fusion``): 6 views of 60 degrees cover the full azimuth, from -24.9 to
 +22.5 degrees elevation (KITTI's HDL-64E and the synthetic 128-ring sensor alike); pixels of
 0.18 x 0.35 degrees at the view centre match the azimuth step (360/2048) and the synthetic
-sensor's ring spacing (45/127; HDL-64E 26.9/63 = 0.43), so a pixel holds about one return (coarser pixels fill more pixels but bias
-grazing surfaces such as the road, since one return's depth then stands for a long footprint).
+sensor's ring spacing (45/127; HDL-64E 26.9/63 = 0.43), so a pixel holds about one return
+(coarser pixels fill more pixels but bias grazing surfaces such as the road, since one
+return's depth then stands for a long footprint).
 Each return goes to exactly one view (by azimuth sector); the nearest return wins a pixel.
 
 Known TSDF behaviour worth knowing when reading the meshes: with truncation ``sdf_trunc`` the
