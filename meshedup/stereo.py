@@ -155,13 +155,20 @@ _WORKER: dict[str, Any] = {}
 
 def _init_worker(root: str, seq: str, cfg: StereoConfig, focal: float, baseline: float,
                  threads: int) -> None:
-    _cv2().setNumThreads(threads)
-    _WORKER.update(seq=KittiSequence(Path(root), seq), cfg=cfg, focal=focal, baseline=baseline,
-                   matchers={})
+    """Pool initializer; a failure is kept and raised by the first task (an initializer that
+    raises makes ``multiprocessing.Pool`` restart workers for ever)."""
+    try:
+        _cv2().setNumThreads(threads)
+        _WORKER.update(seq=KittiSequence(Path(root), seq), cfg=cfg, focal=focal, baseline=baseline,
+                       matchers={})
+    except Exception as exc:  # noqa: BLE001 - re-raised by _frame
+        _WORKER["error"] = exc
 
 
 def _frame(i: int) -> np.ndarray:
     w = _WORKER
+    if "error" in w:
+        raise w["error"]
     left, right = w["seq"].image(2, i), w["seq"].image(3, i)
     ch = 1 if left.ndim == 2 else left.shape[2]
     if ch not in w["matchers"]:

@@ -110,7 +110,10 @@ def test_nan_pose(raw, tmp_path):
         assert_no_output(out)
 
 
-def test_empty_mesh(raw, tmp_path):
+@pytest.mark.parametrize("workers", [1, 2])
+def test_empty_mesh(raw, tmp_path, workers):
+    # workers=2: the error is raised in a pool worker's set-up and must still reach the user
+    # (a raising Pool initializer would otherwise restart workers for ever)
     fused = tmp_path / "fused"
     fused.mkdir()
     for name in ("camera.ply", "laser.ply"):
@@ -118,7 +121,7 @@ def test_empty_mesh(raw, tmp_path):
             "ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\n"
             "property float z\nelement face 0\nproperty list uchar int vertex_indices\nend_header\n")
     out = tmp_path / "features.zarr"
-    res = stage("render", raw, fused, out, tmp_path / "exr")
+    res = stage("render", raw, fused, out, tmp_path / "exr", extra={"render.workers": workers})
     assert_fails(res, "camera.ply")
     assert_no_output(out)
 

@@ -170,17 +170,26 @@ class _FrameSource:
 
 
 _WORKER: Optional[_FrameSource] = None
+_WORKER_ERROR: Optional[BaseException] = None
 
 
 def _worker_init(inputs: SequenceInputs, params: Params, exr_dir: Optional[Path]) -> None:
+    """Pool initializer. A failure (bad mesh, no GL) is kept and raised by the first task, so
+    it reaches the parent with its message: an initializer that raises makes
+    ``multiprocessing.Pool`` start replacement workers for ever (a hang, not an error)."""
     from threadpoolctl import threadpool_limits
 
-    global _WORKER
+    global _WORKER, _WORKER_ERROR
     threadpool_limits(limits=1, user_api="blas")
-    _WORKER = _FrameSource(inputs, params, exr_dir)
+    try:
+        _WORKER = _FrameSource(inputs, params, exr_dir)
+    except Exception as exc:  # noqa: BLE001 - re-raised by _worker_render
+        _WORKER_ERROR = exc
 
 
 def _worker_render(item: tuple[float, int]) -> tuple[np.ndarray, np.ndarray, str]:
+    if _WORKER_ERROR is not None:
+        raise _WORKER_ERROR
     assert _WORKER is not None
     return _WORKER(item)
 
