@@ -27,6 +27,7 @@ from meshedup.config import Params, StereoConfig, to_dict
 from meshedup.kitti import KittiSequence, open_raw
 from meshedup.progress import progress
 from meshedup.store import FrameWriter, create_group
+from meshedup.workers import die_with_parent
 
 MODES = ("sgbm", "sgbm_3way", "hh")
 DISP_SCALE = 16
@@ -154,9 +155,12 @@ _WORKER: dict[str, Any] = {}
 
 
 def _init_worker(root: str, seq: str, cfg: StereoConfig, focal: float, baseline: float,
-                 threads: int) -> None:
-    """Pool initializer; a failure is kept and raised by the first task (an initializer that
-    raises makes ``multiprocessing.Pool`` restart workers for ever)."""
+                 threads: int, pooled: bool) -> None:
+    """Set-up of the matcher state (in a pool worker when ``pooled``). A failure is kept and
+    raised by the first task: a Pool initializer that raises makes ``multiprocessing.Pool``
+    restart workers for ever."""
+    if pooled:
+        die_with_parent()
     try:
         _cv2().setNumThreads(threads)
         _WORKER.update(seq=KittiSequence(Path(root), seq), cfg=cfg, focal=focal, baseline=baseline,
@@ -183,14 +187,14 @@ def depth_frames(seq: KittiSequence, cfg: StereoConfig) -> Iterator[np.ndarray]:
     init = (str(seq.root), seq.seq, cfg, float(K[0, 0]), seq.calib.baseline)
     n = len(seq)
     if cfg.workers == 1:
-        _init_worker(*init, threads=_cv2().getNumThreads())
+        _init_worker(*init, threads=_cv2().getNumThreads(), pooled=False)
         try:
             yield from (_frame(i) for i in range(n))
         finally:
             _WORKER.clear()
         return
     ctx = mp.get_context("spawn")
-    with ctx.Pool(cfg.workers, initializer=_init_worker, initargs=(*init, 1)) as pool:
+    with ctx.Pool(cfg.workers, initializer=_init_worker, initargs=(*init, 1, True)) as pool:
         yield from pool.imap(_frame, range(n), chunksize=1)
 
 

@@ -417,8 +417,16 @@ def test_sigkill_leaves_only_a_temporary(tmp_path: Path) -> None:
     deadline = time.time() + 60
     while time.time() < deadline and not list(tmp_path.glob(".exr.tmp-*/s1/000000.exr")):
         time.sleep(0.005)
+    workers = [int(c) for t in Path(f"/proc/{proc.pid}/task").iterdir()
+               for c in (t / "children").read_text().split()]
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
+    # the frame pool (render.workers = 2 by default) dies with the stage: no orphan keeps
+    # writing into the temporary
+    time.sleep(1.0)
+    alive = [w for w in workers if Path(f"/proc/{w}").exists()
+             and Path(f"/proc/{w}/stat").read_text().split()[2] != "Z"]
+    assert workers and not alive, (workers, alive)
     assert not out.exists() and not exr.exists()
     assert list(tmp_path.glob(".f.zarr.tmp-*"))
     _run_stage(raw, fused, out, exr, "render.scales=[0.25]")

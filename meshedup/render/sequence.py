@@ -179,7 +179,10 @@ def _worker_init(inputs: SequenceInputs, params: Params, exr_dir: Optional[Path]
     ``multiprocessing.Pool`` start replacement workers for ever (a hang, not an error)."""
     from threadpoolctl import threadpool_limits
 
+    from meshedup.workers import die_with_parent
+
     global _WORKER, _WORKER_ERROR
+    die_with_parent()
     threadpool_limits(limits=1, user_api="blas")
     try:
         _WORKER = _FrameSource(inputs, params, exr_dir)
