@@ -247,6 +247,9 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
             d_pred = _check_delta(predictor.predict(feats, inp.channels), shape, f"fold {fold} s{scale:g}")
             corr, clamped = correct(inv_c, d_pred, min_inv)
             zero, zclamped = correct(inv_c, np.zeros_like(inv_c), min_inv)
+            # the baseline (camera mesh as it is, holes at the far plane) written out apart from
+            # correct(), so that "zero" (Δ = 0 through correct()) equalling it is a real check
+            base, bclamped = np.maximum(inv_c, np.float32(min_inv)), inv_c < min_inv
             med, mclamped = correct(inv_c, median_reference(inv_c, ev.median_filter), min_inv)
             clamped_total += int(clamped.sum())
             abl_pred = {}
@@ -254,7 +257,7 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
                 d = _check_delta(predictor.predict(feats, inp.channels, disabled=off), shape, f"ablation {key}")
                 abl_pred[key] = correct(inv_c, d, min_inv)
             for j in range(shape[0]):
-                acc["baseline"].add(zero[j], inv_l[j], mask[j], inv_c[j], zclamped[j])
+                acc["baseline"].add(base[j], inv_l[j], mask[j], inv_c[j], bclamped[j])
                 acc["corrected"].add(corr[j], inv_l[j], mask[j], inv_c[j], clamped[j])
                 acc["zero"].add(zero[j], inv_l[j], mask[j], inv_c[j], zclamped[j])
                 acc["median"].add(med[j], inv_l[j], mask[j], inv_c[j], mclamped[j])

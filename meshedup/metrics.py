@@ -69,6 +69,11 @@ def correct(inv_c: np.ndarray, delta: np.ndarray, min_invdepth: float) -> tuple[
     return out, clamped
 
 
+def depth_ratio(inv_pred: np.ndarray, inv_gt: np.ndarray) -> np.ndarray:
+    """``max(d_l/d*, d*/d_l)`` from inverse depths (both > 0), the quantity δ_k thresholds."""
+    return np.maximum(inv_pred / inv_gt, inv_gt / inv_pred)
+
+
 def median_reference(inv_c: np.ndarray, kernel: int) -> np.ndarray:
     """Δ of the non-learned reference corrector: ``inv_c - median_k(inv_c)``.
 
@@ -177,7 +182,7 @@ class MetricAccumulator:
         frame["pixels"] = float(n)
         if n:
             sq = (p - g) ** 2
-            ratio = np.maximum(p / g, g / p)  # = max(d_l/d*, d*/d_l)
+            ratio = depth_ratio(p, g)
             s["n"] += n
             s["sq_inv"] += sq.sum()
             frame["rmse"] = math.sqrt(sq.mean())

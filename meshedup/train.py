@@ -55,6 +55,7 @@ from meshedup.config import Params, to_dict
 from meshedup.data import (CropDataset, DataError, FrameDataset, SequenceFrames, collate, compute_stats,
                            expand_features, split_frames)
 from meshedup.losses import berhu
+from meshedup.metrics import correct, depth_ratio
 from meshedup.model import FCRN, INPUT_CONVS, build_model, count_parameters
 from meshedup.predict import MODEL_FORMAT, load_checkpoint
 
@@ -206,13 +207,12 @@ def validate(model: FCRN, loader: DataLoader, device: torch.device, c_fraction: 
             se0 += float((delta[mask] ** 2).sum())
             n += int(mask.sum())
             if depth is not None:
-                inv_c = (x[:, depth.channel] * depth.std + depth.mean)[mask]
-                inv_l = inv_c - delta[mask]
+                inv_c = (x[:, depth.channel] * depth.std + depth.mean)[mask].cpu().numpy()
+                inv_l = inv_c - delta[mask].cpu().numpy()
                 keep = inv_l > 0
-                inv_l = inv_l[keep]
-                for k, value in enumerate((inv_c - pred[mask], inv_c)):
-                    v = value[keep].clamp_min(depth.min_invdepth)
-                    hits[k] += int((torch.maximum(v / inv_l, inv_l / v) < depth.threshold).sum())
+                for k, d in enumerate((pred[mask].cpu().numpy(), np.zeros_like(inv_c))):
+                    v, _ = correct(inv_c[keep], d[keep], depth.min_invdepth)
+                    hits[k] += int((depth_ratio(v, inv_l[keep]) < depth.threshold).sum())
                 n_depth += int(keep.sum())
     model.train(was_training)
     if n == 0:
