@@ -211,7 +211,7 @@ render:
   zfar: 200.0
   write_exr: true
   shard_frames: 16
-  workers: 2   # frame pool; identical output, 1.28x on 2 cores (bench/results.md)
+  workers: 2   # frame pool: identical output, faster on 2 cores (bench/results.md)
 
 model:
   width: 0.125

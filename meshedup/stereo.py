@@ -23,11 +23,11 @@ from typing import Any, Iterator
 
 import numpy as np
 
+from meshedup import workers
 from meshedup.config import Params, StereoConfig, to_dict
 from meshedup.kitti import KittiSequence, open_raw
 from meshedup.progress import progress
 from meshedup.store import FrameWriter, create_group
-from meshedup.workers import die_with_parent
 
 MODES = ("sgbm", "sgbm_3way", "hh")
 DISP_SCALE = 16
@@ -151,33 +151,21 @@ def stereo_depth(left: np.ndarray, right: np.ndarray, focal: float, baseline: fl
 
 
 # ----------------------------------------------------------------------------- a whole sequence
-_WORKER: dict[str, Any] = {}
+class _FrameMatcher:
+    """Frame index -> depth for one sequence; one per process (pool worker or main)."""
 
-
-def _init_worker(root: str, seq: str, cfg: StereoConfig, focal: float, baseline: float,
-                 threads: int, pooled: bool) -> None:
-    """Set-up of the matcher state (in a pool worker when ``pooled``). A failure is kept and
-    raised by the first task: a Pool initializer that raises makes ``multiprocessing.Pool``
-    restart workers for ever."""
-    if pooled:
-        die_with_parent()
-    try:
+    def __init__(self, root: str, seq: str, cfg: StereoConfig, focal: float, baseline: float,
+                 threads: int) -> None:
         _cv2().setNumThreads(threads)
-        _WORKER.update(seq=KittiSequence(Path(root), seq), cfg=cfg, focal=focal, baseline=baseline,
-                       matchers={})
-    except Exception as exc:  # noqa: BLE001 - re-raised by _frame
-        _WORKER["error"] = exc
+        self.seq, self.cfg, self.focal, self.baseline = KittiSequence(Path(root), seq), cfg, focal, baseline
+        self.matchers: dict[int, Any] = {}
 
-
-def _frame(i: int) -> np.ndarray:
-    w = _WORKER
-    if "error" in w:
-        raise w["error"]
-    left, right = w["seq"].image(2, i), w["seq"].image(3, i)
-    ch = 1 if left.ndim == 2 else left.shape[2]
-    if ch not in w["matchers"]:
-        w["matchers"][ch] = make_matcher(w["cfg"], ch)
-    return stereo_depth(left, right, w["focal"], w["baseline"], w["cfg"], w["matchers"][ch])
+    def __call__(self, i: int) -> np.ndarray:
+        left, right = self.seq.image(2, i), self.seq.image(3, i)
+        ch = 1 if left.ndim == 2 else left.shape[2]
+        if ch not in self.matchers:
+            self.matchers[ch] = make_matcher(self.cfg, ch)
+        return stereo_depth(left, right, self.focal, self.baseline, self.cfg, self.matchers[ch])
 
 
 def depth_frames(seq: KittiSequence, cfg: StereoConfig) -> Iterator[np.ndarray]:
@@ -187,15 +175,13 @@ def depth_frames(seq: KittiSequence, cfg: StereoConfig) -> Iterator[np.ndarray]:
     init = (str(seq.root), seq.seq, cfg, float(K[0, 0]), seq.calib.baseline)
     n = len(seq)
     if cfg.workers == 1:
-        _init_worker(*init, threads=_cv2().getNumThreads(), pooled=False)
-        try:
-            yield from (_frame(i) for i in range(n))
-        finally:
-            _WORKER.clear()
+        match = _FrameMatcher(*init, threads=_cv2().getNumThreads())
+        yield from (match(i) for i in range(n))
         return
     ctx = mp.get_context("spawn")
-    with ctx.Pool(cfg.workers, initializer=_init_worker, initargs=(*init, 1, True)) as pool:
-        yield from pool.imap(_frame, range(n), chunksize=1)
+    with ctx.Pool(cfg.workers, initializer=workers.initialize,
+                  initargs=(_FrameMatcher, *init, 1)) as pool:
+        yield from pool.imap(workers.call, range(n), chunksize=1)
 
 
 def run(raw_dir: Path, out: Path, params: Params) -> dict[str, Any]:

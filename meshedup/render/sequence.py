@@ -9,7 +9,7 @@ job (``pipeline/render.py`` uses :func:`meshedup.store.atomic_dir`).
 
 Per frame (:func:`render_frame`): triangle ids of both meshes from the backend, features from
 the ids (:mod:`.triangles`), and ``rgb`` = image_2 resampled to the scale (area interpolation of
-``value / 255``), set to 0 where the camera mesh has no surface like every other feature.
+``value / 255``), the real image at every pixel (mesh channels are 0 where a mesh has none).
 With ``render.workers > 1`` frames are rendered by a process pool (each worker with its own
 backend) and written in order by this process, so the output does not depend on the count.
 """
@@ -25,6 +25,7 @@ from typing import Any, Callable, Iterator, Mapping, Optional, Sequence
 
 import numpy as np
 
+from meshedup import workers
 from meshedup.config import Params, to_dict
 from meshedup.render.backends import Backend, open_backend
 from meshedup.render.camera import Camera, pixel_rays, scale_intrinsics
@@ -169,32 +170,13 @@ class _FrameSource:
         return feats, ids, self.backend.renderer
 
 
-_WORKER: Optional[_FrameSource] = None
-_WORKER_ERROR: Optional[BaseException] = None
-
-
-def _worker_init(inputs: SequenceInputs, params: Params, exr_dir: Optional[Path]) -> None:
-    """Pool initializer. A failure (bad mesh, no GL) is kept and raised by the first task, so
-    it reaches the parent with its message: an initializer that raises makes
-    ``multiprocessing.Pool`` start replacement workers for ever (a hang, not an error)."""
+def _pooled_source(inputs: SequenceInputs, params: Params, exr_dir: Optional[Path]) -> _FrameSource:
+    """A pool worker's renderer (see :mod:`meshedup.workers`), its BLAS single-threaded for good
+    (the reason is in :func:`_rendered`)."""
     from threadpoolctl import threadpool_limits
 
-    from meshedup.workers import die_with_parent
-
-    global _WORKER, _WORKER_ERROR
-    die_with_parent()
     threadpool_limits(limits=1, user_api="blas")
-    try:
-        _WORKER = _FrameSource(inputs, params, exr_dir)
-    except Exception as exc:  # noqa: BLE001 - re-raised by _worker_render
-        _WORKER_ERROR = exc
-
-
-def _worker_render(item: tuple[float, int]) -> tuple[np.ndarray, np.ndarray, str]:
-    if _WORKER_ERROR is not None:
-        raise _WORKER_ERROR
-    assert _WORKER is not None
-    return _WORKER(item)
+    return _FrameSource(inputs, params, exr_dir)
 
 
 def _rendered(inputs: SequenceInputs, params: Params, exr_dir: Optional[Path],
@@ -202,8 +184,8 @@ def _rendered(inputs: SequenceInputs, params: Params, exr_dir: Optional[Path],
     """Frames in ``items`` order, in this process or from a pool of ``render.workers``."""
     from threadpoolctl import threadpool_limits
 
-    workers = max(1, int(params.render.workers))
-    if workers == 1:
+    n_workers = max(1, int(params.render.workers))
+    if n_workers == 1:
         # The hot matrix products are (N, 3) @ (3, 3): a multi-threaded BLAS only adds thread
         # hand-off (tens of ms per product on a busy 2-core machine).
         with threadpool_limits(limits=1, user_api="blas"):
@@ -215,8 +197,9 @@ def _rendered(inputs: SequenceInputs, params: Params, exr_dir: Optional[Path],
                 source.backend.close()
         return
     ctx = multiprocessing.get_context("spawn")   # fresh GL state per worker
-    with ctx.Pool(workers, initializer=_worker_init, initargs=(inputs, params, exr_dir)) as pool:
-        yield from pool.imap(_worker_render, items, chunksize=1)
+    with ctx.Pool(n_workers, initializer=workers.initialize,
+                  initargs=(_pooled_source, inputs, params, exr_dir)) as pool:
+        yield from pool.imap(workers.call, items, chunksize=1)
 
 
 def render_sequence(inputs: SequenceInputs, params: Params, store: Path,
