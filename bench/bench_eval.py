@@ -54,14 +54,14 @@ def _predictor(profile: str, threads: int):
     import torch
 
     from meshedup.data import NormStats
-    from meshedup.model import build_model
+    from meshedup.model import model_from_config
     from meshedup.predict import Predictor
     from meshedup.render.features import channels_of
 
     p = load_params("params.yaml", [f"profile={profile}"])
     chans = channels_of(p.data.features)
     torch.manual_seed(0)
-    model = build_model(len(chans), p.model.width, p.model.blocks, p.model.crelu, p.model.refine).eval()
+    model = model_from_config(p.model, len(chans)).eval()
     torch.set_num_threads(threads)
     stats = NormStats(chans, np.zeros(len(chans)), np.ones(len(chans)))
     return Predictor(model, list(p.data.features), chans, p.train.scale, stats, batch=1), p

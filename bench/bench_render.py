@@ -138,9 +138,8 @@ def workers(tmp: Path, params, frames: int, n_workers: int, fused: Path | None, 
                               f"render.workers={nw}")
         print(f"  workers={nw}: {walls[nw]:.1f} s wall, {frames / walls[nw]:.2f} frames/s")
     a, b = zarr.open_group(stores[1], mode="r"), zarr.open_group(stores[n_workers], mode="r")
-    same = all(np.array_equal(a[k][...], b[k][...]) for k, _ in a.arrays())
-    for name, grp in a.groups():
-        same = same and all(np.array_equal(grp[k][...], b[name][k][...]) for k, _ in grp.arrays())
+    same = all(np.array_equal(arr[...], b[k][...]) for k, arr in a.members(max_depth=None)
+               if isinstance(arr, zarr.Array))
     print(f"  speed-up workers={n_workers} vs 1: {walls[1] / walls[n_workers]:.2f}x; stores identical: {same}")
 
 

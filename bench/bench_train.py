@@ -37,7 +37,7 @@ from torch.utils.data import DataLoader  # noqa: E402
 from meshedup.config import Params, load_params  # noqa: E402
 from meshedup.data import CropDataset, SequenceFrames, collate, compute_stats, expand_features  # noqa: E402
 from meshedup.losses import berhu  # noqa: E402
-from meshedup.model import build_model, count_parameters, fold_batchnorm, pad_to_stride  # noqa: E402
+from meshedup.model import count_parameters, fold_batchnorm, model_from_config, pad_to_stride  # noqa: E402
 
 DEV = torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
@@ -79,15 +79,10 @@ def synthetic_stores(root: Path, n: int = 60, h: int = 94, w: int = 310) -> tupl
     return fs, gs
 
 
-def network(p: Params, F: int) -> torch.nn.Module:
-    """The network of a profile's ``model`` section with ``F`` input channels."""
-    return build_model(F, p.model.width, p.model.blocks, p.model.crelu, p.model.refine)
-
-
 def train_rate(p: Params, F: int, steps: int, bf16: bool = False) -> float:
     tp = p.train
     torch.manual_seed(0)
-    net = network(p, F).to(DEV).train()
+    net = model_from_config(p.model, F).to(DEV).train()
     opt = torch.optim.Adam(net.parameters(), lr=tp.lr, weight_decay=tp.weight_decay)
     x = torch.randn(tp.batch_size, F, tp.crop_height, tp.crop_width, device=DEV)
     d = torch.randn(tp.batch_size, tp.crop_height, tp.crop_width, device=DEV) * 0.05
@@ -167,7 +162,7 @@ def bench_training(a: argparse.Namespace, p: Params, paper: Params, ch: list[str
 
     # ---- training
     cpu_rate = train_rate(p, F, a.steps)
-    n_cpu = count_parameters(network(p, F))
+    n_cpu = count_parameters(model_from_config(p.model, F))
     print(f"train cpu-profile net (width {p.model.width}, blocks {list(p.model.blocks)}, refine {p.model.refine}, "
           f"{n_cpu:,} params): {cpu_rate:7.1f} samples/s")
     bf16_ok = bf16_available()
@@ -189,7 +184,7 @@ def bench_inference(a: argparse.Namespace, paper: Params, F: int) -> None:
     # ---- inference, paper network, one half-size KITTI frame
     bf16_ok = bf16_available()
     torch.manual_seed(0)
-    net = network(paper, F).to(DEV)
+    net = model_from_config(paper.model, F).to(DEV)
     net.train()
     with torch.no_grad():  # non-trivial BN statistics so folding is tested for real
         for _ in range(2):

@@ -40,11 +40,14 @@ decoder so CReLU halves exactly); ``blocks`` sets the bottleneck blocks per stag
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+if TYPE_CHECKING:
+    from meshedup.config import ModelConfig
 
 STRIDE = 32
 """Total downsampling of the encoder: inputs must be multiples of this (pad, then crop)."""
@@ -266,6 +269,11 @@ def build_model(in_channels: int, width: float, blocks: Sequence[int], crelu: bo
     """An FCRN from params (``model`` section) and the number of input channels."""
     return FCRN(FCRNSpec(int(in_channels), float(width), tuple(int(b) for b in blocks), bool(crelu),
                          int(refine)))
+
+
+def model_from_config(cfg: "ModelConfig", in_channels: int) -> FCRN:
+    """The FCRN of a params ``model`` section (meshedup.config.ModelConfig) for ``in_channels``."""
+    return build_model(in_channels, cfg.width, cfg.blocks, cfg.crelu, cfg.refine)
 
 
 def count_parameters(model: nn.Module) -> int:

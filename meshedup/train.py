@@ -56,7 +56,7 @@ from meshedup.data import (CropDataset, DataError, FrameDataset, SequenceFrames,
                            expand_features, split_frames)
 from meshedup.losses import berhu
 from meshedup.metrics import correct, depth_ratio
-from meshedup.model import FCRN, INPUT_CONVS, build_model, count_parameters
+from meshedup.model import FCRN, INPUT_CONVS, count_parameters, model_from_config
 from meshedup.predict import MODEL_FORMAT, load_checkpoint
 
 log = logging.getLogger("meshedup.train")
@@ -340,8 +340,7 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
 
         # ---- model, optimiser, schedule
         torch.manual_seed(tp.seed)
-        model = build_model(len(channels), params.model.width, params.model.blocks, params.model.crelu,
-                            params.model.refine)
+        model = model_from_config(params.model, len(channels))
         if init_from:
             _init_from(model, Path(init_from), channels)
         model.to(device)

@@ -7,7 +7,7 @@ import torch
 
 from meshedup.config import load_params
 from meshedup.model import (CReLU, FCRN, FCRNSpec, build_model, count_parameters, fast_unpool_conv5x5,
-                            fold_batchnorm, pad_to_stride, unpool_conv5x5_reference)
+                            fold_batchnorm, model_from_config, pad_to_stride, unpool_conv5x5_reference)
 from meshedup.render.features import channels_of
 
 PAPER_F = 10  # rgb 3 + invdepth 1 + area 1 + normal 3 + edge_ratio 1 + view_angle 1
@@ -47,7 +47,7 @@ def paper_net() -> FCRN:
     p = load_params("params.yaml", ["profile=paper"])
     assert p.model.width == 1.0 and list(p.model.blocks) == [3, 4, 6, 3]
     with torch.device("meta"):  # shapes and counts only: no memory, no initialisation cost
-        return build_model(len(channels_of(p.data.features)), p.model.width, p.model.blocks, p.model.crelu)
+        return model_from_config(p.model, len(channels_of(p.data.features)))
 
 
 def test_paper_parameter_count_matches_table3(paper_net: FCRN) -> None:
