@@ -114,7 +114,7 @@ def summarise(folds: Mapping[str, Mapping[str, Any]], reduced: Mapping[str, Mapp
     if times:
         first = next(iter(times.values()))
         out["timing"] = {"ms_per_frame": float(np.median([t["ms_per_frame"] for t in times.values()])),
-                         "ms_min": float(min(t.get("ms_min", t["ms_per_frame"]) for t in times.values())),
+                         "ms_min": float(min(t["ms_min"] for t in times.values())),
                          "folds": {f: t["ms_per_frame"] for f, t in times.items()},
                          "scale": first.get("scale"), "size": [first.get("height"), first.get("width")],
                          "machine": first.get("machine"), "device": first.get("device")}
