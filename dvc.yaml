@@ -24,6 +24,7 @@ stages:
       deps:
         - pipeline/stereo.py
         - meshedup/stereo.py
+        - meshedup/workers.py
         - data/raw/${item}
       params:
         - stereo
@@ -56,6 +57,7 @@ stages:
         - pipeline/render.py
         - meshedup/render
         - meshedup/exr.py
+        - meshedup/workers.py
         - data/raw/${item}
         - data/fused/${item}/camera.ply
         - data/fused/${item}/laser.ply

@@ -17,7 +17,6 @@ matched in a process pool, with identical results (each frame is independent).
 
 from __future__ import annotations
 
-import multiprocessing as mp
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -178,10 +177,7 @@ def depth_frames(seq: KittiSequence, cfg: StereoConfig) -> Iterator[np.ndarray]:
         match = _FrameMatcher(*init, threads=_cv2().getNumThreads())
         yield from (match(i) for i in range(n))
         return
-    ctx = mp.get_context("spawn")
-    with ctx.Pool(cfg.workers, initializer=workers.initialize,
-                  initargs=(_FrameMatcher, *init, 1)) as pool:
-        yield from pool.imap(workers.call, range(n), chunksize=1)
+    yield from workers.ordered_map(_FrameMatcher, (*init, 1), range(n), cfg.workers)
 
 
 def run(raw_dir: Path, out: Path, params: Params) -> dict[str, Any]:

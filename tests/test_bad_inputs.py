@@ -113,7 +113,6 @@ def test_nan_pose(raw, tmp_path):
 @pytest.mark.parametrize("workers", [1, 2])
 def test_empty_mesh(raw, tmp_path, workers):
     # workers=2: the error is raised in a pool worker's set-up and must still reach the user
-    # (a raising Pool initializer would otherwise restart workers for ever)
     fused = tmp_path / "fused"
     fused.mkdir()
     for name in ("camera.ply", "laser.ply"):

@@ -345,7 +345,8 @@ def test_stage_is_deterministic_across_workers_and_backends_match(tmp_path: Path
 
     raw, fused = _sequence(tmp_path, n=2)
     outs = {}
-    for name, overrides in (("a", ()), ("b", ("render.workers=2",)), ("rc", ("render.backend=raycast", "render.write_exr=false"))):
+    for name, overrides in (("a", ("render.workers=1",)), ("b", ("render.workers=2",)),
+                            ("rc", ("render.backend=raycast", "render.write_exr=false"))):
         out = tmp_path / f"{name}.zarr"
         _run_stage(raw, fused, out, tmp_path / f"{name}_exr", *overrides)
         outs[name] = zarr.open_group(str(out), mode="r")["s0.5"]

@@ -17,7 +17,6 @@ backend) and written in order by this process, so the output does not depend on 
 from __future__ import annotations
 
 import logging
-import multiprocessing
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -196,10 +195,8 @@ def _rendered(inputs: SequenceInputs, params: Params, exr_dir: Optional[Path],
             finally:
                 source.backend.close()
         return
-    ctx = multiprocessing.get_context("spawn")   # fresh GL state per worker
-    with ctx.Pool(n_workers, initializer=workers.initialize,
-                  initargs=(_pooled_source, inputs, params, exr_dir)) as pool:
-        yield from pool.imap(workers.call, items, chunksize=1)
+    # spawned workers: fresh GL state each
+    yield from workers.ordered_map(_pooled_source, (inputs, params, exr_dir), items, n_workers)
 
 
 def render_sequence(inputs: SequenceInputs, params: Params, store: Path,
