@@ -357,3 +357,18 @@ def test_prefetch_keeps_order_and_raises_producer_errors() -> None:
         for x in fusion.prefetch(broken(), 2):
             got.append(x)
     assert got == [1]
+
+
+def test_prefetch_consumer_leaving_early_ends_the_producer() -> None:
+    """The consumer stops while the producer waits on a full queue (here: to hand over its end
+    marker): leaving returns at once and the producer thread ends, no 5 s join timeout."""
+    import threading
+    import time
+
+    frames = fusion.prefetch(iter(range(3)), 2)
+    assert next(frames) == 0
+    time.sleep(0.3)                        # the producer fills the queue: 1, 2, then blocks
+    t0 = time.perf_counter()
+    frames.close()
+    assert time.perf_counter() - t0 < 1.0
+    assert not [t for t in threading.enumerate() if t.name == "fusion-prefetch"]
