@@ -24,7 +24,8 @@ def run_stage(name: str, add_paths: Callable[[argparse.ArgumentParser], None],
               argv: Sequence[str] | None = None) -> None:
     """Parse ``argv``, load params, call ``main(args, params)``; print its one-line summary.
 
-    Errors the user can fix (bad params, bad input files) exit with status 2 and one clear line.
+    Errors the user can fix (bad params, bad input files) exit with status 2 and one clear line;
+    Ctrl-C exits with 130 (the shell's convention) and one line, not a traceback.
     """
     ap = argparse.ArgumentParser(prog=f"python -m pipeline.{name}")
     ap.add_argument("--params", type=Path, default=Path("params.yaml"), help="params file")
@@ -39,4 +40,7 @@ def run_stage(name: str, add_paths: Callable[[argparse.ArgumentParser], None],
     except (ConfigError, ValueError, FileNotFoundError, RuntimeError) as exc:
         log.error("%s: %s", type(exc).__name__, exc)
         raise SystemExit(2) from exc
+    except KeyboardInterrupt:
+        log.error("interrupted: nothing published (outputs appear only when a stage completes)")
+        raise SystemExit(130) from None
     log.info("%s (%.1f s)", summary, time.perf_counter() - t0)

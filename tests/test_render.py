@@ -400,6 +400,15 @@ def test_interrupted_render_leaves_no_complete_looking_output(tmp_path: Path,
     with pytest.raises(KeyboardInterrupt):
         _run_stage(raw, fused, out, exr)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fused", "raw"]
+    # through the command-line entry point: exit status 130 and one line, not a traceback
+    from pipeline._stage import run_stage
+
+    with pytest.raises(SystemExit) as exit_info:
+        run_stage("render", stage._paths, stage.main,
+                  ["--params", str(PARAMS), str(raw), str(fused), str(out), str(exr),
+                   "render.scales=[0.25,0.5]"])
+    assert exit_info.value.code == 130
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fused", "raw"]
 
 
 def test_sigkill_leaves_only_a_temporary(tmp_path: Path) -> None:
