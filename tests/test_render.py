@@ -384,7 +384,8 @@ def test_missing_or_empty_mesh_names_the_file(tmp_path: Path) -> None:
 
 
 def test_interrupted_render_leaves_no_complete_looking_output(tmp_path: Path,
-                                                              monkeypatch: pytest.MonkeyPatch) -> None:
+                                                              monkeypatch: pytest.MonkeyPatch,
+                                                              caplog: pytest.LogCaptureFixture) -> None:
     from pipeline import render as stage
 
     raw, fused = _sequence(tmp_path, n=3)
@@ -408,6 +409,8 @@ def test_interrupted_render_leaves_no_complete_looking_output(tmp_path: Path,
                   ["--params", str(PARAMS), str(raw), str(fused), str(out), str(exr),
                    "render.scales=[0.25,0.5]"])
     assert exit_info.value.code == 130
+    assert [r.getMessage() for r in caplog.records if r.levelname == "ERROR"] == [
+        "interrupted: nothing published (outputs appear only when a stage completes)"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fused", "raw"]
 
 
