@@ -68,6 +68,25 @@ stages:
         - data/features/${item}.zarr
         - data/features/${item}/exr
 
+  truth:
+    foreach: ${data.sequences}
+    do:
+      cmd: python -m pipeline.truth data/raw/${item} data/truth/${item}.zarr
+      deps:
+        - pipeline/truth.py
+        - meshedup/truth.py
+        - meshedup/render/camera.py
+        - meshedup/kitti.py
+        - meshedup/store.py
+        - data/raw/${item}
+      params:
+        - data.A
+        - render.scales
+        - render.znear
+        - render.zfar
+      outs:
+        - data/truth/${item}.zarr
+
   groundtruth:
     foreach: ${data.sequences}
     do:
@@ -92,6 +111,8 @@ stages:
         - meshedup/losses.py
         - meshedup/data.py
         - meshedup/predict.py
+        - meshedup/prior.py
+        - meshedup/references.py
         - data/features
         - data/gt
       params:
@@ -99,6 +120,7 @@ stages:
         - data.sequences
         - data.A
         - model
+        - references
         - train
         - evaluate.thresholds
         - render.zfar
@@ -117,11 +139,14 @@ stages:
   evaluate:
     foreach: ${folds}
     do:
-      cmd: python -m pipeline.evaluate ${item} data/models/${item} data/features data/gt data/eval/${item}
+      cmd: python -m pipeline.evaluate ${item} data/models/${item} data/features data/gt data/eval/${item} --truth data/truth
       deps:
         - pipeline/evaluate.py
         - meshedup/evaluate.py
         - meshedup/metrics.py
+        - meshedup/scoring.py
+        - meshedup/references.py
+        - meshedup/prior.py
         - meshedup/viz.py
         - meshedup/predict.py
         - meshedup/model.py
@@ -129,8 +154,10 @@ stages:
         - data/models/${item}/model.pt
         - data/features/${item}.zarr
         - data/gt/${item}.zarr
+        - data/truth/${item}.zarr
       params:
         - evaluate
+        - references
         - data.A
         - data.features
         - render.zfar
@@ -171,11 +198,15 @@ stages:
         - meshedup/predict.py
         - meshedup/evaluate.py
         - meshedup/metrics.py
+        - meshedup/scoring.py
+        - meshedup/references.py
+        - meshedup/prior.py
         - data/models/${item}/model.pt
         - data/features
         - data/gt
       params:
         - evaluate
+        - references
         - data
         - model
         - train
@@ -196,10 +227,13 @@ stages:
       - pipeline/report.py
       - meshedup/report.py
       - meshedup/viz.py
+      - meshedup/evaluate.py
+      - meshedup/scoring.py
       - data/eval
     params:
       - folds
       - evaluate
+      - references
       - data.A
       - data.source
       - data.features

@@ -12,6 +12,8 @@ profiles:
       width: 1.0
       blocks: [3, 4, 6, 3]
       refine: 0   # the paper's FCRN exactly; 16 adds the refinement head of the cpu profile
+      skips: false
+      prior: none
     train:
       epochs: 250
       epochs_low: 50
@@ -176,7 +178,7 @@ stereo:
 fusion:
   voxel_length: 0.2
   sdf_trunc: 0.6
-  depth_max: 40.0
+  depth_max: 50.0   # = laser_depth_max: no camera holes built in by configuration (issue 11)
   laser_depth_max: 50.0
   laser_min_depth: 2.0
   laser_views: 6
@@ -218,6 +220,8 @@ model:
   blocks: [2, 2, 2, 2]
   crelu: true
   refine: 16   # full-resolution refinement head (meshedup/model.py); chosen on training-data validation (README)
+  skips: false
+  prior: none  # a references.fillers name: the network corrects that filler's output (README)
 
 train:
   scale: 0.25
@@ -256,3 +260,14 @@ evaluate:
   timing_scale: 0.5
   realism_delta1: [0.70, 0.90]
   target_rmse_gain: 0.10
+
+references:   # non-learnt hole fillers scored beside the network (meshedup/references.py)
+  fillers: [nearest, inpaint, ipbasic]
+  inpaint_radius: 3.0
+  ipbasic_max_depth: 100.0
+  ipbasic_dilate: 5
+  ipbasic_close: 5
+  ipbasic_small_fill: 7
+  ipbasic_large_fill: 31
+  ipbasic_median: 5
+  ipbasic_extend_top: true

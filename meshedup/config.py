@@ -365,8 +365,9 @@ class FusionConfig:
     """TSDF voxel size, metres (the paper's 0.2 m)."""
     sdf_trunc: float = 0.6
     """TSDF truncation distance, metres."""
-    depth_max: float = 40.0
-    """Camera depth integrated up to this distance, metres."""
+    depth_max: float = 50.0
+    """Camera depth integrated up to this distance, metres (the default equals
+    ``laser_depth_max``, so the camera mesh has no holes that the configuration alone makes)."""
     laser_depth_max: float = 50.0
     """Laser returns integrated up to this range, metres (beyond the camera's ``depth_max`` so
     the laser mesh covers all the camera mesh has; farther returns are sparse and slow)."""
@@ -464,6 +465,14 @@ class ModelConfig:
     refine: int = 0
     """Channels of the full-resolution refinement head on [decoder output, input] (0 = none,
     the paper's network; see meshedup.model)."""
+    skips: bool = False
+    """Encoder-to-decoder skip connections (U-Net style, 1x1 projections added to the
+    up-projection outputs at strides 16, 8, 4, 2; not in the paper; see meshedup.model)."""
+    prior: str = "none"
+    """Non-learnt filler the network corrects (a name of meshedup.references.FILLERS, or
+    ``none``, the paper). With a filler, the network also sees the filled inverse depth and the
+    hole mask, and predicts the residual error of the filled depth: Δ* = A/d_c - filled + r, so
+    an output r = 0 equals the filler (meshedup.prior)."""
 
 
 @dataclass
@@ -550,6 +559,32 @@ class EvaluateConfig:
 
 
 @dataclass
+class ReferencesConfig:
+    """Non-learnt hole fillers (meshedup.references), scored beside the network and usable as the
+    network's prior (``model.prior``). Each fills only camera-mesh holes (inverse depth 0) and
+    keeps the surface pixels as they are."""
+
+    fillers: list[str] = field(default_factory=lambda: ["nearest", "inpaint", "ipbasic"])
+    """Fillers scored by the evaluation, in report order."""
+    inpaint_radius: float = 3.0
+    """OpenCV inpainting (Navier-Stokes) neighbourhood radius, pixels."""
+    ipbasic_max_depth: float = 100.0
+    """IP-Basic inverts depth as ``max_depth - d`` so that dilation prefers near surfaces, metres."""
+    ipbasic_dilate: int = 5
+    """IP-Basic step 1: diamond dilation kernel size, pixels (odd)."""
+    ipbasic_close: int = 5
+    """IP-Basic step 2: morphological closing kernel size, pixels."""
+    ipbasic_small_fill: int = 7
+    """IP-Basic step 3: small-hole fill by dilation, kernel size, pixels."""
+    ipbasic_large_fill: int = 31
+    """IP-Basic step 5: large-hole fill by dilation, kernel size, pixels."""
+    ipbasic_median: int = 5
+    """IP-Basic step 6: median blur of the filled pixels, kernel size, pixels (odd)."""
+    ipbasic_extend_top: bool = True
+    """IP-Basic step 4: extend each column's top-most surface value up to the image top."""
+
+
+@dataclass
 class Params:
     """The whole ``params.yaml``."""
 
@@ -567,6 +602,7 @@ class Params:
     model: ModelConfig = field(default_factory=ModelConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
+    references: ReferencesConfig = field(default_factory=ReferencesConfig)
 
 
 def _compose(path: Path, overrides: Sequence[str]) -> Any:
@@ -632,6 +668,14 @@ def _check(p: Params, path: Path) -> None:
             raise ConfigError(f"{path}: fold '{fold}' is not one of data.sequences {p.data.sequences}")
     if p.data.A <= 0:
         raise ConfigError(f"{path}: data.A must be > 0")
+    from meshedup.references import FILLERS
+
+    for key, names in (("references.fillers", p.references.fillers),
+                       ("model.prior", [] if p.model.prior == "none" else [p.model.prior])):
+        bad = [n for n in names if n not in FILLERS]
+        if bad:
+            raise ConfigError(f"{path}: {key}: unknown filler(s) {bad}; known: {sorted(FILLERS)}"
+                              + (" or 'none'" if key == "model.prior" else ""))
 
 
 def to_dict(p: Params) -> dict[str, Any]:

@@ -31,7 +31,9 @@ import torch
 from torch.utils.data import Dataset
 
 from meshedup import store
+from meshedup.config import ReferencesConfig
 from meshedup.model import STRIDE
+from meshedup.prior import PRIOR_CHANNELS, has_prior, prior_inputs
 from meshedup.render.features import channels_of
 
 MIRROR_SIGN_CHANNELS = ("normal.X",)
@@ -94,14 +96,25 @@ class SequenceFrames:
         features_path: ``data/features/<seq>.zarr``.
         gt_path: ``data/gt/<seq>.zarr`` (None for inference-only use).
         scale: the scale group to read (``s<scale>``).
-        channels: feature channel names to select.
+        channels: network input channel names: store channels, then (with ``prior``) the
+            :data:`meshedup.prior.PRIOR_CHANNELS`, computed from the store's ``invdepth``.
         cache_mb: read everything into memory if the selected frames need at most this.
+        prior: ``model.prior`` (a filler name or ``none``); with a filler, :meth:`target`
+            returns the residual target ``delta - offset`` (see :mod:`meshedup.prior`).
+        references: the fillers' settings (``references`` section), needed with a prior.
+        A: inverse-depth scale, for the fillers.
     """
 
     def __init__(self, features_path: Path, gt_path: Path | None, scale: float,
-                 channels: Sequence[str], cache_mb: float = 0.0) -> None:
+                 channels: Sequence[str], cache_mb: float = 0.0, prior: str = "none",
+                 references: ReferencesConfig | None = None, A: float = 1.0) -> None:
         self.features_path, self.gt_path = Path(features_path), gt_path and Path(gt_path)
         self.channels = list(channels)
+        self.prior, self._ref_cfg, self._A = prior, references or ReferencesConfig(), float(A)
+        n_prior = len(PRIOR_CHANNELS) if has_prior(prior) else 0
+        if n_prior and list(self.channels[-n_prior:]) != list(PRIOR_CHANNELS):
+            raise DataError(f"channels {self.channels} must end with the prior's {list(PRIOR_CHANNELS)}")
+        store_channels = self.channels[:len(self.channels) - n_prior]
         grp = store.scale_group(scale)
         fg = store.open_group(self.features_path, grp)
         if "features" not in fg:
@@ -110,7 +123,8 @@ class SequenceFrames:
         if self._feat.ndim != 4:
             raise store.StoreError(f"{self.features_path}/{grp}/features: expected 4 dims "
                                    f"(frame, channel, y, x), got shape {self._feat.shape}")
-        self._idx = store.channel_index(self._feat, self.channels, self.features_path)
+        self._idx = store.channel_index(self._feat, store_channels, self.features_path)
+        self._inv_idx = store.channel_index(self._feat, ["invdepth"], self.features_path)[0] if n_prior else None
         self._valid_idx = store.channel_index(self._feat, ["valid"], self.features_path)[0]
         self.n_frames, _, self.height, self.width = (int(s) for s in self._feat.shape)
         self.A = fg.attrs.get("A")
@@ -138,19 +152,32 @@ class SequenceFrames:
     def cached(self) -> bool:
         return self.cache is not None
 
+    def _inputs(self, block: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """``(N, C_store, H, W)`` store frames -> network channels ``(N, C, H, W)`` and the
+        prior's offset ``(N, H, W)`` (None without a prior)."""
+        x = np.ascontiguousarray(block[:, self._idx], dtype=np.float32)
+        if self._inv_idx is None:
+            return x, None
+        pri, offset = prior_inputs(block[:, self._inv_idx], self.prior, self._ref_cfg, self._A)
+        return np.concatenate([x, pri], axis=1), offset
+
     def _load_all(self) -> None:
-        feats, valid = [], []
+        feats, valid, offsets = [], [], []
         step = int(self._feat.shards[0]) if self._feat.shards else 16
         for start in range(0, self.n_frames, step):
             block = store.read_frames(self._feat, slice(start, min(self.n_frames, start + step)),
                                       self.features_path)
-            feats.append(np.ascontiguousarray(block[:, self._idx], dtype=np.float32))
+            x, off = self._inputs(block)
+            feats.append(x)
+            offsets.append(off)
             valid.append(block[:, self._valid_idx] > 0.5)
             del block
         cache = {"features": np.concatenate(feats), "valid": np.concatenate(valid)}
         if self._delta is not None:
             cache["delta"] = store.read_frames(self._delta, slice(None), self.gt_path).astype(np.float32)
             cache["mask"] = store.read_frames(self._mask, slice(None), self.gt_path) > 0
+            if self._inv_idx is not None:
+                cache["delta"] -= np.concatenate(offsets)
         self._check_finite(cache["features"], "all frames")
         self.cache = cache
 
@@ -162,8 +189,7 @@ class SequenceFrames:
         """``(C, H, W)`` float32 raw (un-normalised) selected channels of frame ``i``."""
         if self.cache is not None:
             return self.cache["features"][i]
-        block = store.read_frames(self._feat, i, self.features_path)
-        x = np.ascontiguousarray(block[self._idx], dtype=np.float32)
+        x = self._inputs(store.read_frames(self._feat, slice(i, i + 1), self.features_path))[0][0]
         self._check_finite(x, f"frame {i}")
         return x
 
@@ -174,13 +200,17 @@ class SequenceFrames:
         return store.read_frames(self._feat, i, self.features_path)[self._valid_idx] > 0.5
 
     def target(self, i: int) -> tuple[np.ndarray, np.ndarray]:
-        """``delta`` ``(H, W)`` float32 (A/m) and ``mask`` ``(H, W)`` bool of frame ``i``."""
+        """Training target ``(H, W)`` float32 (A/m) and ``mask`` ``(H, W)`` bool of frame ``i``:
+        ``delta`` = Δgt, or with a prior the residual ``Δgt - offset`` (:mod:`meshedup.prior`)."""
         if self._delta is None:
             raise DataError(f"{self.features_path}: no ground-truth store given")
         if self.cache is not None:
             return self.cache["delta"][i], self.cache["mask"][i]
-        return (store.read_frames(self._delta, i, self.gt_path).astype(np.float32),
-                store.read_frames(self._mask, i, self.gt_path) > 0)
+        delta = store.read_frames(self._delta, i, self.gt_path).astype(np.float32)
+        if self._inv_idx is not None:
+            block = store.read_frames(self._feat, slice(i, i + 1), self.features_path)
+            delta = delta - self._inputs(block)[1][0]
+        return delta, store.read_frames(self._mask, i, self.gt_path) > 0
 
 
 def split_frames(n_frames: int, val_fraction: float) -> tuple[list[int], list[int]]:

@@ -4,10 +4,14 @@
 for each scale in ``evaluate.scales`` (the network is fully convolutional, so a model trained at
 ``train.scale`` also runs at the other scales), streaming a batch of frames at a time:
 
-- correctors in one harness, all on the same valid set X (see :mod:`meshedup.metrics`):
-  ``baseline`` (d* = d_c), ``corrected`` (A/d_c - Δ*), ``zero`` (Δ = 0 through the correction
-  code path; must equal the baseline) and ``median`` (Δ = A/d_c - median filter of A/d_c,
-  kernel ``evaluate.median_filter``; a non-learned smoother);
+- correctors in one harness (:func:`correctors`), all on the same valid set X (see
+  :mod:`meshedup.metrics`): ``baseline`` (d* = d_c), ``zero`` (Δ = 0 through the correction
+  code path; must equal the baseline), ``median`` (Δ = A/d_c - median filter of A/d_c, kernel
+  ``evaluate.median_filter``; a non-learned smoother), the non-learnt hole fillers of
+  ``references.fillers`` (:mod:`meshedup.references`) and ``corrected`` (A/d_c - Δ*); each also
+  on the camera-surface and camera-hole parts of X, against the true scene when a truth store
+  is given (synthetic data), and for how often it puts a surface where the laser has none
+  (:mod:`meshedup.scoring`);
 - at the model's training scale (``train.scale``) only, the feature ablation (the paper's
   Fig. 4): δ1 with each group of ``evaluate.ablation`` disabled in turn (set to its training
   mean, 0 after normalisation, by the predictor), and with every group outside
@@ -35,13 +39,54 @@ from meshedup import store, viz
 from meshedup.config import Params, to_dict
 from meshedup.metrics import MetricAccumulator, MetricsError, correct, median_reference, nan_to_none
 from meshedup.progress import progress
+from meshedup.references import fill
+from meshedup.scoring import Scoreboard
 from meshedup.render.features import channels_of
 from meshedup.store import StoreError
 
 log = logging.getLogger("meshedup")
 
-CORRECTORS = ("baseline", "corrected", "zero", "median")
-"""Correctors scored at every scale, in report order."""
+FIXED_CORRECTORS = ("baseline", "zero", "median")
+"""Correctors scored at every scale before the fillers (``references.fillers``) and ``corrected``."""
+
+
+def correctors(params: Params) -> list[str]:
+    """Every corrector scored, in report order: baseline, zero, median, fillers, corrected."""
+    return [*FIXED_CORRECTORS, *params.references.fillers, "corrected"]
+
+
+def reference_corrections(inv_c: np.ndarray, params: Params,
+                          min_inv: float) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The non-learnt correctors of ``(N, H, W)`` camera inverse depth: name -> (corrected
+    inverse depth, clamped). ``baseline`` is the camera mesh as it is (holes at the far plane),
+    written out apart from :func:`correct` so that ``zero`` (Δ = 0 through it) equalling it is
+    a real check; ``median`` smooths the surface; the fillers fill holes only."""
+    out = {"baseline": (np.maximum(inv_c, np.float32(min_inv)), inv_c < min_inv),
+           "zero": correct(inv_c, np.zeros_like(inv_c), min_inv),
+           "median": correct(inv_c, median_reference(inv_c, params.evaluate.median_filter), min_inv)}
+    for name in params.references.fillers:
+        filled = fill(name, inv_c, params.references, params.data.A)
+        out[name] = correct(inv_c, inv_c - filled, min_inv)
+    return out
+
+
+def open_truth(truth_store: Path | None, scale: float, shape: tuple[int, int, int]) -> tuple[Any, Any] | None:
+    """``(invdepth, dynamic)`` arrays of the truth store's scale group (:mod:`meshedup.truth`),
+    or None when there is no store or it says the truth is unavailable (real data)."""
+    if truth_store is None or not Path(truth_store).exists():
+        return None
+    root = store.open_group(truth_store)
+    if not root.attrs.get("available", False):
+        return None
+    grp = store.scale_group(scale)
+    g = store.open_group(truth_store, grp)
+    for name in ("invdepth", "dynamic"):
+        if name not in g:
+            raise StoreError(f"{truth_store}/{grp}: missing array '{name}'")
+        if tuple(g[name].shape) != tuple(shape):
+            raise StoreError(f"{truth_store}/{grp}/{name}: shape {g[name].shape} does not match the "
+                             f"feature store's frames {shape}")
+    return g["invdepth"], g["dynamic"]
 
 
 class PredictorLike(Protocol):
@@ -177,7 +222,7 @@ def _rgb(feats: np.ndarray, channels: list[str]) -> np.ndarray:
 def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_store: Path,
                   params: Params, out_dir: Path, *, write_pred: bool = True, ablation: bool = True,
                   figures: bool = True, timing: bool = True,
-                  scales: Sequence[float] | None = None) -> dict[str, Any]:
+                  scales: Sequence[float] | None = None, truth_store: Path | None = None) -> dict[str, Any]:
     """Score the fold's held-out sequence; write outputs under ``out_dir``; return the metrics.
 
     Writes (each switchable): ``pred.zarr`` (groups ``s<scale>`` with ``delta`` = Δ* and
@@ -212,10 +257,12 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
     kept: list[FrameData] = []
     ablation_out: dict[str, Any] | None = None
 
+    names = correctors(params)
     for scale in scales:
         inp = open_scale(features_store, gt_store, scale)
         ci = {c: i for i, c in enumerate(inp.channels)}
-        acc = {k: MetricAccumulator(A, ev.thresholds, ev.depth_cap, ev.range_edges) for k in CORRECTORS}
+        truth = open_truth(truth_store, scale, (inp.n, inp.h, inp.w))
+        board = Scoreboard(names, A, ev.thresholds, ev.depth_cap, ev.range_edges, truth=truth is not None)
         abl: dict[str, tuple[list[str], MetricAccumulator]] = {}
         if ablation and scale == train_scale:
             model_groups = list(predictor.features)
@@ -245,39 +292,51 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
                                  f"inverse depth in frames {sl.start}..{sl.stop - 1}")
             shape = inv_c.shape
             d_pred = _check_delta(predictor.predict(feats, inp.channels), shape, f"fold {fold} s{scale:g}")
-            corr, clamped = correct(inv_c, d_pred, min_inv)
-            zero, zclamped = correct(inv_c, np.zeros_like(inv_c), min_inv)
-            # the baseline (camera mesh as it is, holes at the far plane) written out apart from
-            # correct(), so that "zero" (Δ = 0 through correct()) equalling it is a real check
-            base, bclamped = np.maximum(inv_c, np.float32(min_inv)), inv_c < min_inv
-            med, mclamped = correct(inv_c, median_reference(inv_c, ev.median_filter), min_inv)
-            clamped_total += int(clamped.sum())
+            preds = reference_corrections(inv_c, params, min_inv)
+            preds["corrected"] = correct(inv_c, d_pred, min_inv)
+            clamped_total += int(preds["corrected"][1].sum())
+            t_inv = t_dyn = None
+            if truth is not None:
+                t_inv = store.read_frames(truth[0], sl, truth_store)
+                t_dyn = store.read_frames(truth[1], sl, truth_store).astype(bool)
             abl_pred = {}
             for key, (off, _) in abl.items():
                 d = _check_delta(predictor.predict(feats, inp.channels, disabled=off), shape, f"ablation {key}")
                 abl_pred[key] = correct(inv_c, d, min_inv)
             for j in range(shape[0]):
-                acc["baseline"].add(base[j], inv_l[j], mask[j], inv_c[j], bclamped[j])
-                acc["corrected"].add(corr[j], inv_l[j], mask[j], inv_c[j], clamped[j])
-                acc["zero"].add(zero[j], inv_l[j], mask[j], inv_c[j], zclamped[j])
-                acc["median"].add(med[j], inv_l[j], mask[j], inv_c[j], mclamped[j])
+                board.add({k: (v[0][j], v[1][j]) for k, v in preds.items()}, inv_c[j], inv_l[j], mask[j],
+                          min_inv, None if t_inv is None else t_inv[j], None if t_dyn is None else t_dyn[j])
                 for key, (_, a) in abl.items():
                     a.add(abl_pred[key][0][j], inv_l[j], mask[j], inv_c[j], abl_pred[key][1][j])
+                corr, clamped = preds["corrected"][0][j], preds["corrected"][1][j]
                 if writers:
                     writers["delta"].append(d_pred[j])
-                    writers["invdepth"].append(np.where(clamped[j], np.float32(0), corr[j]))
+                    writers["invdepth"].append(np.where(clamped, np.float32(0), corr))
                 i = sl.start + j
                 if i in fig_idx:
                     kept.append(FrameData(
-                        i, _rgb(feats[j], inp.channels), inv_c[j], d_pred[j], corr[j], dgt[j], inv_l[j], mask[j],
+                        i, _rgb(feats[j], inp.channels), inv_c[j], d_pred[j], corr, dgt[j], inv_l[j], mask[j],
                         {c: feats[j, ci[c]] for c in inp.channels if c in ci}))
         for w in writers.values():
             w.close()
-        res = {k: a.result() for k, a in acc.items()}
+        scored = board.result()
+        res: dict[str, Any] = {k: dict(scored["correctors"][k]["all"]) for k in names}
         per_range = {k: r.pop("per_range") for k, r in res.items()}
+        res["sets"] = {k: {s: (None if r is None else {**r["pooled"], "pixels": r["pixels"]})
+                           for s, r in sets.items() if s != "all"}
+                       for k, sets in scored["correctors"].items()}
+        res["fill_no_reference"] = scored["fill_no_reference"]
+        res["shares"] = scored["shares"]
+        res["truth"] = truth is not None
         b, c = res["baseline"]["pooled"], res["corrected"]["pooled"]
         res["rmse_gain"] = (b["rmse"] - c["rmse"]) / b["rmse"] if b["rmse"] > 0 else float("nan")
         res["delta1_gain"] = c["delta1"] - b["delta1"]
+        fillers = [k for k in names if k in params.references.fillers]
+        if fillers:
+            best = min(fillers, key=lambda k: res[k]["pooled"]["rmse"])
+            res["strongest_reference"] = best
+            r = res[best]["pooled"]["rmse"]
+            res["rmse_gain_vs_strongest_reference"] = (r - c["rmse"]) / r if r > 0 else float("nan")
         res["frames"] = inp.n
         res["size"] = [inp.h, inp.w]
         metrics[store.scale_group(scale)] = res
@@ -285,7 +344,7 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
         for i, lo in enumerate(per_range["baseline"]):
             row = {"depth_m": 0.5 * (lo["lo_m"] + lo["hi_m"]), "range": f"{lo['lo_m']:g}-{lo['hi_m']:g} m",
                    "pixels": lo["pixels"]}
-            for k in CORRECTORS:
+            for k in names:
                 row[f"{k}_rmse"] = per_range[k][i]["rmse"]
                 row[f"{k}_delta1"] = per_range[k][i]["delta1"]
             rows.append(row)
@@ -340,6 +399,7 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
 
 COMPACT_POOLED = ("rmse", "delta1", "delta2", "delta3", "abs_rel", "rmse_m")
 COMPACT_PER_IMAGE = ("rmse", "delta1")
+COMPACT_SETS = ("surface", "holes", "truth")
 
 
 def compact(metrics: dict[str, Any]) -> dict[str, Any]:
@@ -349,10 +409,22 @@ def compact(metrics: dict[str, Any]) -> dict[str, Any]:
     for key, res in metrics.items():
         if not (key.startswith("s") and isinstance(res, dict) and "baseline" in res):
             continue
+        names = [c for c in res if isinstance(res[c], dict) and "pooled" in res[c] and c != "zero"]
         out[key] = {c: {"pooled": {k: res[c]["pooled"][k] for k in COMPACT_POOLED},
                         "per_image": {k: res[c]["per_image"][k] for k in COMPACT_PER_IMAGE}}
-                    for c in ("baseline", "corrected", "median")}
-        out[key]["rmse_gain"] = res["rmse_gain"]
+                    for c in names}
+        for c, sets in res.get("sets", {}).items():
+            if c == "zero":
+                continue
+            for sname, r in sets.items():
+                if r is not None and sname in COMPACT_SETS:
+                    out[key].setdefault(c, {})[sname] = {k: r[k] for k in ("rmse", "delta1")}
+        for c, f in res.get("fill_no_reference", {}).items():
+            if c in out[key]:
+                out[key][c]["fill_no_reference"] = f["filled_fraction"]
+        for k in ("rmse_gain", "strongest_reference", "rmse_gain_vs_strongest_reference"):
+            if k in res:
+                out[key][k] = res[k]
         out[key]["pixels_clamped"] = res["corrected"]["pixels_clamped"]
     a = metrics.get("ablation")
     if a and "disabled" in a:

@@ -214,6 +214,11 @@ class MetricAccumulator:
         self._frames.append(frame)
         return frame
 
+    @property
+    def pixels(self) -> int:
+        """Valid pixels added so far."""
+        return int(self._sums["n"])
+
     def result(self) -> dict[str, Any]:
         """Pooled and per-image metrics; MetricsError if no frame had a valid pixel."""
         s, keys = self._sums, _keys(len(self.thresholds))

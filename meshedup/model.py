@@ -15,7 +15,11 @@ Layout, input ``(N, F, H, W)`` -> output ``(N, 1, H, W)`` (H, W multiples of :da
   smooth at the 1/32 bottleneck's scale; where the camera mesh has a hole beside a good
   surface, the hole's large Δ bleeds a few pixels into the good surface. The refinement sees
   each pixel's own features (hole or not) and can keep that edge sharp. ``refine: 0`` is the
-  paper's network.
+  paper's network;
+- optional skip connections (``skips: true``, not in the paper): the encoder outputs at strides
+  16, 8, 4, 2 (``layer3``, ``layer2``, ``layer1``, the stem) go through a 1x1 convolution
+  (``skip1..skip4``, zero-initialised, so training starts from the plain FCRN) and are added
+  to the outputs of ``up1..up4``, U-Net style, so the decoder sees sharp edges.
 
 Up-projection (Laina et al., Fig. 2(c)): 2x un-pooling (each value to the top-left of a 2x2
 block of zeros), then two branches: 5x5 conv -> BN -> CReLU -> 3x3 conv -> BN, and 5x5 conv ->
@@ -59,6 +63,8 @@ DECODER_CHANNELS = (1024, 512, 256, 128, 32)
 INPUT_CONVS = ("conv1.weight", "refine.0.weight")
 """Weights that read the network input: in ``refine.0`` the input's channels follow the
 decoder's (``cat([decoder, input])``); fine-tuning on other features maps them by name."""
+SKIP_SOURCES = ("layer3", "layer2", "layer1", "conv1")
+"""With ``skips``: encoder outputs added (1x1 projection ``skip1..skip4``) to ``up1..up4``'s outputs."""
 STEM_CHANNELS = 64
 EXPANSION = 4
 
@@ -72,15 +78,17 @@ class FCRNSpec:
     blocks: tuple[int, ...] = (3, 4, 6, 3)
     crelu: bool = True
     refine: int = 0
+    skips: bool = False
 
     def to_dict(self) -> dict:
         return {"in_channels": self.in_channels, "width": self.width,
-                "blocks": list(self.blocks), "crelu": self.crelu, "refine": self.refine}
+                "blocks": list(self.blocks), "crelu": self.crelu, "refine": self.refine,
+                "skips": self.skips}
 
     @staticmethod
     def from_dict(d: dict) -> "FCRNSpec":
         return FCRNSpec(int(d["in_channels"]), float(d["width"]), tuple(int(b) for b in d["blocks"]),
-                        bool(d["crelu"]), int(d["refine"]))
+                        bool(d["crelu"]), int(d["refine"]), bool(d.get("skips", False)))
 
 
 def scaled(channels: int, width: float, even: bool = False) -> int:
@@ -204,6 +212,7 @@ class FCRN(nn.Module):
         self.relu = nn.ReLU(inplace=True)
         self.maxpool = nn.MaxPool2d(3, stride=2, padding=1)
         inplanes = stem
+        enc_out = [stem]  # channels at strides 2, 4, 8, 16 (stem, layer1..layer3)
         for i, (n_blocks, out) in enumerate(zip(spec.blocks, ENCODER_CHANNELS)):
             planes = scaled(out // EXPANSION, w)
             stride = 1 if i == 0 else 2
@@ -217,9 +226,13 @@ class FCRN(nn.Module):
                 layers.append(Bottleneck(inplanes, planes, stride if b == 0 else 1, ds))
                 inplanes = planes * EXPANSION
             setattr(self, f"layer{i + 1}", nn.Sequential(*layers))
+            enc_out.append(inplanes)
         for i, out in enumerate(DECODER_CHANNELS):
             planes = scaled(out, w, even=True)
             setattr(self, f"up{i + 1}", UpProjection(inplanes, planes, spec.crelu))
+            if spec.skips and i < len(SKIP_SOURCES):
+                # up{i+1} works at stride 16 / 2**i: the encoder output of the same stride
+                setattr(self, f"skip{i + 1}", nn.Conv2d(enc_out[3 - i], planes, 1, bias=True))
             inplanes = planes
         if spec.refine:
             self.refine = nn.Sequential(
@@ -238,6 +251,10 @@ class FCRN(nn.Module):
                 nn.init.zeros_(m.bias)
         nn.init.normal_(self.final.weight, std=1e-3)  # start near Δ = 0 (the uncorrected mesh)
         nn.init.zeros_(self.final.bias)
+        for i in range(len(SKIP_SOURCES)):
+            if hasattr(self, f"skip{i + 1}"):  # start as the plain FCRN: skips add 0
+                nn.init.zeros_(getattr(self, f"skip{i + 1}").weight)
+                nn.init.zeros_(getattr(self, f"skip{i + 1}").bias)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.ndim != 4 or x.shape[1] != self.spec.in_channels:
@@ -245,9 +262,17 @@ class FCRN(nn.Module):
         if x.shape[2] % STRIDE or x.shape[3] % STRIDE:
             raise ValueError(f"FCRN input H, W must be multiples of {STRIDE}, got {tuple(x.shape[2:])}"
                              " (pad with meshedup.model.pad_to_stride)")
-        y = self.maxpool(self.relu(self.bn1(self.conv1(x))))
-        y = self.layer4(self.layer3(self.layer2(self.layer1(y))))
-        y = self.up5(self.up4(self.up3(self.up2(self.up1(y)))))
+        s2 = self.relu(self.bn1(self.conv1(x)))
+        s4 = self.layer1(self.maxpool(s2))
+        s8 = self.layer2(s4)
+        s16 = self.layer3(s8)
+        y = self.layer4(s16)
+        if self.spec.skips:
+            for i, e in enumerate((s16, s8, s4, s2)):
+                y = getattr(self, f"up{i + 1}")(y) + getattr(self, f"skip{i + 1}")(e)
+            y = self.up5(y)
+        else:
+            y = self.up5(self.up4(self.up3(self.up2(self.up1(y)))))
         if self.spec.refine:
             y = self.refine(torch.cat([y, x], dim=1))
         return self.final(y)
@@ -265,15 +290,16 @@ def pad_to_stride(x: torch.Tensor, stride: int = STRIDE) -> tuple[torch.Tensor, 
     return x, (h, w)
 
 
-def build_model(in_channels: int, width: float, blocks: Sequence[int], crelu: bool, refine: int = 0) -> FCRN:
+def build_model(in_channels: int, width: float, blocks: Sequence[int], crelu: bool, refine: int = 0,
+                skips: bool = False) -> FCRN:
     """An FCRN from params (``model`` section) and the number of input channels."""
     return FCRN(FCRNSpec(int(in_channels), float(width), tuple(int(b) for b in blocks), bool(crelu),
-                         int(refine)))
+                         int(refine), bool(skips)))
 
 
 def model_from_config(cfg: "ModelConfig", in_channels: int) -> FCRN:
     """The FCRN of a params ``model`` section (meshedup.config.ModelConfig) for ``in_channels``."""
-    return build_model(in_channels, cfg.width, cfg.blocks, cfg.crelu, cfg.refine)
+    return build_model(in_channels, cfg.width, cfg.blocks, cfg.crelu, cfg.refine, cfg.skips)
 
 
 def count_parameters(model: nn.Module) -> int:

@@ -5,8 +5,11 @@
 
 - ``format``: ``"meshedup-fcrn/1"``;
 - ``state_dict``: FCRN weights; ``spec``: :class:`meshedup.model.FCRNSpec` as a dict;
-- ``features``: feature groups (``data.features`` it was trained with); ``channels``: their
-  channel names, in input order; ``norm``: :class:`meshedup.data.NormStats` as a dict;
+- ``features``: feature groups (``data.features`` it was trained with); ``channels``: the
+  network's input channel names, in order (the features' channels, then with a prior
+  :data:`meshedup.prior.PRIOR_CHANNELS`); ``norm``: :class:`meshedup.data.NormStats` as a dict;
+- ``prior``: ``model.prior`` (a filler name or ``none``) and ``references``: the fillers'
+  settings; with a prior the network's output is the residual over the filler (Δ* = offset + r);
 - ``scale``: the feature scale it was trained on; ``A``: inverse-depth scale of its data;
 - ``train_sequences``, ``history`` (per-epoch metrics), ``params`` (model/train/data sections).
 
@@ -26,7 +29,9 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
+from meshedup.config import ReferencesConfig
 from meshedup.data import DataError, NormStats, expand_features
+from meshedup.prior import PRIOR_CHANNELS, has_prior, input_channels, prior_inputs
 from meshedup.model import FCRN, FCRNSpec, pad_to_stride
 from meshedup.render.features import FEATURES
 
@@ -65,6 +70,9 @@ class Predictor:
     device: torch.device = field(default_factory=lambda: torch.device("cpu"))
     batch: int = 4
     meta: dict[str, Any] = field(default_factory=dict)
+    prior: str = "none"
+    references: ReferencesConfig = field(default_factory=ReferencesConfig)
+    A: float = 1.0
 
     @classmethod
     def load(cls, model_pt: Path, device: str | torch.device = "cpu", batch: int | None = None) -> "Predictor":
@@ -72,7 +80,8 @@ class Predictor:
         ckpt = load_checkpoint(model_pt)
         features = list(ckpt["features"])
         channels = list(ckpt["channels"])
-        if expand_features(features) != channels:
+        prior = str(ckpt.get("prior", "none"))
+        if input_channels(expand_features(features), prior) != channels:
             raise DataError(f"{model_pt}: channels {channels} do not match features {features}")
         stats = NormStats.from_dict(ckpt["norm"])
         stats.check(channels, f"{model_pt} normalisation")
@@ -84,18 +93,21 @@ class Predictor:
         dev = torch.device(device)
         model.to(dev).eval()
         meta = {k: ckpt.get(k) for k in ("train_sequences", "history", "params", "A")}
+        refs = ReferencesConfig(**ckpt["references"]) if ckpt.get("references") else ReferencesConfig()
         return cls(model, features, channels, float(ckpt["scale"]), stats, dev,
-                   int(batch or ckpt.get("infer_batch", 4)), meta)
+                   int(batch or ckpt.get("infer_batch", 4)), meta, prior, refs, float(ckpt.get("A", 1.0)))
 
     def input_tensor(self, features: np.ndarray, channels: Sequence[str],
-                     disabled: Sequence[str] = ()) -> np.ndarray:
-        """Select and normalise the model's channels: ``(N, C_store, H, W) -> (N, C, H, W)``;
-        channels of ``disabled`` groups are set to 0 (= their training mean)."""
+                     disabled: Sequence[str] = ()) -> tuple[np.ndarray, np.ndarray | None]:
+        """Select (and with a prior, compute) and normalise the model's channels:
+        ``(N, C_store, H, W) -> (N, C, H, W)``; channels of ``disabled`` groups are set to 0
+        (= their training mean). Also returns the prior's offset ``(N, H, W)`` (or None)."""
         if features.ndim != 4 or features.shape[1] != len(channels):
             raise DataError(f"predict: features must be (N, {len(channels)}, H, W) matching "
                             f"`channels`, got shape {features.shape}")
         channels = list(channels)
-        missing = [c for c in self.channels if c not in channels]
+        own = [c for c in self.channels if c not in PRIOR_CHANNELS]
+        missing = [c for c in own + (["invdepth"] if has_prior(self.prior) else []) if c not in channels]
         if missing:
             raise DataError(f"predict: store channels lack {missing} that the model was "
                             f"trained on (model: {self.channels}; store: {channels})")
@@ -105,15 +117,20 @@ class Predictor:
         unused = [g for g in disabled if g not in self.features]
         if unused:
             raise DataError(f"predict: cannot disable {unused}: the model uses only {self.features}")
-        idx = [channels.index(c) for c in self.channels]
-        x = self.stats.apply(np.asarray(features[:, idx], dtype=np.float32))
+        x = np.asarray(features[:, [channels.index(c) for c in own]], dtype=np.float32)
+        offset = None
+        if has_prior(self.prior):
+            pri, offset = prior_inputs(features[:, channels.index("invdepth")], self.prior,
+                                       self.references, self.A)
+            x = np.concatenate([x, pri], axis=1)
+        x = self.stats.apply(x)
         off = set(expand_features(list(disabled))) if disabled else set()
         for j, c in enumerate(self.channels):
             if c in off:
                 x[:, j] = 0.0
         if not np.isfinite(x).all():
             raise DataError("predict: non-finite feature values")
-        return x
+        return x, offset
 
     def predict(self, features: np.ndarray, channels: Sequence[str],
                 disabled: Sequence[str] = ()) -> np.ndarray:
@@ -127,11 +144,11 @@ class Predictor:
             ``(N, H, W)`` float32, predicted inverse-depth error Δ* (A/m, the model's A) on
             every pixel (mask it yourself); corrected inverse depth = ``invdepth - Δ*``.
         """
-        x = self.input_tensor(features, channels, disabled)
+        x, offset = self.input_tensor(features, channels, disabled)
         out = np.empty((x.shape[0], *x.shape[2:]), dtype=np.float32)
         with torch.inference_mode():
             for s in range(0, x.shape[0], self.batch):
                 xb = torch.from_numpy(x[s:s + self.batch]).to(self.device)
                 xp, (h, w) = pad_to_stride(xb)
                 out[s:s + self.batch] = self.model(xp)[:, 0, :h, :w].float().cpu().numpy()
-        return out
+        return out if offset is None else out + offset

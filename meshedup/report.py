@@ -20,7 +20,8 @@ import numpy as np
 
 from meshedup import store, viz
 from meshedup.config import Params
-from meshedup.evaluate import CORRECTORS
+from meshedup.evaluate import correctors
+from meshedup.scoring import LASER_NAME
 from meshedup.store import StoreError
 
 TABLE_KEYS = ("rmse", "delta1", "delta2", "delta3")
@@ -77,19 +78,40 @@ def summarise(folds: Mapping[str, Mapping[str, Any]], reduced: Mapping[str, Mapp
         if _scale_keys(folds[f]) != scales:
             raise StoreError(f"fold {f}: scales {_scale_keys(folds[f])} differ from fold {names[0]}'s {scales}")
     out: dict[str, Any] = {"folds": {}, "mean": {}, "splits": {f"split{i + 1}": f for i, f in enumerate(names)}}
+    corrs = [c for c in correctors(params) if all(c in folds[f][s] for f in names for s in scales)]
+    out["correctors"] = corrs
     for f in names:
         out["folds"][f] = {s: {c: {"pooled": folds[f][s][c]["pooled"], "per_image": folds[f][s][c]["per_image"],
-                                   "pixels": folds[f][s][c]["pixels"]} for c in CORRECTORS}
+                                   "pixels": folds[f][s][c]["pixels"]} for c in corrs}
                            for s in scales}
         for s in scales:
-            out["folds"][f][s]["rmse_gain"] = folds[f][s]["rmse_gain"]
+            r = folds[f][s]
+            o = out["folds"][f][s]
+            for k in ("rmse_gain", "sets", "fill_no_reference", "shares", "truth", "strongest_reference",
+                      "rmse_gain_vs_strongest_reference"):
+                if k in r:
+                    o[k] = r[k]
+            o["bar"] = correction_bar(r, corrs)
     for s in scales:
         out["mean"][s] = {}
-        for c in CORRECTORS:
+        for c in corrs:
             out["mean"][s][c] = {kind: {k: _mean([folds[f][s][c][kind].get(k) for f in names])
                                         for k in folds[names[0]][s][c][kind]}
                                  for kind in ("pooled", "per_image")}
         out["mean"][s]["rmse_gain"] = _mean([folds[f][s]["rmse_gain"] for f in names])
+        sets: dict[str, Any] = {}
+        for c in corrs + [LASER_NAME]:
+            for sn in SET_COLUMNS:
+                vals = [(folds[f][s].get("sets", {}).get(c) or {}).get(sn) for f in names]
+                if all(v is not None for v in vals):
+                    sets.setdefault(c, {})[sn] = {k: _mean([v[k] for v in vals]) for k in ("rmse", "delta1")}
+        out["mean"][s]["sets"] = sets
+        fills = {}
+        for c in corrs:
+            vals = [folds[f][s].get("fill_no_reference", {}).get(c) for f in names]
+            if all(v is not None for v in vals):
+                fills[c] = {k: _mean([v.get(k) for v in vals]) for k in vals[0] if not k.endswith("pixels")}
+        out["mean"][s]["fill_no_reference"] = fills
     # ablation (train scale)
     abl = {f: folds[f]["ablation"] for f in names if "disabled" in folds[f].get("ablation", {})}
     if abl:
@@ -141,6 +163,40 @@ def summarise(folds: Mapping[str, Mapping[str, Any]], reduced: Mapping[str, Mapp
     return out
 
 
+SET_COLUMNS = ("surface", "holes", "truth")
+"""Pixel sets of Table I beside X (meshedup.scoring): camera surface, camera holes, true scene."""
+
+
+def correction_bar(r: Mapping[str, Any], corrs: Sequence[str]) -> dict[str, Any]:
+    """Issue 8's bar for one fold and scale (``r`` = a scale block of ``details.json``): the CNN
+    beats the strongest filler on X (RMSE and δ1); on camera-surface pixels its RMSE is >= 10 %
+    below the uncorrected mesh's and its δ1 not lower; on holes it beats the best filler (RMSE and
+    δ1); against the truth it beats every reference (RMSE). Each item True/False (None: n/a)."""
+    fillers = [c for c in corrs if c not in ("baseline", "zero", "median", "corrected")]
+    refs = [c for c in corrs if c not in ("zero", "corrected")]
+    c = r["corrected"]["pooled"]
+    sets = r.get("sets", {})
+    out: dict[str, Any] = {}
+    if fillers:
+        best = min(fillers, key=lambda k: r[k]["pooled"]["rmse"])
+        out["X_beats_strongest_filler"] = (c["rmse"] < r[best]["pooled"]["rmse"]
+                                           and c["delta1"] > r[best]["pooled"]["delta1"])
+        hb = min(fillers, key=lambda k: (sets.get(k, {}).get("holes") or {}).get("rmse", math.inf))
+        ch, fh = (sets.get("corrected", {}).get("holes"), sets.get(hb, {}).get("holes"))
+        out["holes_beat_best_filler"] = (None if not (ch and fh) else
+                                         ch["rmse"] < fh["rmse"] and ch["delta1"] > fh["delta1"])
+    cs, bs = sets.get("corrected", {}).get("surface"), sets.get("baseline", {}).get("surface")
+    if cs and bs:
+        out["surface_rmse_gain"] = (bs["rmse"] - cs["rmse"]) / bs["rmse"]
+        out["surface_rmse_10pct_better"] = out["surface_rmse_gain"] >= 0.10
+        out["surface_delta1_not_lower"] = cs["delta1"] >= bs["delta1"]
+    ct = sets.get("corrected", {}).get("truth")
+    if ct:
+        out["truth_beats_every_reference"] = all(
+            ct["rmse"] < (sets.get(k, {}).get("truth") or {}).get("rmse", math.inf) for k in refs)
+    return out
+
+
 def _gain(base: float | None, corr: float | None) -> float | None:
     return None if base is None or corr is None or base <= 0 else (base - corr) / base
 
@@ -173,12 +229,48 @@ def markdown(summary: Mapping[str, Any], params: Params, figures: Mapping[str, A
           "Rebuild with `dvc repro report`; numbers: `dvc metrics show`; per-range plots: "
           "`dvc plots show`.", ""]
     m = summary["mean"][ts]
+    corrs = summary["correctors"]
+    labels = {"baseline": "Camera mesh, uncorrected (baseline)", "median": "Median filter (reference)",
+              "nearest": "Nearest-surface fill (reference)", "inpaint": "OpenCV Navier–Stokes inpainting (reference)",
+              "ipbasic": "IP-Basic morphological fill (reference)", "corrected": "**CNN corrected (ours)**"}
     L += [f"## Table I — depth error correction (mean of folds, scale {ts[1:]})", "",
-          _row(["Model", "RMSE", "δ1", "δ2", "δ3"]), _row(["---"] * 5),
-          _row(["Camera mesh, uncorrected (baseline)"] + _metric_cells(m["baseline"]["pooled"])),
-          _row(["**CNN corrected (ours)**"] + _metric_cells(m["corrected"]["pooled"])),
-          _row(["*Paper, KITTI: BOR2G baseline*"] + [f"*{v:.3f}*" for v in PAPER_TABLE1["baseline"]]),
-          _row(["*Paper, KITTI: CNN*"] + [f"*{v:.3f}*" for v in PAPER_TABLE1["corrected"]]), ""]
+          "X = pixels with a laser surface (the paper's valid set); *surface* = X where the camera mesh has a "
+          "surface, *holes* = X where it has none (they partition X); *truth* = X scored against the true "
+          "synthetic scene instead of the laser, moving cars left out (— on real data); *fills w/o laser*: "
+          "fraction of the pixels without a laser surface where the corrector puts one (*sky*: the same where "
+          "the truth has no surface either, so every fill is wrong).", "",
+          _row(["Model", "RMSE", "δ1", "δ2", "δ3", "surface RMSE", "surface δ1", "holes RMSE", "holes δ1",
+                "truth RMSE", "truth δ1", "fills w/o laser", "sky"]), _row(["---"] * 13)]
+    for c in [c for c in corrs if c != "zero"] + [LASER_NAME]:
+        sets = m.get("sets", {}).get(c, {})
+        fl = m.get("fill_no_reference", {}).get(c, {})
+        cells = (_metric_cells(m[c]["pooled"]) if c in m else ["—"] * 4)
+        for sn in SET_COLUMNS:
+            v = sets.get(sn)
+            cells += [_f(v["rmse"], 4), _f(v["delta1"])] if v else ["—", "—"]
+        cells += [_f(fl.get("filled_fraction")), _f(fl.get("filled_where_truth_empty"))]
+        L.append(_row([labels.get(c, "Laser mesh (the reference), against the truth" if c == LASER_NAME else c)]
+                      + cells))
+    L += [_row(["*Paper, KITTI: BOR2G baseline*"] + [f"*{v:.3f}*" for v in PAPER_TABLE1["baseline"]] + [""] * 8),
+          _row(["*Paper, KITTI: CNN*"] + [f"*{v:.3f}*" for v in PAPER_TABLE1["corrected"]] + [""] * 8), ""]
+    L += ["### The correction bar, per fold and scale", "",
+          "Strongest filler = lowest RMSE on X among the fillers. Bar: the CNN beats it on X (RMSE and δ1); on "
+          "camera-surface pixels its RMSE is ≥ 10 % below the uncorrected mesh's and δ1 not lower; on holes it "
+          "beats the best filler (RMSE and δ1); against the truth its RMSE beats every reference.", "",
+          _row(["Fold", "Scale", "strongest filler", "CNN RMSE gain over it", "X: beats it", "surface RMSE gain",
+                "surface δ1 not lower", "holes: beat best filler", "truth: beats all", "baseline sq. error in holes"]),
+          _row(["---"] * 10)]
+    yn = lambda v: "—" if v is None else ("yes" if v else "**no**")
+    for s in scales:
+        for f in folds:
+            r = summary["folds"][f][s]
+            bar = r.get("bar", {})
+            L.append(_row([f, s[1:], r.get("strongest_reference", "—"), _pct(r.get("rmse_gain_vs_strongest_reference")),
+                           yn(bar.get("X_beats_strongest_filler")), _pct(bar.get("surface_rmse_gain")),
+                           yn(bar.get("surface_delta1_not_lower")), yn(bar.get("holes_beat_best_filler")),
+                           yn(bar.get("truth_beats_every_reference")),
+                           _pct(r.get("shares", {}).get("holes", {}).get("baseline_sq_error_share"))]))
+    L.append("")
     c = summary["checks"]
     verdict = "yes" if c["corrected_beats_baseline_every_fold"] else "**no**"
     fails = [f"{f} ({', '.join(k for k, ok in v.items() if not ok)})" for f, v in c["per_fold"].items()
@@ -216,11 +308,12 @@ def markdown(summary: Mapping[str, Any], params: Params, figures: Mapping[str, A
     L += ["## Reference correctors (same harness, mean of folds)", "",
           "`zero`: Δ = 0 through the correction code path (must equal the baseline); `median`: "
           f"Δ = A/d_c − median_{params.evaluate.median_filter}×{params.evaluate.median_filter}(A/d_c), "
-          "a non-learned smoother. Per-image = mean over frames of each frame's metric.", "",
+          "a non-learned smoother; `nearest`, `inpaint`, `ipbasic`: hole fillers (meshedup/references.py). "
+          "Per-image = mean over frames of each frame's metric.", "",
           _row(["Scale", "Corrector", "RMSE", "δ1", "δ2", "δ3", "RMSE per-image", "δ1 per-image"]),
           _row(["---"] * 8)]
     for s in scales:
-        for corr in CORRECTORS:
+        for corr in summary["correctors"]:
             r = summary["mean"][s][corr]
             L.append(_row([s[1:], corr] + _metric_cells(r["pooled"])
                           + [_f(r["per_image"].get("rmse"), 4), _f(r["per_image"].get("delta1"))]))
@@ -293,7 +386,15 @@ def compact(summary: Mapping[str, Any]) -> dict[str, Any]:
     """Headline numbers for ``dvc metrics show``: per scale, the mean and each fold's pooled
     RMSE/δ of baseline, median and corrected, the checks, ablation, Table II and timing."""
     def scale_block(block: Mapping[str, Any]) -> dict[str, Any]:
-        out = {c: {k: block[c]["pooled"][k] for k in TABLE_KEYS} for c in ("baseline", "median", "corrected")}
+        out = {c: {k: block[c]["pooled"][k] for k in TABLE_KEYS} for c in block
+               if isinstance(block[c], dict) and "pooled" in block[c] and c != "zero"}
+        for c, sets in (block.get("sets") or {}).items():
+            for sn, v in sets.items():
+                if v is not None and sn in SET_COLUMNS:
+                    out.setdefault(c, {})[f"{sn}_rmse"] = v["rmse"]
+                    out[c][f"{sn}_delta1"] = v["delta1"]
+        if "bar" in block:
+            out["bar"] = dict(block["bar"])
         out["corrected"]["rmse_per_image"] = block["corrected"]["per_image"]["rmse"]
         out["corrected"]["delta1_per_image"] = block["corrected"]["per_image"]["delta1"]
         out["rmse_gain"] = block["rmse_gain"]

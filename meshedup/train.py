@@ -57,6 +57,7 @@ from meshedup.data import (CropDataset, DataError, FrameDataset, SequenceFrames,
 from meshedup.losses import berhu
 from meshedup.metrics import correct, depth_ratio
 from meshedup.model import FCRN, INPUT_CONVS, count_parameters, model_from_config
+from meshedup.prior import PRIOR_CHANNELS, has_prior, input_channels
 from meshedup.predict import MODEL_FORMAT, load_checkpoint
 
 log = logging.getLogger("meshedup.train")
@@ -185,42 +186,61 @@ class ValDepth:
     """A / render.zfar: the clamp of meshedup.metrics.correct."""
     threshold: float
     """δ1's ratio threshold (evaluate.thresholds[0])."""
+    hole_channel: int | None = None
+    """Where ``prior.hole`` sits (with a prior), with its normalisation; else holes are base <= 0."""
+    hole_mean: float = 0.0
+    hole_std: float = 1.0
 
 
 @torch.no_grad()
 def validate(model: FCRN, loader: DataLoader, device: torch.device, c_fraction: float,
              depth: ValDepth | None = None) -> dict[str, float]:
-    """BerHu (mean over batches) and pooled RMSE of Δ* and of Δ* = 0 on full frames; with
-    ``depth``, also δ1 of the corrected inverse depth ``inv_c - Δ*`` (clamped as in evaluation)
-    against the laser's ``inv_c - Δgt``, and δ1 of the uncorrected camera mesh. These are the
-    numbers hyper-parameters are chosen on: validation frames come from training sequences."""
+    """BerHu (mean over batches) and pooled RMSE of the network output and of an output of 0 on
+    full frames; with ``depth``, also δ1 of the corrected inverse depth ``base - out`` (clamped
+    as in evaluation) against the laser's ``base - target``, where ``base`` is the camera inverse
+    depth (or, with a prior, the filled one, so "0" is the filler), and both split into
+    camera-surface pixels (``_surface``) and camera holes (``_hole``). These are the numbers
+    hyper-parameters are chosen on: validation frames come from training sequences."""
     was_training = model.training
     model.eval()
-    losses, se, se0, n = [], 0.0, 0.0, 0
-    hits, n_depth = [0, 0], 0  # δ1 hits of corrected, of uncorrected; pixels with laser depth
+    losses = []
+    # per set: squared error of the output, of 0; δ1 hits of the output, of 0; pixels
+    acc = {k: np.zeros(5) for k in ("", "_surface", "_hole")}
     for x, delta, mask in loader:
         x, delta, mask = x.to(device), delta.to(device), mask.to(device)
         pred = model(x)[:, 0]
-        if mask.any():
-            losses.append(float(berhu(pred, delta, mask, c_fraction)))
-            se += float(((pred - delta)[mask] ** 2).sum())
-            se0 += float((delta[mask] ** 2).sum())
-            n += int(mask.sum())
-            if depth is not None:
-                inv_c = (x[:, depth.channel] * depth.std + depth.mean)[mask].cpu().numpy()
-                inv_l = inv_c - delta[mask].cpu().numpy()
-                keep = inv_l > 0
-                for k, d in enumerate((pred[mask].cpu().numpy(), np.zeros_like(inv_c))):
-                    v, _ = correct(inv_c[keep], d[keep], depth.min_invdepth)
-                    hits[k] += int((depth_ratio(v, inv_l[keep]) < depth.threshold).sum())
-                n_depth += int(keep.sum())
+        if not mask.any():
+            continue
+        losses.append(float(berhu(pred, delta, mask, c_fraction)))
+        p, t = pred[mask].cpu().numpy().astype(np.float64), delta[mask].cpu().numpy().astype(np.float64)
+        if depth is None:
+            a = acc[""]
+            a += [((p - t) ** 2).sum(), (t ** 2).sum(), 0, 0, p.size]
+            continue
+        base = (x[:, depth.channel] * depth.std + depth.mean)[mask].cpu().numpy()
+        if depth.hole_channel is not None:
+            hole = (x[:, depth.hole_channel] * depth.hole_std + depth.hole_mean)[mask].cpu().numpy() > 0.5
+        else:
+            hole = base <= 1e-6  # no surface: inverse depth 0 (up to normalisation round-off)
+        inv_l = base - t
+        keep = inv_l > 0
+        hit = []
+        for d in (p, np.zeros_like(p)):
+            v, _ = correct(base[keep], d[keep], depth.min_invdepth)
+            hit.append(depth_ratio(v, inv_l[keep]) < depth.threshold)
+        for key, sel in (("", np.ones_like(hole)), ("_surface", ~hole), ("_hole", hole)):
+            k = sel[keep]
+            acc[key] += [((p - t)[keep][k] ** 2).sum(), (t[keep][k] ** 2).sum(),
+                         hit[0][k].sum(), hit[1][k].sum(), k.sum()]
     model.train(was_training)
-    if n == 0:
+    if not losses:
         return {}
-    out = {"val/loss": float(np.mean(losses)), "val/rmse": float(np.sqrt(se / n)),
-           "val/rmse_zero": float(np.sqrt(se0 / n))}
-    if n_depth:
-        out["val/delta1"], out["val/delta1_zero"] = hits[0] / n_depth, hits[1] / n_depth
+    out = {"val/loss": float(np.mean(losses))}
+    for key, (se, se0, h, h0, n) in acc.items():
+        if n:
+            out[f"val/rmse{key}"], out[f"val/rmse{key}_zero"] = float(np.sqrt(se / n)), float(np.sqrt(se0 / n))
+            if depth is not None:
+                out[f"val/delta1{key}"], out[f"val/delta1{key}_zero"] = h / n, h0 / n
     return out
 
 
@@ -297,7 +317,8 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
     if features is None:
         features = list(init_ckpt["features"]) if init_ckpt else list(params.data.features)
     features = list(features)
-    channels = expand_features(features)
+    prior = params.model.prior
+    channels = input_channels(expand_features(features), prior)
     n_epochs = tp.epochs if epochs is None else int(epochs)
     n_low = tp.epochs_low if epochs_low is None else int(epochs_low)
     lr0 = tp.lr if lr is None else float(lr)
@@ -314,7 +335,8 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
     try:
         # ---- data (training sequences only)
         t0 = time.perf_counter()
-        sources = [SequenceFrames(f, g, tp.scale, channels, tp.cache_mb)
+        sources = [SequenceFrames(f, g, tp.scale, channels, tp.cache_mb, prior, params.references,
+                                  params.data.A)
                    for f, g in zip(feature_stores, gt_stores)]
         for s in sources:
             if s.A is not None and not np.isclose(float(s.A), params.data.A):
@@ -326,10 +348,15 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
             raise DataError(f"train: no training frames in {[str(p) for p in feature_stores]}")
         stats = compute_stats(sources, train_frames)
         val_depth = None
-        if "invdepth" in stats.channels:
-            i = stats.channels.index("invdepth")
+        # the inverse depth the network's Δ* is relative to: the camera's, or the filled prior
+        base = PRIOR_CHANNELS[0] if has_prior(prior) else "invdepth"
+        if base in stats.channels:
+            i = stats.channels.index(base)
+            j = stats.channels.index(PRIOR_CHANNELS[1]) if has_prior(prior) else None
             val_depth = ValDepth(i, float(stats.mean[i]), float(stats.std[i]),
-                                 params.data.A / params.render.zfar, params.evaluate.thresholds[0])
+                                 params.data.A / params.render.zfar, params.evaluate.thresholds[0],
+                                 j, float(stats.mean[j]) if j is not None else 0.0,
+                                 float(stats.std[j]) if j is not None else 1.0)
         crops = CropDataset(sources, train_frames, stats, tp.crop_height, tp.crop_width,
                             tp.crops_per_frame, tp.seed, tp.hflip)
         val_loader = DataLoader(FrameDataset(sources, val_frames, stats), batch_size=tp.infer_batch,
@@ -353,6 +380,7 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
         pdict = to_dict(params)
         fingerprint = hashlib.sha256(json.dumps({
             "model": pdict["model"], "A": params.data.A,
+            "references": pdict["references"] if has_prior(prior) else None,
             # settings that do not change the result may differ between a run and its resume
             "train": {k: v for k, v in pdict["train"].items()
                       if k not in ("cache_mb", "num_workers", "infer_batch")},
@@ -434,6 +462,7 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
             payload = {
                 "format": MODEL_FORMAT, "state_dict": model.state_dict(), "spec": model.spec.to_dict(),
                 "features": features, "channels": channels, "norm": stats.to_dict(),
+                "prior": prior, "references": pdict["references"],
                 "scale": float(tp.scale), "A": float(params.data.A), "infer_batch": int(tp.infer_batch),
                 "train_sequences": [str(p) for p in feature_stores],
                 # no wall-clock times in model.pt, and a JSON round trip so that pickle's

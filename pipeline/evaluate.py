@@ -21,6 +21,8 @@ def _paths(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("features_dir", type=Path, help="data/features (holds <seq>.zarr)")
     ap.add_argument("gt_dir", type=Path, help="data/gt (holds <seq>.zarr)")
     ap.add_argument("eval_dir", type=Path, help="output folder data/eval/<fold>")
+    ap.add_argument("--truth", type=Path, default=None,
+                    help="data/truth (holds <seq>.zarr: the true scene's inverse depth, synthetic data)")
 
 
 def load_predictor(model_dir: Path, fold: str, params: Params):  # -> meshedup.predict.Predictor
@@ -54,12 +56,17 @@ def main(args: argparse.Namespace, params: Params) -> str:
     fs = args.features_dir / f"{args.fold}.zarr"
     gs = args.gt_dir / f"{args.fold}.zarr"
     with store.atomic_dir(args.eval_dir) as tmp:
-        m = evaluate_fold(predictor, args.fold, fs, gs, params, tmp)
+        ts = args.truth / f"{args.fold}.zarr" if args.truth is not None else None
+        if ts is not None and not ts.exists():
+            raise FileNotFoundError(f"{ts}: truth store not found (run the truth stage)")
+        m = evaluate_fold(predictor, args.fold, fs, gs, params, tmp, truth_store=ts)
     parts = []
     for s in params.evaluate.scales:
         r = m[store.scale_group(s)]
+        best = r.get("strongest_reference")
+        ref = f", {best} {r[best]['pooled']['rmse']:.4f} / {r[best]['pooled']['delta1']:.3f}" if best else ""
         parts.append(f"s{s:g} RMSE {r['baseline']['pooled']['rmse']:.4f} -> {r['corrected']['pooled']['rmse']:.4f}, "
-                     f"δ1 {r['baseline']['pooled']['delta1']:.3f} -> {r['corrected']['pooled']['delta1']:.3f}")
+                     f"δ1 {r['baseline']['pooled']['delta1']:.3f} -> {r['corrected']['pooled']['delta1']:.3f}{ref}")
     return f"{args.eval_dir}: fold {args.fold}: " + "; ".join(parts)
 
 

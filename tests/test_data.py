@@ -155,3 +155,26 @@ def test_bad_inputs(stores: tuple[Path, Path], tmp_path: Path) -> None:
     # crops larger than the frames
     with pytest.raises(DataError, match="smaller than the crop"):
         CropDataset(src, [[0]], compute_stats(src, [[0]]), 64, 96, 1, 0)
+
+
+def test_prior_channels_and_residual_target(tmp_path: Path) -> None:
+    # camera plane at 0.4 with a hole, laser plane at 0.5: the nearest fill puts 0.4 in the hole,
+    # so the residual target there is 0.4 - 0.5 = -0.1 (Δgt itself is 0 - 0.5 = -0.5)
+    from fixtures_learning import plane_frames
+    from meshedup.prior import PRIOR_CHANNELS
+
+    x = plane_frames(2, 36, 44, 0.4, 0.5, camera_hole=(slice(10, 20), slice(10, 20)))
+    fs = write_feature_store(tmp_path / "f.zarr", {0.25: x})
+    build_groundtruth(fs, tmp_path / "g.zarr", 1.0)
+    ch = expand_features(["invdepth"]) + list(PRIOR_CHANNELS)
+    for cache_mb in (100.0, 0.0):
+        src = SequenceFrames(fs, tmp_path / "g.zarr", 0.25, ch, cache_mb, prior="nearest")
+        f = src.features(1)
+        assert f.shape == (3, 36, 44)
+        assert np.allclose(f[1], 0.4)                                   # filled everywhere
+        assert np.array_equal(f[2] > 0.5, f[0] == 0)                    # hole channel
+        t, m = src.target(1)
+        assert np.allclose(t[10:20, 10:20], -0.1, atol=1e-6) and m[10:20, 10:20].all()
+        assert np.allclose(t[m & (f[0] > 0)], -0.1, atol=1e-6)          # surface: Δgt unchanged
+    with pytest.raises(DataError, match="must end with the prior"):
+        SequenceFrames(fs, tmp_path / "g.zarr", 0.25, expand_features(["invdepth"]), 0.0, prior="nearest")

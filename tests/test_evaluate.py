@@ -40,7 +40,13 @@ def test_perfect_corrector_scores_zero_rmse_and_delta_one(tmp_path):
         assert c["pixels"] == b["pixels"] == m[s]["median"]["pixels"]
     on_disk = json.loads((out / "metrics.json").read_text())
     assert on_disk["s0.25"]["corrected"]["pooled"]["delta1"] == 1.0
-    assert set(on_disk["s0.25"]) == {"baseline", "corrected", "median", "rmse_gain", "pixels_clamped"}
+    assert set(on_disk["s0.25"]) == {"baseline", "corrected", "median", "nearest", "inpaint", "ipbasic",
+                                     "rmse_gain", "pixels_clamped", "strongest_reference",
+                                     "rmse_gain_vs_strongest_reference"}
+    for c in ("baseline", "corrected", "nearest"):
+        # (the fixture's camera holes lie outside its mask: no "holes" set here)
+        assert set(on_disk["s0.25"][c]) >= {"pooled", "surface", "fill_no_reference"}
+    assert on_disk["s0.25"]["corrected"]["surface"]["rmse"] == pytest.approx(0.0, abs=1e-7)
     details = json.loads((out / "details.json").read_text())
     assert details["s0.5"]["zero"]["pooled"] == details["s0.5"]["baseline"]["pooled"]
 

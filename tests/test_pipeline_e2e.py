@@ -31,7 +31,7 @@ def project(tmp_path_factory: pytest.TempPathFactory) -> Path:
     res = run(["dvc", "repro"], proj)
     ran = _stages_run(res.stdout)
     assert {s.split("@")[0] for s in ran} >= {
-        "synthesize", "stereo", "fuse", "render", "groundtruth", "train", "evaluate", "report"}
+        "synthesize", "stereo", "fuse", "render", "truth", "groundtruth", "train", "evaluate", "report"}
     run(["git", "add", "-A"], proj)
     run(["git", "commit", "-qm", "repro"], proj)
     return proj
@@ -43,6 +43,7 @@ def test_outputs_exist_and_metrics_are_finite(project: Path):
         assert (project / f"data/fused/{seq}/camera.ply").is_file()
         assert (project / f"data/features/{seq}.zarr/zarr.json").is_file()
         assert (project / f"data/gt/{seq}.zarr/zarr.json").is_file()
+        assert (project / f"data/truth/{seq}.zarr/zarr.json").is_file()
     for fold in ("06", "05", "00"):
         assert (project / f"data/models/{fold}/model.pt").is_file()
         assert (project / f"data/eval/{fold}/metrics.json").is_file()

@@ -63,7 +63,7 @@ def test_report_tables_equal_fold_metrics_and_their_mean(eval_root, tmp_path):
     # Table I = the mean at train.scale, beside the paper's numbers
     t1 = _table_row(md, "| **CNN corrected (ours)** |")
     assert t1[1] == f"{s['mean']['s0.25']['corrected']['pooled']['rmse']:.4f}"
-    assert _table_row(md, "| *Paper, KITTI: BOR2G baseline* |")[1:] == ["*0.051*", "*0.799*", "*0.844*", "*0.870*"]
+    assert _table_row(md, "| *Paper, KITTI: BOR2G baseline* |")[1:5] == ["*0.051*", "*0.799*", "*0.844*", "*0.870*"]
     # the per-fold summary file holds the same numbers
     details = json.loads((tmp_path / "details.json").read_text())
     assert details["folds"]["05"]["s0.5"]["corrected"]["pooled"] == folds["05"]["s0.5"]["corrected"]["pooled"]

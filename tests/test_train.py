@@ -238,3 +238,33 @@ def test_validation_delta1_hand_computed() -> None:
     assert zero["val/delta1"] == pytest.approx(0.5) and zero["val/delta1_zero"] == pytest.approx(0.5)
     # Without the depth description only the Δ scores are reported.
     assert "val/delta1" not in validate(_Constant(delta), [(x, delta, mask)], torch.device("cpu"), 0.2)
+
+
+def test_prior_network_with_zero_output_is_the_filler(stores: tuple[Path, Path], tmp_path: Path) -> None:
+    # model.prior: the network learns the residual over the filler; with its last layer zeroed
+    # the predictor's corrected inverse depth is exactly the filled image
+    from meshedup.prior import PRIOR_CHANNELS
+    from meshedup.references import fill
+
+    fdir, gdir = stores
+    mdir = tmp_path / "m"
+    over = TINY_OVERRIDES + ["model.prior=nearest", "model.skips=true"]
+    run_stage("train", stage._paths, stage.main,
+              ["--checkpoints", str(tmp_path / "ck"), "05", str(fdir), str(gdir), str(mdir), *over])
+    pred = Predictor.load(mdir / "model.pt")
+    assert pred.prior == "nearest" and pred.channels[-2:] == list(PRIOR_CHANNELS)
+    assert pred.model.spec.skips
+    arr = store.open_group(fdir / "05.zarr", "s0.25")["features"]
+    frames, channels = np.asarray(arr[:2]), list(arr.attrs["channels"])
+    inv_c = frames[:, channels.index("invdepth")].copy()
+    inv_c[:, 5:9, 5:9] = 0                                        # punch a camera hole
+    frames[:, channels.index("invdepth")] = inv_c
+    with torch.no_grad():
+        pred.model.final.weight.zero_()
+        pred.model.final.bias.zero_()
+    delta = pred.predict(frames, channels)
+    np.testing.assert_allclose(inv_c - delta, fill("nearest", inv_c, pred.references), atol=1e-6)
+    # a prior model needs the store's invdepth even when its features do not list it
+    with pytest.raises(DataError, match="invdepth"):
+        keep = [j for j, c in enumerate(channels) if c != "invdepth"]
+        pred.predict(frames[:, keep], [channels[j] for j in keep])

@@ -1,0 +1,45 @@
+"""The network's prior: a non-learnt filler whose output the network corrects (``model.prior``).
+
+With ``model.prior: <filler>`` (a name of :data:`meshedup.references.FILLERS`):
+
+- the network input gains two channels after the features, :data:`PRIOR_CHANNELS`:
+  ``prior.invdepth`` (the camera inverse depth with its holes filled by the filler) and
+  ``prior.hole`` (1 where the camera mesh has no surface, else 0);
+- the network predicts the residual error ``r`` of the filled image, so the training target is
+  ``filled - A/d_l = Δgt - offset`` with ``offset = A/d_c - filled`` (0 on surface pixels, the
+  filler's Δ on holes), and the predicted error is ``Δ* = offset + r``. An output ``r = 0``
+  gives exactly the filler, so "do nothing" is already as good as the strongest simple method
+  and everything the network learns is a correction on top of it.
+
+``model.prior: none`` is the paper's formulation (input = features, output = Δ*).
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from meshedup.config import ReferencesConfig
+from meshedup.references import fill
+
+PRIOR_CHANNELS: tuple[str, ...] = ("prior.invdepth", "prior.hole")
+"""Input channels the prior adds, after the feature channels."""
+
+
+def has_prior(prior: str | None) -> bool:
+    return bool(prior) and prior != "none"
+
+
+def input_channels(feature_channels: Sequence[str], prior: str | None) -> list[str]:
+    """The network's input channels: the features' channels, then the prior's (if any)."""
+    return list(feature_channels) + (list(PRIOR_CHANNELS) if has_prior(prior) else [])
+
+
+def prior_inputs(inv_c: np.ndarray, prior: str, cfg: ReferencesConfig, A: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(N, H, W)`` camera inverse depth -> prior channels ``(N, 2, H, W)`` and ``offset``
+    ``(N, H, W)`` = ``inv_c - filled`` (the filler's Δ; add the network's residual to it)."""
+    inv_c = np.asarray(inv_c, dtype=np.float32)
+    filled = fill(prior, inv_c, cfg, A)
+    hole = (inv_c <= 0).astype(np.float32)
+    return np.stack([filled, hole], axis=1), (inv_c - filled).astype(np.float32)
