@@ -84,6 +84,7 @@ stages:
         - render.scales
         - render.znear
         - render.zfar
+        - render.shard_frames
       outs:
         - data/truth/${item}.zarr
 

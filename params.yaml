@@ -14,6 +14,7 @@ profiles:
       refine: 0   # the paper's FCRN exactly; 16 adds the refinement head of the cpu profile
       skips: false
       prior: none
+      relative: false
     train:
       epochs: 250
       epochs_low: 50
@@ -220,20 +221,21 @@ model:
   blocks: [2, 2, 2, 2]
   crelu: true
   refine: 16   # full-resolution refinement head (meshedup/model.py); chosen on training-data validation (README)
-  skips: false
-  prior: none  # a references.fillers name: the network corrects that filler's output (README)
+  skips: true      # encoder-decoder skips (meshedup/model.py); chosen on training-data validation (README)
+  prior: nearest   # a references.fillers name: the network corrects that filler's output (README)
+  relative: true   # the residual is relative to the filled inverse depth (README)
 
 train:
   scale: 0.25
-  epochs: 7   # 7 + 3: same validation scores as 10 + 3 (README), 20 % less time
-  epochs_low: 3
+  epochs: 5   # 5 + 2 at 12 crops per frame: the time budget (README, validation table)
+  epochs_low: 2
   lr: 1.0e-3
   lr_low: 1.0e-4
   batch_size: 16
   weight_decay: 1.0e-6
   crop_height: 64
   crop_width: 96
-  crops_per_frame: 4
+  crops_per_frame: 12   # 3x the crops of 4: the largest validation gain found (README)
   berhu_c: 0.2
   seed: 0
   num_workers: 0
@@ -251,7 +253,7 @@ evaluate:
   median_filter: 5
   ablation: [rgb, invdepth, area, normal, edge_ratio, view_angle]
   reduced_features: [rgb, invdepth, normal]
-  finetune_epochs: 5   # chosen on fold 06 training-sequence validation (README)
+  finetune_epochs: 1   # 12 crops per frame: 1 epoch = 3 of the earlier 4-crop epochs; set for the time budget, not tuned
   range_edges: [0.0, 5.0, 10.0, 20.0, 40.0, 80.0]
   batch_frames: 4
   shard_frames: 16

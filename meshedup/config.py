@@ -473,6 +473,9 @@ class ModelConfig:
     ``none``, the paper). With a filler, the network also sees the filled inverse depth and the
     hole mask, and predicts the residual error of the filled depth: Δ* = A/d_c - filled + r, so
     an output r = 0 equals the filler (meshedup.prior)."""
+    relative: bool = False
+    """With a prior: the residual is relative to the filled inverse depth, r = filled * output
+    (meshedup.prior); needs ``prior`` other than ``none``."""
 
 
 @dataclass
@@ -670,6 +673,8 @@ def _check(p: Params, path: Path) -> None:
         raise ConfigError(f"{path}: data.A must be > 0")
     from meshedup.references import FILLERS
 
+    if p.model.relative and p.model.prior == "none":
+        raise ConfigError(f"{path}: model.relative needs a model.prior (a filler), got 'none'")
     for key, names in (("references.fillers", p.references.fillers),
                        ("model.prior", [] if p.model.prior == "none" else [p.model.prior])):
         bad = [n for n in names if n not in FILLERS]

@@ -103,14 +103,16 @@ class SequenceFrames:
             returns the residual target ``delta - offset`` (see :mod:`meshedup.prior`).
         references: the fillers' settings (``references`` section), needed with a prior.
         A: inverse-depth scale, for the fillers.
+        relative: ``model.relative``: the residual target is divided by the filled inverse depth.
     """
 
     def __init__(self, features_path: Path, gt_path: Path | None, scale: float,
                  channels: Sequence[str], cache_mb: float = 0.0, prior: str = "none",
-                 references: ReferencesConfig | None = None, A: float = 1.0) -> None:
+                 references: ReferencesConfig | None = None, A: float = 1.0, relative: bool = False) -> None:
         self.features_path, self.gt_path = Path(features_path), gt_path and Path(gt_path)
         self.channels = list(channels)
         self.prior, self._ref_cfg, self._A = prior, references or ReferencesConfig(), float(A)
+        self._relative = bool(relative)
         n_prior = len(PRIOR_CHANNELS) if has_prior(prior) else 0
         if n_prior and list(self.channels[-n_prior:]) != list(PRIOR_CHANNELS):
             raise DataError(f"channels {self.channels} must end with the prior's {list(PRIOR_CHANNELS)}")
@@ -152,14 +154,15 @@ class SequenceFrames:
     def cached(self) -> bool:
         return self.cache is not None
 
-    def _inputs(self, block: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    def _inputs(self, block: np.ndarray) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
         """``(N, C_store, H, W)`` store frames -> network channels ``(N, C, H, W)`` and the
-        prior's offset ``(N, H, W)`` (None without a prior)."""
+        prior's ``(offset, scale)`` ``(N, H, W)`` each (None without a prior)."""
         x = np.ascontiguousarray(block[:, self._idx], dtype=np.float32)
         if self._inv_idx is None:
             return x, None
-        pri, offset = prior_inputs(block[:, self._inv_idx], self.prior, self._ref_cfg, self._A)
-        return np.concatenate([x, pri], axis=1), offset
+        pri, offset, scale = prior_inputs(block[:, self._inv_idx], self.prior, self._ref_cfg, self._A,
+                                          self._relative)
+        return np.concatenate([x, pri], axis=1), (offset, scale)
 
     def _load_all(self) -> None:
         feats, valid, offsets = [], [], []
@@ -177,7 +180,8 @@ class SequenceFrames:
             cache["delta"] = store.read_frames(self._delta, slice(None), self.gt_path).astype(np.float32)
             cache["mask"] = store.read_frames(self._mask, slice(None), self.gt_path) > 0
             if self._inv_idx is not None:
-                cache["delta"] -= np.concatenate(offsets)
+                cache["delta"] = ((cache["delta"] - np.concatenate([o for o, _ in offsets]))
+                                  / np.concatenate([sc for _, sc in offsets]))
         self._check_finite(cache["features"], "all frames")
         self.cache = cache
 
@@ -201,7 +205,7 @@ class SequenceFrames:
 
     def target(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         """Training target ``(H, W)`` float32 (A/m) and ``mask`` ``(H, W)`` bool of frame ``i``:
-        ``delta`` = Δgt, or with a prior the residual ``Δgt - offset`` (:mod:`meshedup.prior`)."""
+        ``delta`` = Δgt, or with a prior the residual ``(Δgt - offset) / scale`` (:mod:`meshedup.prior`)."""
         if self._delta is None:
             raise DataError(f"{self.features_path}: no ground-truth store given")
         if self.cache is not None:
@@ -209,7 +213,8 @@ class SequenceFrames:
         delta = store.read_frames(self._delta, i, self.gt_path).astype(np.float32)
         if self._inv_idx is not None:
             block = store.read_frames(self._feat, slice(i, i + 1), self.features_path)
-            delta = delta - self._inputs(block)[1][0]
+            offset, scale = self._inputs(block)[1]
+            delta = (delta - offset[0]) / scale[0]
         return delta, store.read_frames(self._mask, i, self.gt_path) > 0
 
 

@@ -9,7 +9,8 @@
   network's input channel names, in order (the features' channels, then with a prior
   :data:`meshedup.prior.PRIOR_CHANNELS`); ``norm``: :class:`meshedup.data.NormStats` as a dict;
 - ``prior``: ``model.prior`` (a filler name or ``none``) and ``references``: the fillers'
-  settings; with a prior the network's output is the residual over the filler (Δ* = offset + r);
+  settings; with a prior the network's output is the residual over the filler (Δ* = offset +
+  scale * output; ``relative``: ``model.relative``, scale = the filled inverse depth, else 1);
 - ``scale``: the feature scale it was trained on; ``A``: inverse-depth scale of its data;
 - ``train_sequences``, ``history`` (per-epoch metrics), ``params`` (model/train/data sections).
 
@@ -73,6 +74,7 @@ class Predictor:
     prior: str = "none"
     references: ReferencesConfig = field(default_factory=ReferencesConfig)
     A: float = 1.0
+    relative: bool = False
 
     @classmethod
     def load(cls, model_pt: Path, device: str | torch.device = "cpu", batch: int | None = None) -> "Predictor":
@@ -95,13 +97,14 @@ class Predictor:
         meta = {k: ckpt.get(k) for k in ("train_sequences", "history", "params", "A")}
         refs = ReferencesConfig(**ckpt["references"]) if ckpt.get("references") else ReferencesConfig()
         return cls(model, features, channels, float(ckpt["scale"]), stats, dev,
-                   int(batch or ckpt.get("infer_batch", 4)), meta, prior, refs, float(ckpt.get("A", 1.0)))
+                   int(batch or ckpt.get("infer_batch", 4)), meta, prior, refs, float(ckpt.get("A", 1.0)),
+                   bool(ckpt.get("relative", False)))
 
     def input_tensor(self, features: np.ndarray, channels: Sequence[str],
                      disabled: Sequence[str] = ()) -> tuple[np.ndarray, np.ndarray | None]:
         """Select (and with a prior, compute) and normalise the model's channels:
         ``(N, C_store, H, W) -> (N, C, H, W)``; channels of ``disabled`` groups are set to 0
-        (= their training mean). Also returns the prior's offset ``(N, H, W)`` (or None)."""
+        (= their training mean). Also returns the prior's ``(offset, scale)`` (or None)."""
         if features.ndim != 4 or features.shape[1] != len(channels):
             raise DataError(f"predict: features must be (N, {len(channels)}, H, W) matching "
                             f"`channels`, got shape {features.shape}")
@@ -120,8 +123,9 @@ class Predictor:
         x = np.asarray(features[:, [channels.index(c) for c in own]], dtype=np.float32)
         offset = None
         if has_prior(self.prior):
-            pri, offset = prior_inputs(features[:, channels.index("invdepth")], self.prior,
-                                       self.references, self.A)
+            pri, off, scale = prior_inputs(features[:, channels.index("invdepth")], self.prior,
+                                           self.references, self.A, self.relative)
+            offset = (off, scale)
             x = np.concatenate([x, pri], axis=1)
         x = self.stats.apply(x)
         off = set(expand_features(list(disabled))) if disabled else set()
@@ -151,4 +155,4 @@ class Predictor:
                 xb = torch.from_numpy(x[s:s + self.batch]).to(self.device)
                 xp, (h, w) = pad_to_stride(xb)
                 out[s:s + self.batch] = self.model(xp)[:, 0, :h, :w].float().cpu().numpy()
-        return out if offset is None else out + offset
+        return out if offset is None else offset[0] + offset[1] * out

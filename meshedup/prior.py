@@ -11,6 +11,11 @@ With ``model.prior: <filler>`` (a name of :data:`meshedup.references.FILLERS`):
   gives exactly the filler, so "do nothing" is already as good as the strongest simple method
   and everything the network learns is a correction on top of it.
 
+With ``model.relative: true`` (needs a prior) the residual is *relative* to the filled inverse
+depth: the network predicts ``s`` with ``r = filled * s`` (target ``(filled - A/d_l) / filled``),
+so the same output changes a far surface as little, relatively, as a near one; δ1 is a relative
+measure, an absolute residual is not.
+
 ``model.prior: none`` is the paper's formulation (input = features, output = Δ*).
 """
 
@@ -36,10 +41,14 @@ def input_channels(feature_channels: Sequence[str], prior: str | None) -> list[s
     return list(feature_channels) + (list(PRIOR_CHANNELS) if has_prior(prior) else [])
 
 
-def prior_inputs(inv_c: np.ndarray, prior: str, cfg: ReferencesConfig, A: float) -> tuple[np.ndarray, np.ndarray]:
-    """``(N, H, W)`` camera inverse depth -> prior channels ``(N, 2, H, W)`` and ``offset``
-    ``(N, H, W)`` = ``inv_c - filled`` (the filler's Δ; add the network's residual to it)."""
+def prior_inputs(inv_c: np.ndarray, prior: str, cfg: ReferencesConfig, A: float,
+                 relative: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(N, H, W)`` camera inverse depth -> prior channels ``(N, 2, H, W)``, ``offset`` and
+    ``scale`` (both ``(N, H, W)``): Δ* = offset + scale * network output, where offset =
+    ``inv_c - filled`` (the filler's Δ) and scale = ``filled`` (relative; 1 where nothing could be
+    filled) or 1 (absolute)."""
     inv_c = np.asarray(inv_c, dtype=np.float32)
     filled = fill(prior, inv_c, cfg, A)
     hole = (inv_c <= 0).astype(np.float32)
-    return np.stack([filled, hole], axis=1), (inv_c - filled).astype(np.float32)
+    scale = np.where(filled > 0, filled, 1).astype(np.float32) if relative else np.ones_like(filled)
+    return np.stack([filled, hole], axis=1), (inv_c - filled).astype(np.float32), scale

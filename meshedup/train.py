@@ -190,6 +190,8 @@ class ValDepth:
     """Where ``prior.hole`` sits (with a prior), with its normalisation; else holes are base <= 0."""
     hole_mean: float = 0.0
     hole_std: float = 1.0
+    relative: bool = False
+    """``model.relative``: outputs and targets are relative to ``base`` (scaled back for scoring)."""
 
 
 @torch.no_grad()
@@ -218,6 +220,9 @@ def validate(model: FCRN, loader: DataLoader, device: torch.device, c_fraction: 
             a += [((p - t) ** 2).sum(), (t ** 2).sum(), 0, 0, p.size]
             continue
         base = (x[:, depth.channel] * depth.std + depth.mean)[mask].cpu().numpy()
+        if depth.relative:
+            scale = np.where(base > 0, base, 1.0)
+            p, t = p * scale, t * scale
         if depth.hole_channel is not None:
             hole = (x[:, depth.hole_channel] * depth.hole_std + depth.hole_mean)[mask].cpu().numpy() > 0.5
         else:
@@ -336,7 +341,7 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
         # ---- data (training sequences only)
         t0 = time.perf_counter()
         sources = [SequenceFrames(f, g, tp.scale, channels, tp.cache_mb, prior, params.references,
-                                  params.data.A)
+                                  params.data.A, params.model.relative)
                    for f, g in zip(feature_stores, gt_stores)]
         for s in sources:
             if s.A is not None and not np.isclose(float(s.A), params.data.A):
@@ -356,7 +361,7 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
             val_depth = ValDepth(i, float(stats.mean[i]), float(stats.std[i]),
                                  params.data.A / params.render.zfar, params.evaluate.thresholds[0],
                                  j, float(stats.mean[j]) if j is not None else 0.0,
-                                 float(stats.std[j]) if j is not None else 1.0)
+                                 float(stats.std[j]) if j is not None else 1.0, params.model.relative)
         crops = CropDataset(sources, train_frames, stats, tp.crop_height, tp.crop_width,
                             tp.crops_per_frame, tp.seed, tp.hflip)
         val_loader = DataLoader(FrameDataset(sources, val_frames, stats), batch_size=tp.infer_batch,
@@ -462,7 +467,7 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
             payload = {
                 "format": MODEL_FORMAT, "state_dict": model.state_dict(), "spec": model.spec.to_dict(),
                 "features": features, "channels": channels, "norm": stats.to_dict(),
-                "prior": prior, "references": pdict["references"],
+                "prior": prior, "references": pdict["references"], "relative": bool(params.model.relative),
                 "scale": float(tp.scale), "A": float(params.data.A), "infer_batch": int(tp.infer_batch),
                 "train_sequences": [str(p) for p in feature_stores],
                 # no wall-clock times in model.pt, and a JSON round trip so that pickle's

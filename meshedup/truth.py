@@ -43,9 +43,6 @@ TRUTH_FILE = "truth.ply"
 TRUTH_ARRAYS = ("invdepth", "dynamic")
 """Arrays of each scale group of a truth store."""
 
-SHARD_FRAMES = 16
-"""Frames per shard of the stored arrays (a storage layout, not a tunable)."""
-
 BOX_MARGIN = 0.02
 """Metres added on every side of a moving car's ``size_lwh`` box: the wheels stand 0.01 m out
 of the body's sides (``meshedup.synth.scene.GAP``), so the box covers all of the car."""
@@ -253,11 +250,11 @@ def render_truth(raw_dir: Path, out_store: Path, params: Params) -> dict[str, An
             name = store.scale_group(scale)
             g = store.create_group(tmp, {**common, "K": Ks, "scale": scale, "width": w, "height": h,
                                          "units": {"invdepth": "A/m", "dynamic": "1"}}, group=name)
-            wi = store.FrameWriter(g, "invdepth", n, (h, w), SHARD_FRAMES, {
+            wi = store.FrameWriter(g, "invdepth", n, (h, w), params.render.shard_frames, {
                 "units": "A/m", "A": A,
                 "description": f"A / d of the true static scene ({TRUTH_FILE}), d = camera z in "
                                f"metres; 0 = no truth surface within [{znear}, {zfar}] m"})
-            wd = store.FrameWriter(g, "dynamic", n, (h, w), SHARD_FRAMES, {
+            wd = store.FrameWriter(g, "dynamic", n, (h, w), params.render.shard_frames, {
                 "units": "1",
                 "description": "1 where a moving car (meta.json moving_cars, bounding box) is "
                                "hit in front of the true static surface or where that has none: "

@@ -87,13 +87,16 @@ def test_bad_inputs_are_named():
 
 def test_prior_offset_makes_a_zero_residual_equal_the_filler():
     inv = _two_planes()[None]
-    pri, offset = prior_inputs(inv, "nearest", CFG, 1.0)
+    pri, offset, scale = prior_inputs(inv, "nearest", CFG, 1.0)
     assert pri.shape == (1, len(PRIOR_CHANNELS), 20, 40)
     filled = fill("nearest", inv[0], CFG)
     assert np.array_equal(pri[0, 0], filled)
     assert np.array_equal(pri[0, 1], (inv[0] == 0).astype(np.float32))
     # Δ* = offset + r with r = 0: corrected = inv_c - Δ* = the filled image
     assert np.allclose(inv[0] - offset[0], filled)
-    assert np.all(offset[0][inv[0] > 0] == 0)
+    assert np.all(offset[0][inv[0] > 0] == 0) and np.all(scale == 1)
+    # relative: the output is scaled by the filled inverse depth
+    _, offset_r, scale_r = prior_inputs(inv, "nearest", CFG, 1.0, relative=True)
+    assert np.array_equal(offset_r, offset) and np.array_equal(scale_r[0], filled)
     assert input_channels(["invdepth"], "nearest") == ["invdepth", *PRIOR_CHANNELS]
     assert input_channels(["invdepth"], "none") == ["invdepth"]

@@ -240,7 +240,9 @@ def test_validation_delta1_hand_computed() -> None:
     assert "val/delta1" not in validate(_Constant(delta), [(x, delta, mask)], torch.device("cpu"), 0.2)
 
 
-def test_prior_network_with_zero_output_is_the_filler(stores: tuple[Path, Path], tmp_path: Path) -> None:
+@pytest.mark.parametrize("relative", [False, True])
+def test_prior_network_with_zero_output_is_the_filler(stores: tuple[Path, Path], tmp_path: Path,
+                                                      relative: bool) -> None:
     # model.prior: the network learns the residual over the filler; with its last layer zeroed
     # the predictor's corrected inverse depth is exactly the filled image
     from meshedup.prior import PRIOR_CHANNELS
@@ -248,11 +250,11 @@ def test_prior_network_with_zero_output_is_the_filler(stores: tuple[Path, Path],
 
     fdir, gdir = stores
     mdir = tmp_path / "m"
-    over = TINY_OVERRIDES + ["model.prior=nearest", "model.skips=true"]
+    over = TINY_OVERRIDES + ["model.prior=nearest", "model.skips=true", f"model.relative={str(relative).lower()}"]
     run_stage("train", stage._paths, stage.main,
               ["--checkpoints", str(tmp_path / "ck"), "05", str(fdir), str(gdir), str(mdir), *over])
     pred = Predictor.load(mdir / "model.pt")
-    assert pred.prior == "nearest" and pred.channels[-2:] == list(PRIOR_CHANNELS)
+    assert pred.prior == "nearest" and pred.channels[-2:] == list(PRIOR_CHANNELS) and pred.relative == relative
     assert pred.model.spec.skips
     arr = store.open_group(fdir / "05.zarr", "s0.25")["features"]
     frames, channels = np.asarray(arr[:2]), list(arr.attrs["channels"])
