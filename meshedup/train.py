@@ -244,8 +244,8 @@ def validate(model: FCRN, loader: DataLoader, device: torch.device, c_fraction: 
     for key, (se, se0, h, h0, n) in acc.items():
         if n:
             out[f"val/rmse{key}"], out[f"val/rmse{key}_zero"] = float(np.sqrt(se / n)), float(np.sqrt(se0 / n))
-            if depth is not None:
-                out[f"val/delta1{key}"], out[f"val/delta1{key}_zero"] = h / n, h0 / n
+            if depth is not None:  # plain floats: the history goes into weights-only checkpoints
+                out[f"val/delta1{key}"], out[f"val/delta1{key}_zero"] = float(h / n), float(h0 / n)
     return out
 
 

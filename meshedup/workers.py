@@ -89,15 +89,16 @@ def ordered_map(setup: Callable[..., Callable[[Any], Any]], args: tuple, items: 
     todo = iter(items)
     pending: collections.deque[Future] = collections.deque()
     try:
-        pending.extend(executor.submit(_call, item) for item in itertools.islice(todo, n_workers * ahead))
-        while pending:
-            try:
+        try:
+            pending.extend(executor.submit(_call, item) for item in itertools.islice(todo, n_workers * ahead))
+            while pending:
                 result = pending.popleft().result()
-            except BrokenProcessPool as exc:
-                raise WorkerDied(f"a worker process of {getattr(setup, '__qualname__', setup)} "
-                                 "died (killed by a signal or out of memory?)") from exc
-            pending.extend(executor.submit(_call, item) for item in itertools.islice(todo, 1))
-            yield result
+                # submit() raises BrokenProcessPool too when a worker died meanwhile
+                pending.extend(executor.submit(_call, item) for item in itertools.islice(todo, 1))
+                yield result
+        except BrokenProcessPool as exc:
+            raise WorkerDied(f"a worker process of {getattr(setup, '__qualname__', setup)} "
+                             "died (killed by a signal or out of memory?)") from exc
     finally:
         for future in pending:
             future.cancel()

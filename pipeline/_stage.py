@@ -31,7 +31,7 @@ def run_stage(name: str, add_paths: Callable[[argparse.ArgumentParser], None],
     ap.add_argument("--params", type=Path, default=Path("params.yaml"), help="params file")
     add_paths(ap)
     ap.add_argument("overrides", nargs="*", help="Hydra-style overrides, e.g. train.epochs=1")
-    args = ap.parse_args(argv)
+    args = ap.parse_intermixed_args(argv)  # options (e.g. --truth) may precede key=value overrides
     logging.basicConfig(level=logging.INFO, format=f"[{name}] %(message)s", stream=sys.stderr)
     t0 = time.perf_counter()
     try:

@@ -62,7 +62,11 @@ def test_fold_never_reads_held_out_store(stores: tuple[Path, Path], tmp_path: Pa
     assert [f.name for f in feats] == ["00.zarr", "05.zarr"]
     res = train_fold(p, "06", fdir, gdir, tmp_path / "m06")
     saved = torch.load(res.model_path, weights_only=True)
-    src = sources(fdir, gdir, ["00", "05"])
+    from meshedup.prior import input_channels
+
+    ch = input_channels(expand_features(FEATURES), p.model.prior)
+    src = [SequenceFrames(fdir / f"{s}.zarr", gdir / f"{s}.zarr", 0.25, ch, 100.0, p.model.prior, p.references,
+                          p.data.A, p.model.relative) for s in ("00", "05")]
     tr = [split_frames(s.n_frames, p.train.val_fraction)[0] for s in src]
     np.testing.assert_allclose(saved["norm"]["mean"], compute_stats(src, tr).mean, rtol=1e-6)
     # and the corrupt store really is unreadable: the test would fail had it been opened

@@ -202,10 +202,13 @@ def test_finetune_with_reduced_features(stores: tuple[Path, Path], tmp_path: Pat
                      init_from=base.model_path, epochs=1, epochs_low=0)
     assert ft.epochs_run == 1
     pr = Predictor.load(ft.model_path)
-    assert pr.features == reduced and pr.channels == expand_features(reduced)
+    from meshedup.prior import input_channels
+
+    assert pr.features == reduced and pr.channels == input_channels(expand_features(reduced), p.model.prior)
     old = base.model.state_dict()
     new0 = torch.load(ft.model_path, weights_only=True)["state_dict"]
-    assert new0["conv1.weight"].shape[1] == 7 and old["conv1.weight"].shape[1] == 10
+    n_prior = len(pr.channels) - len(expand_features(reduced))   # the prior's channels follow
+    assert new0["conv1.weight"].shape[1] == 7 + n_prior and old["conv1.weight"].shape[1] == 10 + n_prior
 
 
 class _Constant(torch.nn.Module):
