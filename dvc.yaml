@@ -75,6 +75,7 @@ stages:
       deps:
         - pipeline/truth.py
         - meshedup/truth.py
+        - meshedup/synth/scene.py
         - meshedup/render/camera.py
         - meshedup/kitti.py
         - meshedup/store.py

@@ -31,9 +31,8 @@ import torch
 from torch.utils.data import Dataset
 
 from meshedup import store
-from meshedup.config import ReferencesConfig
 from meshedup.model import STRIDE
-from meshedup.prior import PRIOR_CHANNELS, has_prior, prior_inputs
+from meshedup.prior import PRIOR_CHANNELS, Prior
 from meshedup.render.features import channels_of
 
 MIRROR_SIGN_CHANNELS = ("normal.X",)
@@ -99,21 +98,17 @@ class SequenceFrames:
         channels: network input channel names: store channels, then (with ``prior``) the
             :data:`meshedup.prior.PRIOR_CHANNELS`, computed from the store's ``invdepth``.
         cache_mb: read everything into memory if the selected frames need at most this.
-        prior: ``model.prior`` (a filler name or ``none``); with a filler, :meth:`target`
-            returns the residual target ``delta - offset`` (see :mod:`meshedup.prior`).
-        references: the fillers' settings (``references`` section), needed with a prior.
-        A: inverse-depth scale, for the fillers.
-        relative: ``model.relative``: the residual target is divided by the filled inverse depth.
+        prior: the network's prior (:class:`meshedup.prior.Prior`, None: the paper's
+            formulation); with one, :meth:`target` returns the residual target
+            ``(delta - offset) / scale``.
     """
 
     def __init__(self, features_path: Path, gt_path: Path | None, scale: float,
-                 channels: Sequence[str], cache_mb: float = 0.0, prior: str = "none",
-                 references: ReferencesConfig | None = None, A: float = 1.0, relative: bool = False) -> None:
+                 channels: Sequence[str], cache_mb: float = 0.0, prior: Prior | None = None) -> None:
         self.features_path, self.gt_path = Path(features_path), gt_path and Path(gt_path)
         self.channels = list(channels)
-        self.prior, self._ref_cfg, self._A = prior, references or ReferencesConfig(), float(A)
-        self._relative = bool(relative)
-        n_prior = len(PRIOR_CHANNELS) if has_prior(prior) else 0
+        self.prior = prior
+        n_prior = len(PRIOR_CHANNELS) if prior is not None else 0
         if n_prior and list(self.channels[-n_prior:]) != list(PRIOR_CHANNELS):
             raise DataError(f"channels {self.channels} must end with the prior's {list(PRIOR_CHANNELS)}")
         store_channels = self.channels[:len(self.channels) - n_prior]
@@ -158,10 +153,9 @@ class SequenceFrames:
         """``(N, C_store, H, W)`` store frames -> network channels ``(N, C, H, W)`` and the
         prior's ``(offset, scale)`` ``(N, H, W)`` each (None without a prior)."""
         x = np.ascontiguousarray(block[:, self._idx], dtype=np.float32)
-        if self._inv_idx is None:
+        if self.prior is None:
             return x, None
-        pri, offset, scale = prior_inputs(block[:, self._inv_idx], self.prior, self._ref_cfg, self._A,
-                                          self._relative)
+        pri, offset, scale = self.prior.inputs(block[:, self._inv_idx])
         return np.concatenate([x, pri], axis=1), (offset, scale)
 
     def _load_all(self) -> None:
@@ -179,7 +173,7 @@ class SequenceFrames:
         if self._delta is not None:
             cache["delta"] = store.read_frames(self._delta, slice(None), self.gt_path).astype(np.float32)
             cache["mask"] = store.read_frames(self._mask, slice(None), self.gt_path) > 0
-            if self._inv_idx is not None:
+            if self.prior is not None:
                 cache["delta"] = ((cache["delta"] - np.concatenate([o for o, _ in offsets]))
                                   / np.concatenate([sc for _, sc in offsets]))
         self._check_finite(cache["features"], "all frames")
@@ -211,7 +205,7 @@ class SequenceFrames:
         if self.cache is not None:
             return self.cache["delta"][i], self.cache["mask"][i]
         delta = store.read_frames(self._delta, i, self.gt_path).astype(np.float32)
-        if self._inv_idx is not None:
+        if self.prior is not None:
             block = store.read_frames(self._feat, slice(i, i + 1), self.features_path)
             offset, scale = self._inputs(block)[1]
             delta = (delta - offset[0]) / scale[0]

@@ -331,7 +331,7 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
         b, c = res["baseline"]["pooled"], res["corrected"]["pooled"]
         res["rmse_gain"] = (b["rmse"] - c["rmse"]) / b["rmse"] if b["rmse"] > 0 else float("nan")
         res["delta1_gain"] = c["delta1"] - b["delta1"]
-        fillers = [k for k in names if k in params.references.fillers]
+        fillers = params.references.fillers
         if fillers:
             best = min(fillers, key=lambda k: res[k]["pooled"]["rmse"])
             res["strongest_reference"] = best

@@ -30,9 +30,8 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from meshedup.config import ReferencesConfig
 from meshedup.data import DataError, NormStats, expand_features
-from meshedup.prior import PRIOR_CHANNELS, has_prior, input_channels, prior_inputs
+from meshedup.prior import PRIOR_CHANNELS, Prior, input_channels
 from meshedup.model import FCRN, FCRNSpec, pad_to_stride
 from meshedup.render.features import FEATURES
 
@@ -71,10 +70,7 @@ class Predictor:
     device: torch.device = field(default_factory=lambda: torch.device("cpu"))
     batch: int = 4
     meta: dict[str, Any] = field(default_factory=dict)
-    prior: str = "none"
-    references: ReferencesConfig = field(default_factory=ReferencesConfig)
-    A: float = 1.0
-    relative: bool = False
+    prior: Prior | None = None
 
     @classmethod
     def load(cls, model_pt: Path, device: str | torch.device = "cpu", batch: int | None = None) -> "Predictor":
@@ -82,7 +78,7 @@ class Predictor:
         ckpt = load_checkpoint(model_pt)
         features = list(ckpt["features"])
         channels = list(ckpt["channels"])
-        prior = str(ckpt.get("prior", "none"))
+        prior = Prior.from_checkpoint(ckpt)
         if input_channels(expand_features(features), prior) != channels:
             raise DataError(f"{model_pt}: channels {channels} do not match features {features}")
         stats = NormStats.from_dict(ckpt["norm"])
@@ -95,10 +91,8 @@ class Predictor:
         dev = torch.device(device)
         model.to(dev).eval()
         meta = {k: ckpt.get(k) for k in ("train_sequences", "history", "params", "A")}
-        refs = ReferencesConfig(**ckpt["references"]) if ckpt.get("references") else ReferencesConfig()
         return cls(model, features, channels, float(ckpt["scale"]), stats, dev,
-                   int(batch or ckpt.get("infer_batch", 4)), meta, prior, refs, float(ckpt.get("A", 1.0)),
-                   bool(ckpt.get("relative", False)))
+                   int(batch or ckpt.get("infer_batch", 4)), meta, prior)
 
     def input_tensor(self, features: np.ndarray, channels: Sequence[str],
                      disabled: Sequence[str] = ()) -> tuple[np.ndarray, np.ndarray | None]:
@@ -110,7 +104,7 @@ class Predictor:
                             f"`channels`, got shape {features.shape}")
         channels = list(channels)
         own = [c for c in self.channels if c not in PRIOR_CHANNELS]
-        missing = [c for c in own + (["invdepth"] if has_prior(self.prior) else []) if c not in channels]
+        missing = [c for c in own + (["invdepth"] if self.prior is not None else []) if c not in channels]
         if missing:
             raise DataError(f"predict: store channels lack {missing} that the model was "
                             f"trained on (model: {self.channels}; store: {channels})")
@@ -122,9 +116,8 @@ class Predictor:
             raise DataError(f"predict: cannot disable {unused}: the model uses only {self.features}")
         x = np.asarray(features[:, [channels.index(c) for c in own]], dtype=np.float32)
         offset = None
-        if has_prior(self.prior):
-            pri, off, scale = prior_inputs(features[:, channels.index("invdepth")], self.prior,
-                                           self.references, self.A, self.relative)
+        if self.prior is not None:
+            pri, off, scale = self.prior.inputs(features[:, channels.index("invdepth")])
             offset = (off, scale)
             x = np.concatenate([x, pri], axis=1)
         x = self.stats.apply(x)

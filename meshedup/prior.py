@@ -21,34 +21,62 @@ measure, an absolute residual is not.
 
 from __future__ import annotations
 
-from typing import Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
 from meshedup.config import ReferencesConfig
 from meshedup.references import fill
 
+if TYPE_CHECKING:
+    from meshedup.config import Params
+
 PRIOR_CHANNELS: tuple[str, ...] = ("prior.invdepth", "prior.hole")
 """Input channels the prior adds, after the feature channels."""
 
 
-def has_prior(prior: str | None) -> bool:
-    return bool(prior) and prior != "none"
+@dataclass(frozen=True)
+class Prior:
+    """A network prior: the filler, its settings, the inverse-depth scale and the residual mode.
+
+    One object carries what the dataset, the predictor and the checkpoint need, so the settings
+    travel together (``model.prior``, ``references``, ``data.A``, ``model.relative``)."""
+
+    filler: str
+    references: ReferencesConfig = field(default_factory=ReferencesConfig)
+    A: float = 1.0
+    relative: bool = False
+
+    @staticmethod
+    def from_params(params: "Params") -> "Prior | None":
+        """The prior of ``params`` (None for ``model.prior: none``, the paper's formulation)."""
+        m = params.model
+        return None if m.prior == "none" else Prior(m.prior, params.references, float(params.data.A), m.relative)
+
+    @staticmethod
+    def from_checkpoint(ckpt: dict[str, Any]) -> "Prior | None":
+        """The prior a ``model.pt`` was trained with (its ``prior``, ``references``, ``A``,
+        ``relative`` entries; None for ``none`` or a model from before priors existed)."""
+        name = str(ckpt.get("prior", "none"))
+        if name == "none":
+            return None
+        refs = ReferencesConfig(**ckpt["references"]) if ckpt.get("references") else ReferencesConfig()
+        return Prior(name, refs, float(ckpt.get("A", 1.0)), bool(ckpt.get("relative", False)))
+
+    def inputs(self, inv_c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(N, H, W)`` camera inverse depth -> prior channels ``(N, 2, H, W)``, ``offset`` and
+        ``scale`` (both ``(N, H, W)``): Δ* = offset + scale * network output, where offset =
+        ``inv_c - filled`` (the filler's Δ) and scale = ``filled`` (relative; 1 where nothing
+        could be filled) or 1 (absolute)."""
+        inv_c = np.asarray(inv_c, dtype=np.float32)
+        filled = fill(self.filler, inv_c, self.references, self.A)
+        hole = (inv_c <= 0).astype(np.float32)
+        scale = (np.where(filled > 0, filled, 1).astype(np.float32) if self.relative
+                 else np.ones_like(filled))
+        return np.stack([filled, hole], axis=1), (inv_c - filled).astype(np.float32), scale
 
 
-def input_channels(feature_channels: Sequence[str], prior: str | None) -> list[str]:
+def input_channels(feature_channels: Sequence[str], prior: Prior | None) -> list[str]:
     """The network's input channels: the features' channels, then the prior's (if any)."""
-    return list(feature_channels) + (list(PRIOR_CHANNELS) if has_prior(prior) else [])
-
-
-def prior_inputs(inv_c: np.ndarray, prior: str, cfg: ReferencesConfig, A: float,
-                 relative: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(N, H, W)`` camera inverse depth -> prior channels ``(N, 2, H, W)``, ``offset`` and
-    ``scale`` (both ``(N, H, W)``): Δ* = offset + scale * network output, where offset =
-    ``inv_c - filled`` (the filler's Δ) and scale = ``filled`` (relative; 1 where nothing could be
-    filled) or 1 (absolute)."""
-    inv_c = np.asarray(inv_c, dtype=np.float32)
-    filled = fill(prior, inv_c, cfg, A)
-    hole = (inv_c <= 0).astype(np.float32)
-    scale = np.where(filled > 0, filled, 1).astype(np.float32) if relative else np.ones_like(filled)
-    return np.stack([filled, hole], axis=1), (inv_c - filled).astype(np.float32), scale
+    return list(feature_channels) + (list(PRIOR_CHANNELS) if prior is not None else [])

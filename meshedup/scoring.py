@@ -103,7 +103,7 @@ class Scoreboard:
                          truth_surface_pixels=int(th), filled_where_truth_surface=float(thf / th) if th else float("nan"))
             fills[n] = e
         shares = {}
-        if "baseline" in out and out["baseline"]["all"] is not None:
+        if "baseline" in out:
             b = out["baseline"]
             total = b["all"]["pooled"]["rmse"] ** 2 * b["all"]["pixels"]
             for s in ("surface", "holes"):

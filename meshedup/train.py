@@ -57,7 +57,7 @@ from meshedup.data import (CropDataset, DataError, FrameDataset, SequenceFrames,
 from meshedup.losses import berhu
 from meshedup.metrics import correct, depth_ratio
 from meshedup.model import FCRN, INPUT_CONVS, count_parameters, model_from_config
-from meshedup.prior import PRIOR_CHANNELS, has_prior, input_channels
+from meshedup.prior import PRIOR_CHANNELS, Prior, input_channels
 from meshedup.predict import MODEL_FORMAT, load_checkpoint
 
 log = logging.getLogger("meshedup.train")
@@ -322,7 +322,7 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
     if features is None:
         features = list(init_ckpt["features"]) if init_ckpt else list(params.data.features)
     features = list(features)
-    prior = params.model.prior
+    prior = Prior.from_params(params)
     channels = input_channels(expand_features(features), prior)
     n_epochs = tp.epochs if epochs is None else int(epochs)
     n_low = tp.epochs_low if epochs_low is None else int(epochs_low)
@@ -340,8 +340,7 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
     try:
         # ---- data (training sequences only)
         t0 = time.perf_counter()
-        sources = [SequenceFrames(f, g, tp.scale, channels, tp.cache_mb, prior, params.references,
-                                  params.data.A, params.model.relative)
+        sources = [SequenceFrames(f, g, tp.scale, channels, tp.cache_mb, prior)
                    for f, g in zip(feature_stores, gt_stores)]
         for s in sources:
             if s.A is not None and not np.isclose(float(s.A), params.data.A):
@@ -354,10 +353,10 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
         stats = compute_stats(sources, train_frames)
         val_depth = None
         # the inverse depth the network's Δ* is relative to: the camera's, or the filled prior
-        base = PRIOR_CHANNELS[0] if has_prior(prior) else "invdepth"
+        base = PRIOR_CHANNELS[0] if prior is not None else "invdepth"
         if base in stats.channels:
             i = stats.channels.index(base)
-            j = stats.channels.index(PRIOR_CHANNELS[1]) if has_prior(prior) else None
+            j = stats.channels.index(PRIOR_CHANNELS[1]) if prior is not None else None
             val_depth = ValDepth(i, float(stats.mean[i]), float(stats.std[i]),
                                  params.data.A / params.render.zfar, params.evaluate.thresholds[0],
                                  j, float(stats.mean[j]) if j is not None else 0.0,
@@ -385,7 +384,7 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
         pdict = to_dict(params)
         fingerprint = hashlib.sha256(json.dumps({
             "model": pdict["model"], "A": params.data.A,
-            "references": pdict["references"] if has_prior(prior) else None,
+            "references": pdict["references"] if prior is not None else None,
             # settings that do not change the result may differ between a run and its resume
             "train": {k: v for k, v in pdict["train"].items()
                       if k not in ("cache_mb", "num_workers", "infer_batch")},
@@ -467,7 +466,8 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
             payload = {
                 "format": MODEL_FORMAT, "state_dict": model.state_dict(), "spec": model.spec.to_dict(),
                 "features": features, "channels": channels, "norm": stats.to_dict(),
-                "prior": prior, "references": pdict["references"], "relative": bool(params.model.relative),
+                "prior": params.model.prior, "references": pdict["references"],
+                "relative": bool(params.model.relative),
                 "scale": float(tp.scale), "A": float(params.data.A), "infer_batch": int(tp.infer_batch),
                 "train_sequences": [str(p) for p in feature_stores],
                 # no wall-clock times in model.pt, and a JSON round trip so that pickle's

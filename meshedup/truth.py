@@ -34,6 +34,7 @@ from meshedup import store
 from meshedup.config import Params
 from meshedup.kitti import KittiFormatError, check_rigid, open_raw
 from meshedup.render.camera import pixel_rays, scale_intrinsics
+from meshedup.synth.scene import GAP
 
 log = logging.getLogger("meshedup")
 
@@ -43,9 +44,9 @@ TRUTH_FILE = "truth.ply"
 TRUTH_ARRAYS = ("invdepth", "dynamic")
 """Arrays of each scale group of a truth store."""
 
-BOX_MARGIN = 0.02
-"""Metres added on every side of a moving car's ``size_lwh`` box: the wheels stand 0.01 m out
-of the body's sides (``meshedup.synth.scene.GAP``), so the box covers all of the car."""
+BOX_MARGIN = 2 * GAP
+"""Metres added on every side of a moving car's ``size_lwh`` box: the wheels stand ``GAP`` out of
+the body's sides (``meshedup.synth.scene``), so twice that covers all of the car."""
 
 
 # ----------------------------------------------------------------------------- inputs

@@ -62,11 +62,11 @@ def test_fold_never_reads_held_out_store(stores: tuple[Path, Path], tmp_path: Pa
     assert [f.name for f in feats] == ["00.zarr", "05.zarr"]
     res = train_fold(p, "06", fdir, gdir, tmp_path / "m06")
     saved = torch.load(res.model_path, weights_only=True)
-    from meshedup.prior import input_channels
+    from meshedup.prior import Prior, input_channels
 
-    ch = input_channels(expand_features(FEATURES), p.model.prior)
-    src = [SequenceFrames(fdir / f"{s}.zarr", gdir / f"{s}.zarr", 0.25, ch, 100.0, p.model.prior, p.references,
-                          p.data.A, p.model.relative) for s in ("00", "05")]
+    prior = Prior.from_params(p)
+    ch = input_channels(expand_features(FEATURES), prior)
+    src = [SequenceFrames(fdir / f"{s}.zarr", gdir / f"{s}.zarr", 0.25, ch, 100.0, prior) for s in ("00", "05")]
     tr = [split_frames(s.n_frames, p.train.val_fraction)[0] for s in src]
     np.testing.assert_allclose(saved["norm"]["mean"], compute_stats(src, tr).mean, rtol=1e-6)
     # and the corrupt store really is unreadable: the test would fail had it been opened
@@ -165,14 +165,14 @@ def test_prior_channels_and_residual_target(tmp_path: Path) -> None:
     # camera plane at 0.4 with a hole, laser plane at 0.5: the nearest fill puts 0.4 in the hole,
     # so the residual target there is 0.4 - 0.5 = -0.1 (Δgt itself is 0 - 0.5 = -0.5)
     from fixtures_learning import plane_frames
-    from meshedup.prior import PRIOR_CHANNELS
+    from meshedup.prior import PRIOR_CHANNELS, Prior
 
     x = plane_frames(2, 36, 44, 0.4, 0.5, camera_hole=(slice(10, 20), slice(10, 20)))
     fs = write_feature_store(tmp_path / "f.zarr", {0.25: x})
     build_groundtruth(fs, tmp_path / "g.zarr", 1.0)
     ch = expand_features(["invdepth"]) + list(PRIOR_CHANNELS)
     for cache_mb in (100.0, 0.0):
-        src = SequenceFrames(fs, tmp_path / "g.zarr", 0.25, ch, cache_mb, prior="nearest")
+        src = SequenceFrames(fs, tmp_path / "g.zarr", 0.25, ch, cache_mb, prior=Prior("nearest"))
         f = src.features(1)
         assert f.shape == (3, 36, 44)
         assert np.allclose(f[1], 0.4)                                   # filled everywhere
@@ -181,4 +181,4 @@ def test_prior_channels_and_residual_target(tmp_path: Path) -> None:
         assert np.allclose(t[10:20, 10:20], -0.1, atol=1e-6) and m[10:20, 10:20].all()
         assert np.allclose(t[m & (f[0] > 0)], -0.1, atol=1e-6)          # surface: Δgt unchanged
     with pytest.raises(DataError, match="must end with the prior"):
-        SequenceFrames(fs, tmp_path / "g.zarr", 0.25, expand_features(["invdepth"]), 0.0, prior="nearest")
+        SequenceFrames(fs, tmp_path / "g.zarr", 0.25, expand_features(["invdepth"]), 0.0, prior=Prior("nearest"))

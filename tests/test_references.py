@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from meshedup.config import ReferencesConfig
-from meshedup.prior import PRIOR_CHANNELS, input_channels, prior_inputs
+from meshedup.prior import PRIOR_CHANNELS, Prior, input_channels
 from meshedup.references import FILLERS, ReferenceError, fill
 
 CFG = ReferencesConfig()
@@ -87,7 +87,7 @@ def test_bad_inputs_are_named():
 
 def test_prior_offset_makes_a_zero_residual_equal_the_filler():
     inv = _two_planes()[None]
-    pri, offset, scale = prior_inputs(inv, "nearest", CFG, 1.0)
+    pri, offset, scale = Prior("nearest", CFG, 1.0).inputs(inv)
     assert pri.shape == (1, len(PRIOR_CHANNELS), 20, 40)
     filled = fill("nearest", inv[0], CFG)
     assert np.array_equal(pri[0, 0], filled)
@@ -96,7 +96,7 @@ def test_prior_offset_makes_a_zero_residual_equal_the_filler():
     assert np.allclose(inv[0] - offset[0], filled)
     assert np.all(offset[0][inv[0] > 0] == 0) and np.all(scale == 1)
     # relative: the output is scaled by the filled inverse depth
-    _, offset_r, scale_r = prior_inputs(inv, "nearest", CFG, 1.0, relative=True)
+    _, offset_r, scale_r = Prior("nearest", CFG, 1.0, relative=True).inputs(inv)
     assert np.array_equal(offset_r, offset) and np.array_equal(scale_r[0], filled)
-    assert input_channels(["invdepth"], "nearest") == ["invdepth", *PRIOR_CHANNELS]
-    assert input_channels(["invdepth"], "none") == ["invdepth"]
+    assert input_channels(["invdepth"], Prior("nearest")) == ["invdepth", *PRIOR_CHANNELS]
+    assert input_channels(["invdepth"], None) == ["invdepth"]

@@ -3,7 +3,6 @@ fills where no reference surface exists."""
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import pytest
@@ -86,7 +85,7 @@ def test_fills_where_no_reference_exists():
     b2 = Scoreboard(["baseline"], 1.0, THR, 80.0)
     b2.add({"baseline": _base(inv_c2)}, inv_c2, inv_l, mask, MIN_INV)
     assert b2.result()["fill_no_reference"]["baseline"]["filled_fraction"] == 0.0
-    assert math.isnan(b2.result()["fill_no_reference"]["baseline"].get("filled_where_truth_empty", math.nan))
+    assert "filled_where_truth_empty" not in b2.result()["fill_no_reference"]["baseline"]  # no truth given
 
 
 def test_truth_scoring_needs_truth_frames():

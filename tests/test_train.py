@@ -202,9 +202,9 @@ def test_finetune_with_reduced_features(stores: tuple[Path, Path], tmp_path: Pat
                      init_from=base.model_path, epochs=1, epochs_low=0)
     assert ft.epochs_run == 1
     pr = Predictor.load(ft.model_path)
-    from meshedup.prior import input_channels
+    from meshedup.prior import Prior, input_channels
 
-    assert pr.features == reduced and pr.channels == input_channels(expand_features(reduced), p.model.prior)
+    assert pr.features == reduced and pr.channels == input_channels(expand_features(reduced), Prior.from_params(p))
     old = base.model.state_dict()
     new0 = torch.load(ft.model_path, weights_only=True)["state_dict"]
     n_prior = len(pr.channels) - len(expand_features(reduced))   # the prior's channels follow
@@ -257,7 +257,8 @@ def test_prior_network_with_zero_output_is_the_filler(stores: tuple[Path, Path],
     run_stage("train", stage._paths, stage.main,
               ["--checkpoints", str(tmp_path / "ck"), "05", str(fdir), str(gdir), str(mdir), *over])
     pred = Predictor.load(mdir / "model.pt")
-    assert pred.prior == "nearest" and pred.channels[-2:] == list(PRIOR_CHANNELS) and pred.relative == relative
+    assert pred.prior.filler == "nearest" and pred.channels[-2:] == list(PRIOR_CHANNELS)
+    assert pred.prior.relative == relative
     assert pred.model.spec.skips
     arr = store.open_group(fdir / "05.zarr", "s0.25")["features"]
     frames, channels = np.asarray(arr[:2]), list(arr.attrs["channels"])
@@ -268,7 +269,7 @@ def test_prior_network_with_zero_output_is_the_filler(stores: tuple[Path, Path],
         pred.model.final.weight.zero_()
         pred.model.final.bias.zero_()
     delta = pred.predict(frames, channels)
-    np.testing.assert_allclose(inv_c - delta, fill("nearest", inv_c, pred.references), atol=1e-6)
+    np.testing.assert_allclose(inv_c - delta, fill("nearest", inv_c, pred.prior.references), atol=1e-6)
     # a prior model needs the store's invdepth even when its features do not list it
     with pytest.raises(DataError, match="invdepth"):
         keep = [j for j, c in enumerate(channels) if c != "invdepth"]
