@@ -1,4 +1,7 @@
 # The pipeline (see README "Data flow"). Paths live here, numbers in params.yaml.
+# deps list every project file a stage's module imports, at module level or lazily, and the
+# package __init__ files on the way (meshedup/config.py imports meshedup/references.py for its
+# checks); tests/test_dvc_deps.py walks the imports and fails on a missing one.
 stages:
   synthesize:
     foreach: ${data.sequences}
@@ -6,12 +9,23 @@ stages:
       cmd: python -m pipeline.synthesize ${item} data/raw/${item}
       deps:
         - pipeline/synthesize.py
+        - pipeline/__init__.py
+        - pipeline/_stage.py
+        - meshedup/__init__.py
+        - meshedup/config.py
+        - meshedup/errors.py
+        - meshedup/references.py
+        - meshedup/progress.py
+        - meshedup/store.py
         - meshedup/synth
         - meshedup/kitti.py
+        - meshedup/kitti_raw.py
+        - meshedup/render/__init__.py
         - meshedup/render/gl.py
       params:
         - data.source
         - data.kitti_root
+        - data.kitti_raw
         - synth
         - render.platform
       outs:
@@ -23,7 +37,16 @@ stages:
       cmd: python -m pipeline.stereo data/raw/${item} data/stereo/${item}.zarr
       deps:
         - pipeline/stereo.py
+        - pipeline/__init__.py
+        - pipeline/_stage.py
+        - meshedup/__init__.py
+        - meshedup/config.py
+        - meshedup/errors.py
+        - meshedup/references.py
+        - meshedup/progress.py
+        - meshedup/store.py
         - meshedup/stereo.py
+        - meshedup/kitti.py
         - meshedup/workers.py
         - data/raw/${item}
       params:
@@ -34,20 +57,34 @@ stages:
   fuse:
     foreach: ${data.sequences}
     do:
-      cmd: python -m pipeline.fuse data/raw/${item} data/stereo/${item}.zarr data/fused/${item}
+      cmd: python -m pipeline.fuse data/raw/${item} data/stereo/${item}.zarr data/fused/${item} --timing data/fused/${item}.timing.json
       deps:
         - pipeline/fuse.py
+        - pipeline/__init__.py
+        - pipeline/_stage.py
+        - meshedup/__init__.py
+        - meshedup/config.py
+        - meshedup/errors.py
+        - meshedup/references.py
+        - meshedup/progress.py
+        - meshedup/store.py
         - meshedup/fusion.py
         - meshedup/quality.py
         - meshedup/preview.py
+        - meshedup/kitti.py
+        - meshedup/render/__init__.py
+        - meshedup/render/gl.py
         - data/raw/${item}
         - data/stereo/${item}.zarr
       params:
         - fusion
         - stereo.min_depth
         - stereo.max_depth
+        - render.platform
       outs:
         - data/fused/${item}
+        - data/fused/${item}.timing.json:   # wall-clock times: uncached, apart from the cached folder
+            cache: false
 
   render:
     foreach: ${data.sequences}
@@ -55,8 +92,17 @@ stages:
       cmd: python -m pipeline.render data/raw/${item} data/fused/${item} data/features/${item}.zarr data/features/${item}/exr
       deps:
         - pipeline/render.py
+        - pipeline/__init__.py
+        - pipeline/_stage.py
+        - meshedup/__init__.py
+        - meshedup/config.py
+        - meshedup/errors.py
+        - meshedup/references.py
+        - meshedup/progress.py
+        - meshedup/store.py
         - meshedup/render
         - meshedup/exr.py
+        - meshedup/kitti.py
         - meshedup/workers.py
         - data/raw/${item}
         - data/fused/${item}/camera.ply
@@ -74,11 +120,19 @@ stages:
       cmd: python -m pipeline.truth data/raw/${item} data/truth/${item}.zarr
       deps:
         - pipeline/truth.py
-        - meshedup/truth.py
-        - meshedup/synth/scene.py
-        - meshedup/render/camera.py
-        - meshedup/kitti.py
+        - pipeline/__init__.py
+        - pipeline/_stage.py
+        - meshedup/__init__.py
+        - meshedup/config.py
+        - meshedup/errors.py
+        - meshedup/references.py
         - meshedup/store.py
+        - meshedup/truth.py
+        - meshedup/synth
+        - meshedup/render/__init__.py
+        - meshedup/render/camera.py
+        - meshedup/render/gl.py
+        - meshedup/kitti.py
         - data/raw/${item}
       params:
         - data.A
@@ -95,6 +149,13 @@ stages:
       cmd: python -m pipeline.groundtruth data/features/${item}.zarr data/gt/${item}.zarr
       deps:
         - pipeline/groundtruth.py
+        - pipeline/__init__.py
+        - pipeline/_stage.py
+        - meshedup/__init__.py
+        - meshedup/config.py
+        - meshedup/errors.py
+        - meshedup/references.py
+        - meshedup/store.py
         - meshedup/groundtruth.py
         - data/features/${item}.zarr
       params:
@@ -108,13 +169,23 @@ stages:
       cmd: python -m pipeline.train --checkpoints data/checkpoints/${item} ${item} data/features data/gt data/models/${item}
       deps:
         - pipeline/train.py
+        - pipeline/__init__.py
+        - pipeline/_stage.py
+        - meshedup/__init__.py
+        - meshedup/config.py
+        - meshedup/errors.py
+        - meshedup/references.py
+        - meshedup/store.py
         - meshedup/train.py
+        - meshedup/device.py
         - meshedup/model.py
         - meshedup/losses.py
         - meshedup/data.py
+        - meshedup/metrics.py
         - meshedup/predict.py
         - meshedup/prior.py
-        - meshedup/references.py
+        - meshedup/render/__init__.py
+        - meshedup/render/features.py
         - data/features
         - data/gt
       params:
@@ -130,7 +201,6 @@ stages:
         - profiles
       outs:
         - data/models/${item}/model.pt
-      metrics:
         - data/models/${item}/live/metrics.json:
             cache: false
       plots:
@@ -141,18 +211,28 @@ stages:
   evaluate:
     foreach: ${folds}
     do:
-      cmd: python -m pipeline.evaluate ${item} data/models/${item} data/features data/gt data/eval/${item} --truth data/truth
+      cmd: python -m pipeline.evaluate ${item} data/models/${item} data/features data/gt data/eval/${item} --truth data/truth --metrics data/metrics/${item}.json
       deps:
         - pipeline/evaluate.py
+        - pipeline/__init__.py
+        - pipeline/_stage.py
+        - meshedup/__init__.py
+        - meshedup/config.py
+        - meshedup/errors.py
+        - meshedup/references.py
+        - meshedup/progress.py
+        - meshedup/store.py
         - meshedup/evaluate.py
         - meshedup/metrics.py
         - meshedup/scoring.py
-        - meshedup/references.py
         - meshedup/prior.py
         - meshedup/viz.py
         - meshedup/predict.py
+        - meshedup/device.py
         - meshedup/model.py
         - meshedup/data.py
+        - meshedup/render/__init__.py
+        - meshedup/render/features.py
         - data/models/${item}/model.pt
         - data/features/${item}.zarr
         - data/gt/${item}.zarr
@@ -173,10 +253,12 @@ stages:
         - data/eval/${item}/figures
         - data/eval/${item}/details.json:
             cache: false
-      metrics:
         - data/eval/${item}/metrics.json:
             cache: false
         - data/eval/${item}/timing.json:
+            cache: false
+      metrics:   # git-tracked (not cached), so commits and experiments carry them
+        - data/metrics/${item}.json:
             cache: false
       plots:
         - data/eval/${item}/plots:
@@ -193,7 +275,16 @@ stages:
       deps:
         - pipeline/finetune.py
         - pipeline/evaluate.py
+        - pipeline/__init__.py
+        - pipeline/_stage.py
+        - meshedup/__init__.py
+        - meshedup/config.py
+        - meshedup/errors.py
+        - meshedup/references.py
+        - meshedup/progress.py
+        - meshedup/store.py
         - meshedup/train.py
+        - meshedup/device.py
         - meshedup/model.py
         - meshedup/losses.py
         - meshedup/data.py
@@ -201,8 +292,10 @@ stages:
         - meshedup/evaluate.py
         - meshedup/metrics.py
         - meshedup/scoring.py
-        - meshedup/references.py
         - meshedup/prior.py
+        - meshedup/viz.py
+        - meshedup/render/__init__.py
+        - meshedup/render/features.py
         - data/models/${item}/model.pt
         - data/features
         - data/gt
@@ -219,18 +312,28 @@ stages:
         - data/models/${item}_reduced/model.pt
         - data/eval/${item}_reduced/details.json:
             cache: false
-      metrics:
         - data/eval/${item}_reduced/metrics.json:
             cache: false
 
   report:
-    cmd: python -m pipeline.report data/eval data/report
+    cmd: python -m pipeline.report data/eval data/report --metrics data/metrics/mean.json
     deps:
       - pipeline/report.py
+      - pipeline/__init__.py
+      - pipeline/_stage.py
+      - meshedup/__init__.py
+      - meshedup/config.py
+      - meshedup/errors.py
+      - meshedup/references.py
+      - meshedup/progress.py
+      - meshedup/store.py
       - meshedup/report.py
       - meshedup/viz.py
       - meshedup/evaluate.py
+      - meshedup/metrics.py
       - meshedup/scoring.py
+      - meshedup/render/__init__.py
+      - meshedup/render/features.py
       - data/eval
     params:
       - folds
@@ -249,6 +352,8 @@ stages:
           cache: false
       - data/report/details.json:
           cache: false
-    metrics:
       - data/report/metrics.json:
+          cache: false
+    metrics:
+      - data/metrics/mean.json:
           cache: false

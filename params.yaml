@@ -31,6 +31,7 @@ folds: ["06", "05", "00"]   # held-out sequence of split 1, 2, 3 (the paper's or
 data:
   source: synthetic
   kitti_root: null
+  kitti_raw: []   # source kitti_raw: [{drive: <date>/<date>_drive_XXXX_sync, first: 0, last: null}, ...], one per sequence
   sequences: ["00", "05", "06"]
   A: 1.0
   features: [rgb, invdepth, area, normal, edge_ratio, view_angle]
@@ -38,6 +39,7 @@ data:
 synth:
   frames: 50
   seeds: {"00": 0, "05": 5, "06": 6}
+  seed_base: 0   # a sequence not in seeds, e.g. 07, gets seed_base + 7 (README "Configuration")
   image_width: 1241
   image_height: 376
   focal: 718.856
@@ -179,7 +181,7 @@ stereo:
 fusion:
   voxel_length: 0.2
   sdf_trunc: 0.6
-  depth_max: 50.0   # = laser_depth_max: no camera holes built in by configuration (issue 11)
+  depth_max: 50.0   # = laser_depth_max: no camera holes built in by configuration (README, "Design decisions")
   laser_depth_max: 50.0
   laser_min_depth: 2.0
   laser_views: 6
@@ -196,7 +198,6 @@ fusion:
   quality_sample_voxel: 0.1
   completeness_tol: 0.2
   ratio_threshold: 1.25
-  preview_platform: egl
   preview_frame: 0.3
   preview_back: 6.0
   preview_up: 5.0

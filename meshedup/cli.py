@@ -9,6 +9,10 @@ Subcommands (argparse; add one with a ``_add_<name>`` function registered in :da
   every frame array: ``DIR/<group>/<array>/<channel>.png`` plus one contact sheet per array
   (``DIR/<group>/<array>.png``, with colour bars). Signed channels (values on both sides of 0,
   e.g. Δ) use a diverging map centred on 0; others a sequential map; ids a cyclic map.
+- ``meshedup kitti-raw-to-odometry DRIVE OUT --seq NAME [--first N] [--last M] [--calib-dir DIR]``:
+  write frames N..M of a KITTI raw synced drive as odometry sequence NAME under the odometry
+  root OUT (``OUT/sequences/NAME``, ``OUT/poses/NAME.txt``; meshedup.kitti_raw): calib, times and
+  poses computed, images and scans hard-linked (copied where linking is impossible).
 """
 
 from __future__ import annotations
@@ -205,7 +209,30 @@ def _inspect(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS: list[Callable[[Any], None]] = [_add_inspect]
+def _add_kitti_raw(sub: Any) -> None:
+    p = sub.add_parser("kitti-raw-to-odometry",
+                       help="write a KITTI raw synced drive (a frame range) in the odometry layout")
+    p.add_argument("drive", type=Path, help="<date>/<date>_drive_XXXX_sync folder")
+    p.add_argument("out", type=Path, help="odometry root to write into (holds sequences/, poses/)")
+    p.add_argument("--seq", required=True, help="sequence name to write, e.g. 13")
+    p.add_argument("--first", type=int, default=0, help="first frame, raw numbering (default 0)")
+    p.add_argument("--last", type=int, default=None, help="last frame, inclusive (default: the last)")
+    p.add_argument("--calib-dir", type=Path, default=None,
+                   help="folder of the calib_*.txt files (default: the drive folder's parent)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing sequence NAME")
+    p.set_defaults(func=_kitti_raw_to_odometry)
+
+
+def _kitti_raw_to_odometry(args: argparse.Namespace) -> int:
+    from meshedup.kitti_raw import convert
+
+    seq = convert(args.drive, args.out, args.seq, args.calib_dir, args.first, args.last,
+                  overwrite=args.overwrite)
+    print(f"wrote {len(seq)} frames of {args.drive} as sequence {args.seq} under {seq.root}")
+    return 0
+
+
+COMMANDS: list[Callable[[Any], None]] = [_add_inspect, _add_kitti_raw]
 """Subcommand registrars: each adds a parser with ``set_defaults(func=...)``."""
 
 

@@ -6,39 +6,63 @@ selected profile (``profile: cpu`` or ``paper``, from the ``profiles`` section) 
 top, and the result is validated against these dataclasses by OmegaConf: an unknown key or a
 value of the wrong type raises :class:`ConfigError` naming the key.
 
+``params.yaml`` is the only source of values: no field has a default in code, so a key missing
+from the file is a :class:`ConfigError` naming it too (issue 14), and code that needs settings
+loads them (``load_params``) instead of constructing a section from defaults.
+
 Each field carries a docstring with its unit and convention (nerfstudio style). Sections are
 owned by the modules named in their docstring; add fields here, never numbers in code.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Optional, Sequence
 
 from omegaconf import MISSING, OmegaConf
-from omegaconf.errors import OmegaConfBaseException
+from omegaconf.errors import MissingMandatoryValue, OmegaConfBaseException
+
+from meshedup.errors import InputError
 
 
-class ConfigError(ValueError):
+class ConfigError(InputError):
     """A params file or override that does not match the schema."""
+
+
+@dataclass
+class KittiRawConfig:
+    """One sequence read from a KITTI raw synced drive (meshedup.kitti_raw)."""
+
+    drive: str = MISSING
+    """The drive folder, ``<date>/<date>_drive_XXXX_sync`` (holds image_02, image_03,
+    velodyne_points, oxts)."""
+    calib_dir: Optional[str] = None
+    """Folder of ``calib_cam_to_cam.txt``, ``calib_velo_to_cam.txt``, ``calib_imu_to_velo.txt``
+    (None: the drive folder's parent, ``<date>/``, as KITTI unpacks)."""
+    first: int = 0
+    """First frame of the sequence, raw numbering (``image_02/data/<first>.png``)."""
+    last: Optional[int] = None
+    """Last frame, inclusive, raw numbering (None: the drive's last frame)."""
 
 
 @dataclass
 class DataConfig:
     """Where the sequences come from and which feature channels the network sees."""
 
-    source: str = "synthetic"
-    """``synthetic`` (generate KITTI-layout sequences) or ``kitti`` (read ``kitti_root``)."""
-    kitti_root: Optional[str] = None
+    source: str
+    """``synthetic`` (generate KITTI-layout sequences), ``kitti`` (read ``kitti_root``) or
+    ``kitti_raw`` (convert the drives of ``kitti_raw``)."""
+    kitti_root: Optional[str]
     """Root of a KITTI odometry tree (the folder holding ``sequences/`` and ``poses/``)."""
-    sequences: list[str] = field(default_factory=lambda: ["00", "05", "06"])
+    kitti_raw: list[KittiRawConfig]
+    """For ``source: kitti_raw``: one drive and frame range per entry of ``sequences``, in the
+    same order (several entries may name the same drive with disjoint ranges)."""
+    sequences: list[str]
     """Sequence names, two digits as in KITTI."""
-    A: float = 1.0
+    A: float
     """Inverse-depth scale: inverse depth is A/d with d in metres (A = 1 gives 1/m)."""
-    features: list[str] = field(
-        default_factory=lambda: ["rgb", "invdepth", "area", "normal", "edge_ratio", "view_angle"]
-    )
+    features: list[str]
     """Feature groups fed to the network, by name (see meshedup.render.features.FEATURES)."""
 
 
@@ -46,28 +70,28 @@ class DataConfig:
 class SynthLidarConfig:
     """Spinning lidar of the synthetic generator (meshedup.synth.lidar).
 
-    The defaults here are KITTI's Velodyne HDL-64E (64 rings, +2 to -24.9 degrees); params.yaml
-    sets a 128-ring sensor of +-22.5 degrees (Ouster OS1-128-like) so the reference sees the
-    whole camera field of view (+-14.5 degrees vertically): the HDL-64E's +2 degrees cannot see
-    façades above about 3 m, which the cameras see (README, "Reconstruction")."""
+    params.yaml sets a 128-ring sensor of +-22.5 degrees (Ouster OS1-128-like) so the reference
+    sees the whole camera field of view (+-14.5 degrees vertically). KITTI's Velodyne HDL-64E is
+    ``rings=64 fov_up=2.0 fov_down=-24.9``: its +2 degrees cannot see façades above about 3 m,
+    which the cameras see (README, "Reconstruction")."""
 
-    rings: int = 64
+    rings: int
     """Lidar rings, evenly spaced in elevation between fov_down and fov_up."""
-    fov_up: float = 2.0
+    fov_up: float
     """Upper elevation of the lidar, degrees."""
-    fov_down: float = -24.9
+    fov_down: float
     """Lower elevation of the lidar, degrees."""
-    azimuth_steps: int = 2048
+    azimuth_steps: int
     """Lidar samples per revolution (full 360 degrees)."""
-    min_range: float = 2.0
+    min_range: float
     """Returns closer than this are discarded (the car itself), metres."""
-    max_range: float = 120.0
+    max_range: float
     """Lidar maximum range, metres."""
-    range_noise: float = 0.02
+    range_noise: float
     """Standard deviation of Gaussian lidar range noise, metres."""
-    dropout: float = 0.05
+    dropout: float
     """Fraction of lidar returns dropped at random."""
-    offset: list[float] = field(default_factory=lambda: [0.0, -0.08, -0.27])
+    offset: list[float]
     """Position of the velodyne origin in the cam0 frame (x right, y down, z forward), metres
     (KITTI: about 8 cm above and 27 cm behind cam0). Axes: velodyne x forward, y left, z up."""
 
@@ -76,25 +100,25 @@ class SynthLidarConfig:
 class SynthVehicleConfig:
     """Ego-vehicle trajectory along the street (meshedup.synth.trajectory)."""
 
-    cam0_height: float = 1.65
+    cam0_height: float
     """Height of cam0 above the road, metres (KITTI: 1.65)."""
-    step_jitter: float = 0.05
+    step_jitter: float
     """Relative standard deviation of the travel per frame (fraction of synth.step)."""
-    lateral_wobble: float = 0.15
+    lateral_wobble: float
     """Amplitude of the slow lateral drift inside the lane, metres."""
-    yaw_wobble: float = 1.0
+    yaw_wobble: float
     """Amplitude of the slow heading wobble about the road tangent, degrees."""
-    pitch_roll: float = 0.3
+    pitch_roll: float
     """Amplitude of slow pitch and roll oscillations (suspension), degrees."""
-    wobble_period: list[float] = field(default_factory=lambda: [20.0, 60.0])
+    wobble_period: list[float]
     """[min, max] period of the wobbles along the road, metres."""
-    segment_length: list[float] = field(default_factory=lambda: [25.0, 70.0])
+    segment_length: list[float]
     """[min, max] length of a road segment of constant curvature, metres."""
-    curve_radius: list[float] = field(default_factory=lambda: [60.0, 200.0])
+    curve_radius: list[float]
     """[min, max] radius of a curved segment, metres."""
-    straight_prob: float = 0.35
+    straight_prob: float
     """Probability that a road segment is straight."""
-    centreline_step: float = 0.25
+    centreline_step: float
     """Arc-length sampling of the road centreline (poses interpolate it), metres."""
 
 
@@ -105,157 +129,153 @@ class SynthSceneConfig:
     ``[min, max]`` pairs are ranges that each object draws uniformly from (per sequence seed).
     """
 
-    margin_behind: float = 25.0
+    margin_behind: float
     """Street built this far behind the first pose, metres."""
-    margin_ahead: float = 90.0
+    margin_ahead: float
     """Street built this far beyond the last pose, metres."""
-    lanes: int = 2
+    lanes: int
     """Driving lanes (the ego vehicle drives in the right one)."""
-    lane_width: float = 3.5
+    lane_width: float
     """Width of one driving lane, metres."""
-    parking_width: float = 2.2
+    parking_width: float
     """Parking strip on each side between the outer lane line and the curb, metres."""
-    curb_height: float = 0.15
+    curb_height: float
     """Curb (and sidewalk) height above the road, metres."""
-    curb_width: float = 0.2
+    curb_width: float
     """Curb stone width, metres."""
-    sidewalk_width: list[float] = field(default_factory=lambda: [2.0, 4.0])
+    sidewalk_width: list[float]
     """[min, max] sidewalk width per side, metres."""
-    yard_depth: float = 30.0
+    yard_depth: float
     """Ground (yard) built from the sidewalk's outer edge outwards, metres."""
-    setback: list[float] = field(default_factory=lambda: [0.0, 7.0])
+    setback: list[float]
     """[min, max] distance of a facade behind the sidewalk's outer edge, metres."""
-    building_length: list[float] = field(default_factory=lambda: [8.0, 22.0])
+    building_length: list[float]
     """[min, max] facade length along the street, metres."""
-    building_height: list[float] = field(default_factory=lambda: [6.0, 20.0])
+    building_height: list[float]
     """[min, max] building height, metres."""
-    building_depth: list[float] = field(default_factory=lambda: [8.0, 14.0])
+    building_depth: list[float]
     """[min, max] building depth away from the street, metres."""
-    building_gap: list[float] = field(default_factory=lambda: [0.0, 8.0])
+    building_gap: list[float]
     """[min, max] gap between neighbouring buildings, metres."""
-    floor_height: list[float] = field(default_factory=lambda: [2.8, 3.6])
+    floor_height: list[float]
     """[min, max] storey height, metres."""
-    window_width: list[float] = field(default_factory=lambda: [0.9, 1.6])
+    window_width: list[float]
     """[min, max] window width, metres."""
-    window_height: list[float] = field(default_factory=lambda: [1.2, 1.8])
+    window_height: list[float]
     """[min, max] window height, metres."""
-    pier_min: float = 0.6
+    pier_min: float
     """Minimum wall width between two windows, metres."""
-    sill_height: float = 0.9
+    sill_height: float
     """Window sill height above a storey's floor, metres."""
-    door_width: float = 1.2
+    door_width: float
     """Door width, metres."""
-    door_height: float = 2.2
+    door_height: float
     """Door height, metres."""
-    relief_depth: float = 0.2
+    relief_depth: float
     """Depth of window and door recesses behind the facade, metres."""
-    cornice: float = 0.3
+    cornice: float
     """Cornice protrusion and height at the roof line, metres."""
-    fence_prob: float = 0.4
+    fence_prob: float
     """Probability that a building's yard has a slatted fence along the sidewalk."""
-    fence_height: list[float] = field(default_factory=lambda: [0.9, 1.6])
+    fence_height: list[float]
     """[min, max] fence height, metres."""
-    fence_post_spacing: float = 2.5
+    fence_post_spacing: float
     """Distance between fence posts, metres."""
-    slat_width: float = 0.08
+    slat_width: float
     """Width of one fence slat, metres."""
-    slat_gap: float = 0.07
+    slat_gap: float
     """Gap between fence slats, metres."""
-    slat_depth: float = 0.02
+    slat_depth: float
     """Thickness of a fence slat, metres."""
-    car_spacing: list[float] = field(default_factory=lambda: [0.8, 12.0])
+    car_spacing: list[float]
     """[min, max] free space between parked cars, metres."""
-    car_length: list[float] = field(default_factory=lambda: [3.8, 4.9])
+    car_length: list[float]
     """[min, max] car length, metres."""
-    car_width: list[float] = field(default_factory=lambda: [1.65, 1.9])
+    car_width: list[float]
     """[min, max] car width, metres."""
-    car_height: list[float] = field(default_factory=lambda: [1.4, 1.6])
+    car_height: list[float]
     """[min, max] car height, metres."""
-    wheel_radius: float = 0.32
+    wheel_radius: float
     """Car wheel radius, metres."""
-    moving_car_speed: list[float] = field(default_factory=lambda: [0.5, 1.2])
+    moving_car_speed: list[float]
     """[min, max] speed of a moving car, metres per frame."""
-    moving_car_start: list[float] = field(default_factory=lambda: [15.0, 50.0])
+    moving_car_start: list[float]
     """[min, max] distance ahead of the first pose where a moving car starts, metres."""
-    pole_spacing: list[float] = field(default_factory=lambda: [15.0, 35.0])
+    pole_spacing: list[float]
     """[min, max] distance between street-light poles along one side, metres."""
-    pole_height: list[float] = field(default_factory=lambda: [4.0, 8.0])
+    pole_height: list[float]
     """[min, max] pole height, metres."""
-    pole_radius: float = 0.08
+    pole_radius: float
     """Pole radius, metres."""
-    tree_spacing: list[float] = field(default_factory=lambda: [7.0, 25.0])
+    tree_spacing: list[float]
     """[min, max] distance between trees along one side, metres."""
-    trunk_height: list[float] = field(default_factory=lambda: [1.5, 3.0])
+    trunk_height: list[float]
     """[min, max] tree trunk height below the crown, metres."""
-    trunk_radius: list[float] = field(default_factory=lambda: [0.1, 0.25])
+    trunk_radius: list[float]
     """[min, max] tree trunk radius, metres."""
-    crown_radius: list[float] = field(default_factory=lambda: [1.2, 3.0])
+    crown_radius: list[float]
     """[min, max] tree crown radius, metres."""
-    bush_prob: float = 0.5
+    bush_prob: float
     """Probability of bushes in a building's yard."""
-    bush_radius: list[float] = field(default_factory=lambda: [0.4, 1.0])
+    bush_radius: list[float]
     """[min, max] bush radius, metres."""
-    blob_roughness: float = 0.25
+    blob_roughness: float
     """Radial noise of tree crowns and bushes, fraction of the radius."""
-    blob_subdivisions: int = 2
+    blob_subdivisions: int
     """Icosphere subdivisions of crowns and bushes."""
-    cylinder_segments: int = 10
+    cylinder_segments: int
     """Segments around poles, trunks and wheels."""
-    strip_step: float = 1.0
+    strip_step: float
     """Sampling step of road, curb and sidewalk strips along the street, metres."""
-    texture_px: int = 256
+    texture_px: int
     """Side of the square texture images, pixels."""
-    texture_tile: float = 3.0
+    texture_tile: float
     """Side of one texture tile on a surface, metres."""
-    road_texel: float = 0.02
+    road_texel: float
     """Road texture resolution, metres per texel."""
-    dash_length: float = 3.0
+    dash_length: float
     """Length of a centre-line dash, metres."""
-    dash_period: float = 12.0
+    dash_period: float
     """Centre-line dash period along the street (dash + gap), metres."""
-    line_width: float = 0.12
+    line_width: float
     """Lane-marking width, metres."""
-    brick_size: list[float] = field(default_factory=lambda: [0.25, 0.075])
+    brick_size: list[float]
     """[length, height] of one brick course unit on brick facades, metres."""
-    paving_slab: float = 0.3
+    paving_slab: float
     """Side of a square sidewalk slab, metres."""
-    panel_size: float = 1.5
+    panel_size: float
     """Side of a square concrete facade panel, metres."""
-    wall_tints: list[list[float]] = field(default_factory=lambda: [
-        [1.0, 0.97, 0.90], [0.95, 0.95, 0.95], [1.0, 0.92, 0.75], [0.95, 0.85, 0.82],
-        [0.80, 0.85, 0.90], [0.75, 0.75, 0.72], [0.98, 0.90, 0.85]])
+    wall_tints: list[list[float]]
     """Facade colour multipliers (sRGB 0..1) a building draws from."""
-    car_tints: list[list[float]] = field(default_factory=lambda: [
-        [0.95, 0.95, 0.95], [0.12, 0.12, 0.13], [0.65, 0.66, 0.68], [0.70, 0.10, 0.08],
-        [0.12, 0.22, 0.55], [0.15, 0.35, 0.20], [0.85, 0.80, 0.65]])
+    car_tints: list[list[float]]
     """Car paint colour multipliers (sRGB 0..1) a car draws from."""
-    glass_tint: list[float] = field(default_factory=lambda: [0.7, 0.7, 0.75])
+    glass_tint: list[float]
     """Colour multiplier of windows (sRGB 0..1)."""
-    pole_tint: list[float] = field(default_factory=lambda: [0.6, 0.62, 0.65])
+    pole_tint: list[float]
     """Colour multiplier of street-light poles (sRGB 0..1)."""
-    fence_tint: list[float] = field(default_factory=lambda: [0.6, 1.0])
+    fence_tint: list[float]
     """[min, max] of each channel of a fence's colour multiplier (sRGB 0..1)."""
-    car_clearance: float = 0.16
+    car_clearance: float
     """Car ground clearance (underside of the body above the road), metres."""
-    car_belt: float = 0.55
+    car_belt: float
     """Height of the window line as a fraction of the body above the clearance."""
-    car_cabin: list[float] = field(default_factory=lambda: [-0.3, 0.2])
+    car_cabin: list[float]
     """[rear, front] end of the cabin along the car, fractions of its length from its centre."""
-    car_cabin_inset: float = 0.06
+    car_cabin_inset: float
     """Cabin inset from each body side, fraction of the car width."""
-    tyre_width: float = 0.22
+    tyre_width: float
     """Tyre width, metres."""
-    axle_inset: float = 1.3
+    axle_inset: float
     """Distance of each axle from its car end, in wheel radii."""
-    pole_curb_offset: float = 0.5
+    pole_curb_offset: float
     """Distance of poles from the curb's sidewalk edge, metres."""
-    pole_arm: list[float] = field(default_factory=lambda: [1.5, 0.15])
+    pole_arm: list[float]
     """[length, thickness] of the lamp arm over the road, metres."""
-    tree_edge_offset: float = 0.8
+    tree_edge_offset: float
     """Distance of tree trunks from the sidewalk's outer edge (at most a third of it), metres."""
-    fence_rails: list[float] = field(default_factory=lambda: [0.2, 0.8])
+    fence_rails: list[float]
     """Heights of the fence's horizontal rails, fractions of the fence height."""
-    rail_height: float = 0.08
+    rail_height: float
     """Height of a fence rail, metres."""
 
 
@@ -263,15 +283,15 @@ class SynthSceneConfig:
 class SynthLightingConfig:
     """Sun, ambient light and sky of the synthetic cameras (meshedup.synth.camera)."""
 
-    sun_elevation: list[float] = field(default_factory=lambda: [20.0, 65.0])
+    sun_elevation: list[float]
     """[min, max] sun elevation, degrees (azimuth uniform)."""
-    sun_intensity: list[float] = field(default_factory=lambda: [0.45, 0.75])
+    sun_intensity: list[float]
     """[min, max] sun irradiance on a surface facing it, linear fraction of full white."""
-    ambient: list[float] = field(default_factory=lambda: [0.3, 0.5])
+    ambient: list[float]
     """[min, max] ambient (sky) irradiance, linear fraction of full white."""
-    sky_rgb: list[float] = field(default_factory=lambda: [0.55, 0.7, 0.9])
+    sky_rgb: list[float]
     """Mean sky (background) colour, linear 0..1 RGB."""
-    sky_jitter: float = 0.08
+    sky_jitter: float
     """Uniform jitter of each sky channel per sequence, 0..1."""
 
 
@@ -279,81 +299,86 @@ class SynthLightingConfig:
 class SynthConfig:
     """Synthetic street generator (meshedup.synth). Distances in metres, angles in degrees."""
 
-    frames: int = 60
+    frames: int
     """Frames per sequence."""
-    seeds: dict[str, int] = field(default_factory=lambda: {"00": 0, "05": 5, "06": 6})
-    """Random seed per sequence name; a sequence without an entry is an error."""
-    image_width: int = 1241
+    seeds: dict[str, int]
+    """Random seed per sequence name (these take precedence over ``seed_base``)."""
+    seed_base: int
+    """Seed of a numeric sequence name not in ``seeds``: ``seed_base + int(name)`` (``07`` ->
+    ``seed_base + 7``), so a sequence can be added from the command line (Hydra's override
+    grammar rejects a key such as ``synth.seeds.07``). A non-numeric name not in ``seeds`` is an
+    error, and so are two sequences of ``data.sequences`` with the same seed."""
+    image_width: int
     """Image width in pixels (KITTI 00: 1241)."""
-    image_height: int = 376
+    image_height: int
     """Image height in pixels (KITTI 00: 376)."""
-    focal: float = 718.856
+    focal: float
     """Focal length fx = fy in pixels (KITTI 00)."""
-    cx: float = 607.1928
+    cx: float
     """Principal point x in pixels (pixel centres at integers)."""
-    cy: float = 185.2157
+    cy: float
     """Principal point y in pixels (pixel centres at integers)."""
-    baseline: float = 0.54
+    baseline: float
     """Stereo baseline between the colour cameras cam2 and cam3, metres."""
-    grey_baseline: float = 0.537
+    grey_baseline: float
     """Stereo baseline between the grey cameras cam0 and cam1, metres (cam1 right of cam0)."""
-    cam2_offset: float = 0.06
+    cam2_offset: float
     """x offset of cam2 from cam0 (P2[0,3]/fx), metres; cam2's centre is at -cam2_offset."""
-    znear: float = 0.1
+    znear: float
     """Near clipping plane of the camera renders, metres."""
-    zfar: float = 300.0
+    zfar: float
     """Far clipping plane of the camera renders, metres."""
-    step: float = 1.0
+    step: float
     """Vehicle travel per frame, metres."""
-    frame_rate: float = 10.0
+    frame_rate: float
     """Frame rate used for times.txt, Hz."""
-    image_noise: float = 2.0
+    image_noise: float
     """Standard deviation of additive Gaussian sensor noise, 8-bit grey levels."""
-    texture_strength: float = 1.0
+    texture_strength: float
     """Multiplier of procedural texture contrast (0 = flat colours)."""
-    moving_cars: int = 1
+    moving_cars: int
     """Number of cars that move during the sequence (break the static-world assumption)."""
-    calib_error_deg: float = 0.1
+    calib_error_deg: float
     """Rotation error, degrees, between the Tr written to calib.txt and the true lidar mount."""
-    png_compression: int = 1
+    png_compression: int
     """zlib level (0-9) of the written PNGs: 1 encodes ~3x faster than 6, files ~15% larger."""
-    lidar: SynthLidarConfig = field(default_factory=SynthLidarConfig)
-    vehicle: SynthVehicleConfig = field(default_factory=SynthVehicleConfig)
-    scene: SynthSceneConfig = field(default_factory=SynthSceneConfig)
-    lighting: SynthLightingConfig = field(default_factory=SynthLightingConfig)
+    lidar: SynthLidarConfig
+    vehicle: SynthVehicleConfig
+    scene: SynthSceneConfig
+    lighting: SynthLightingConfig
 
 
 @dataclass
 class StereoConfig:
     """Stereo matching of image_2/image_3 (meshedup.stereo, OpenCV StereoSGBM)."""
 
-    num_disparities: int = 128
+    num_disparities: int
     """Disparity search range in pixels (multiple of 16)."""
-    block_size: int = 5
+    block_size: int
     """SGBM matched block size, pixels (odd)."""
-    p1_factor: int = 8
+    p1_factor: int
     """P1 = p1_factor * channels * block_size**2 (smoothness penalty, small changes)."""
-    p2_factor: int = 32
+    p2_factor: int
     """P2 = p2_factor * channels * block_size**2 (smoothness penalty, large changes)."""
-    uniqueness_ratio: int = 10
+    uniqueness_ratio: int
     """SGBM uniqueness ratio, percent."""
-    speckle_window_size: int = 100
+    speckle_window_size: int
     """Speckle filter window, pixels (0 disables)."""
-    speckle_range: int = 2
+    speckle_range: int
     """Speckle filter disparity range, pixels."""
-    disp12_max_diff: int = 1
+    disp12_max_diff: int
     """Left-right consistency tolerance, pixels (negative disables)."""
-    lr_check: bool = True
+    lr_check: bool
     """Run an explicit right-to-left match and reject pixels that disagree."""
-    min_depth: float = 1.0
+    min_depth: float
     """Depths below this are invalid, metres."""
-    max_depth: float = 60.0
+    max_depth: float
     """Depths beyond this are invalid, metres."""
-    workers: int = 1
+    workers: int
     """Frame-level worker processes (results do not depend on it)."""
-    mode: str = "sgbm_3way"
+    mode: str
     """OpenCV SGBM mode: ``sgbm`` (5 paths), ``sgbm_3way`` (3 paths, faster) or ``hh`` (8 paths)."""
-    shard_frames: int = 16
+    shard_frames: int
     """Frames per zarr shard of the output depth array."""
 
 
@@ -361,72 +386,70 @@ class StereoConfig:
 class FusionConfig:
     """TSDF fusion (meshedup.fusion, open3d ScalableTSDFVolume)."""
 
-    voxel_length: float = 0.2
+    voxel_length: float
     """TSDF voxel size, metres (the paper's 0.2 m)."""
-    sdf_trunc: float = 0.6
+    sdf_trunc: float
     """TSDF truncation distance, metres."""
-    depth_max: float = 50.0
-    """Camera depth integrated up to this distance, metres (the default equals
+    depth_max: float
+    """Camera depth integrated up to this distance, metres (params.yaml sets it equal to
     ``laser_depth_max``, so the camera mesh has no holes that the configuration alone makes)."""
-    laser_depth_max: float = 50.0
+    laser_depth_max: float
     """Laser returns integrated up to this range, metres (beyond the camera's ``depth_max`` so
     the laser mesh covers all the camera mesh has; farther returns are sparse and slow)."""
-    laser_min_depth: float = 2.0
+    laser_min_depth: float
     """Laser returns closer than this (the vehicle itself) are dropped, metres."""
-    laser_views: int = 6
+    laser_views: int
     """Virtual pinhole depth images per scan, side by side in azimuth around the sensor's z axis,
     centred on the sensor's forward (x) axis."""
-    laser_view_fov_deg: float = 60.0
+    laser_view_fov_deg: float
     """Horizontal field of view of each virtual laser view, degrees (views x fov = 360 covers all)."""
-    laser_fov_up_deg: float = 2.0
+    laser_fov_up_deg: float
     """Highest lidar elevation the virtual views must cover, degrees (HDL-64E: +2; the synthetic
     default sensor: +22.5). Covering more than the sensor costs only empty pixels, so one value
     serves both."""
-    laser_fov_down_deg: float = -24.9
+    laser_fov_down_deg: float
     """Lowest lidar elevation the virtual views must cover, degrees (HDL-64E: -24.9)."""
-    laser_pixel_deg_x: float = 0.18
+    laser_pixel_deg_x: float
     """Azimuth size of a virtual-view pixel at the view centre, degrees: the lidar's azimuth step
     (HDL-64E 360/2048 = 0.18), so a pixel holds about one return. Coarser pixels leave fewer
     empty pixels but bias grazing surfaces (one return's depth stands for the whole footprint)."""
-    laser_pixel_deg_y: float = 0.43
+    laser_pixel_deg_y: float
     """Elevation size of a virtual-view pixel at the view centre, degrees: the lidar's ring
     spacing (HDL-64E 26.9/63 = 0.43; the synthetic default 45/127 = 0.35, used for both: an
     HDL-64E scan then leaves about one empty row in five, which TSDF integration ignores)."""
-    laser_stride: int = 1
+    laser_stride: int
     """open3d depth sampling stride for block allocation (1 so sparse depth allocates)."""
-    camera_stride: int = 4
+    camera_stride: int
     """open3d depth sampling stride for the camera volume."""
-    volume_unit_resolution: int = 16
+    volume_unit_resolution: int
     """Voxels per side of an open3d volume unit (block)."""
-    prefetch: int = 2
+    prefetch: int
     """Frames read and prepared ahead in a background thread while the volume integrates
     (0 = none; results do not depend on it)."""
-    quality_pixel_stride: int = 4
+    quality_pixel_stride: int
     """Quality vs truth: true depth is ray cast at every n-th pixel of cam2 (both axes)."""
-    quality_sample_voxel: float = 0.1
+    quality_sample_voxel: float
     """Quality vs truth: camera-visible true surface points are thinned to one per voxel of this
     size, metres, so near surfaces do not dominate completeness."""
-    completeness_tol: float = 0.2
+    completeness_tol: float
     """Quality vs truth: a true surface point is complete when a mesh lies within this, metres."""
-    ratio_threshold: float = 1.25
+    ratio_threshold: float
     """Quality vs truth: a stereo pixel is an outlier when max(d/d_true, d_true/d) exceeds this."""
-    preview_platform: str = "egl"
-    """PyOpenGL platform for the preview PNGs: ``egl`` (falls back to ``osmesa``) or ``osmesa``."""
-    preview_frame: float = 0.3
+    preview_frame: float
     """Preview PNG viewpoint: the cam2 pose at this fraction of the sequence."""
-    preview_back: float = 6.0
+    preview_back: float
     """Preview viewpoint moved this far backwards from that cam2 pose, metres."""
-    preview_up: float = 5.0
+    preview_up: float
     """Preview viewpoint raised this far above that cam2 pose, metres."""
-    preview_pitch_deg: float = 20.0
+    preview_pitch_deg: float
     """Preview camera pitched down by this angle, degrees."""
-    preview_width: int = 960
+    preview_width: int
     """Preview PNG width, pixels."""
-    preview_height: int = 540
+    preview_height: int
     """Preview PNG height, pixels."""
-    preview_focal: float = 500.0
+    preview_focal: float
     """Preview camera focal length, pixels."""
-    preview_zfar: float = 150.0
+    preview_zfar: float
     """Preview camera far plane, metres."""
 
 
@@ -434,21 +457,21 @@ class FusionConfig:
 class RenderConfig:
     """Feature rasterisation (meshedup.render)."""
 
-    backend: str = "pyrender"
+    backend: str
     """``pyrender`` (OpenGL) or ``raycast`` (open3d RaycastingScene, CPU)."""
-    platform: str = "egl"
+    platform: str
     """PyOpenGL platform for pyrender: ``egl`` (falls back to ``osmesa``) or ``osmesa``."""
-    scales: list[float] = field(default_factory=lambda: [0.25, 0.5])
+    scales: list[float]
     """Image scales relative to the camera resolution."""
-    znear: float = 0.1
+    znear: float
     """Near clipping plane, metres."""
-    zfar: float = 200.0
+    zfar: float
     """Far clipping plane, metres."""
-    write_exr: bool = True
+    write_exr: bool
     """Also write one multi-channel EXR per frame and scale."""
-    shard_frames: int = 16
+    shard_frames: int
     """Frames per zarr shard."""
-    workers: int = 1
+    workers: int
     """Frame-level worker processes (results do not depend on it)."""
 
 
@@ -456,24 +479,24 @@ class RenderConfig:
 class ModelConfig:
     """FCRN (meshedup.model): ResNet-50 encoder + up-projection decoder, CReLU."""
 
-    width: float = 1.0
+    width: float
     """Channel width multiplier (1.0 = the paper's network)."""
-    blocks: list[int] = field(default_factory=lambda: [3, 4, 6, 3])
+    blocks: list[int]
     """Bottleneck blocks per ResNet stage (ResNet-50: 3, 4, 6, 3)."""
-    crelu: bool = True
+    crelu: bool
     """Concatenated ReLU on intermediate decoder layers."""
-    refine: int = 0
+    refine: int
     """Channels of the full-resolution refinement head on [decoder output, input] (0 = none,
     the paper's network; see meshedup.model)."""
-    skips: bool = False
+    skips: bool
     """Encoder-to-decoder skip connections (U-Net style, 1x1 projections added to the
     up-projection outputs at strides 16, 8, 4, 2; not in the paper; see meshedup.model)."""
-    prior: str = "none"
+    prior: str
     """Non-learnt filler the network corrects (a name of meshedup.references.FILLERS, or
     ``none``, the paper). With a filler, the network also sees the filled inverse depth and the
     hole mask, and predicts the residual error of the filled depth: Δ* = A/d_c - filled + r, so
     an output r = 0 equals the filler (meshedup.prior)."""
-    relative: bool = False
+    relative: bool
     """With a prior: the residual is relative to the filled inverse depth, r = filled * output
     (meshedup.prior); needs ``prior`` other than ``none``."""
 
@@ -482,43 +505,43 @@ class ModelConfig:
 class TrainConfig:
     """Training (meshedup.train)."""
 
-    scale: float = 0.25
+    scale: float
     """Which feature scale the network is trained on."""
-    epochs: int = 250
+    epochs: int
     """Epochs at learning rate ``lr``."""
-    epochs_low: int = 50
+    epochs_low: int
     """Further epochs at learning rate ``lr_low``."""
-    lr: float = 1e-4
+    lr: float
     """Adam learning rate of the first phase."""
-    lr_low: float = 1e-5
+    lr_low: float
     """Adam learning rate of the second phase."""
-    batch_size: int = 16
+    batch_size: int
     """Crops per batch."""
-    weight_decay: float = 1e-6
+    weight_decay: float
     """L2 weight decay."""
-    crop_height: int = 64
+    crop_height: int
     """Training crop height, pixels."""
-    crop_width: int = 96
+    crop_width: int
     """Training crop width, pixels."""
-    crops_per_frame: int = 1
+    crops_per_frame: int
     """Random crops drawn from each training frame per epoch."""
-    berhu_c: float = 0.2
+    berhu_c: float
     """BerHu threshold as a fraction of the batch's max absolute error."""
-    seed: int = 0
+    seed: int
     """Seed for weights, crops and shuffling."""
-    num_workers: int = 0
+    num_workers: int
     """DataLoader worker processes."""
-    threads: int = 2
+    threads: int
     """torch intra-op threads on CPU."""
-    val_fraction: float = 0.1
+    val_fraction: float
     """Fraction of each training sequence's frames (its last frames) held back for validation."""
-    hflip: bool = True
+    hflip: bool
     """Random horizontal mirror of training crops (normal.X changes sign)."""
-    cache_mb: float = 2048.0
+    cache_mb: float
     """Read a training sequence into memory when its selected frames need at most this, MiB."""
-    infer_batch: int = 4
+    infer_batch: int
     """Full frames per forward pass at validation and inference."""
-    device: str = "auto"
+    device: str
     """``auto`` (CUDA if present, else CPU), ``cpu`` or ``cuda``."""
 
 
@@ -526,38 +549,36 @@ class TrainConfig:
 class EvaluateConfig:
     """Evaluation (meshedup.metrics, pipeline.evaluate)."""
 
-    scales: list[float] = field(default_factory=lambda: [0.25, 0.5])
+    scales: list[float]
     """Scales evaluated (must be rendered)."""
-    depth_cap: float = 80.0
+    depth_cap: float
     """KITTI-style metrics ignore laser depths beyond this, metres."""
-    thresholds: list[float] = field(default_factory=lambda: [1.25, 1.5625, 1.953125])
+    thresholds: list[float]
     """δ_k thresholds (1.25^k, k = 1, 2, 3)."""
-    median_filter: int = 5
+    median_filter: int
     """Kernel size of the median-filter reference corrector, pixels."""
-    ablation: list[str] = field(
-        default_factory=lambda: ["rgb", "invdepth", "area", "normal", "edge_ratio", "view_angle"]
-    )
+    ablation: list[str]
     """Feature groups disabled one at a time in the ablation."""
-    reduced_features: list[str] = field(default_factory=lambda: ["rgb", "invdepth", "normal"])
+    reduced_features: list[str]
     """Features kept by the fine-tuned reduced model (the paper's Table II)."""
-    finetune_epochs: int = 2
+    finetune_epochs: int
     """Epochs of fine-tuning for the reduced model."""
-    range_edges: list[float] = field(default_factory=lambda: [0.0, 5.0, 10.0, 20.0, 40.0, 80.0])
+    range_edges: list[float]
     """Laser-depth bin edges of the per-range error (plot), metres, increasing."""
-    batch_frames: int = 4
+    batch_frames: int
     """Frames per forward pass at evaluation (results do not depend on it)."""
-    shard_frames: int = 16
+    shard_frames: int
     """Frames per zarr shard of the prediction store."""
-    figure_frames: int = 3
+    figure_frames: int
     """Frames drawn as figures, evenly spaced over the held-out sequence (no picking)."""
-    timing_repeats: int = 5
+    timing_repeats: int
     """Timed single-frame forward passes after one warm-up; the median is reported."""
-    timing_scale: float = 0.5
+    timing_scale: float
     """Scale of the timed frame (0.5 = the paper's "half-size KITTI image")."""
-    realism_delta1: list[float] = field(default_factory=lambda: [0.70, 0.90])
+    realism_delta1: list[float]
     """Band [low, high] the uncorrected baseline δ1 should sit in to be as hard as the paper's KITTI
     data (report check only; never used to tune anything)."""
-    target_rmse_gain: float = 0.10
+    target_rmse_gain: float
     """Relative RMSE improvement the paper reports (10 %), fraction; report check only."""
 
 
@@ -567,23 +588,23 @@ class ReferencesConfig:
     network's prior (``model.prior``). Each fills only camera-mesh holes (inverse depth 0) and
     keeps the surface pixels as they are."""
 
-    fillers: list[str] = field(default_factory=lambda: ["nearest", "inpaint", "ipbasic"])
+    fillers: list[str]
     """Fillers scored by the evaluation, in report order."""
-    inpaint_radius: float = 3.0
+    inpaint_radius: float
     """OpenCV inpainting (Navier-Stokes) neighbourhood radius, pixels."""
-    ipbasic_max_depth: float = 100.0
+    ipbasic_max_depth: float
     """IP-Basic inverts depth as ``max_depth - d`` so that dilation prefers near surfaces, metres."""
-    ipbasic_dilate: int = 5
+    ipbasic_dilate: int
     """IP-Basic step 1: diamond dilation kernel size, pixels (odd)."""
-    ipbasic_close: int = 5
+    ipbasic_close: int
     """IP-Basic step 2: morphological closing kernel size, pixels."""
-    ipbasic_small_fill: int = 7
+    ipbasic_small_fill: int
     """IP-Basic step 3: small-hole fill by dilation, kernel size, pixels."""
-    ipbasic_large_fill: int = 31
+    ipbasic_large_fill: int
     """IP-Basic step 5: large-hole fill by dilation, kernel size, pixels."""
-    ipbasic_median: int = 5
+    ipbasic_median: int
     """IP-Basic step 6: median blur of the filled pixels, kernel size, pixels (odd)."""
-    ipbasic_extend_top: bool = True
+    ipbasic_extend_top: bool
     """IP-Basic step 4: extend each column's top-most surface value up to the image top."""
 
 
@@ -591,21 +612,21 @@ class ReferencesConfig:
 class Params:
     """The whole ``params.yaml``."""
 
-    profile: str = "cpu"
+    profile: str
     """Profile merged over the base: a key of ``profiles`` (``cpu`` or ``paper``)."""
-    profiles: dict[str, Any] = field(default_factory=dict)
+    profiles: dict[str, Any]
     """Named partial overrides of the sections below."""
-    folds: list[str] = field(default_factory=lambda: ["06", "05", "00"])
+    folds: list[str]
     """Leave-one-out folds, named by the held-out sequence (paper split 1, 2, 3)."""
-    data: DataConfig = field(default_factory=DataConfig)
-    synth: SynthConfig = field(default_factory=SynthConfig)
-    stereo: StereoConfig = field(default_factory=StereoConfig)
-    fusion: FusionConfig = field(default_factory=FusionConfig)
-    render: RenderConfig = field(default_factory=RenderConfig)
-    model: ModelConfig = field(default_factory=ModelConfig)
-    train: TrainConfig = field(default_factory=TrainConfig)
-    evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
-    references: ReferencesConfig = field(default_factory=ReferencesConfig)
+    data: DataConfig
+    synth: SynthConfig
+    stereo: StereoConfig
+    fusion: FusionConfig
+    render: RenderConfig
+    model: ModelConfig
+    train: TrainConfig
+    evaluate: EvaluateConfig
+    references: ReferencesConfig
 
 
 def _compose(path: Path, overrides: Sequence[str]) -> Any:
@@ -629,15 +650,15 @@ def load_params(path: str | Path = "params.yaml", overrides: Sequence[str] = ())
     """Compose ``path`` (+ Hydra-style ``overrides``), apply its profile, validate, return typed.
 
     Raises:
-        ConfigError: file missing, unknown key, wrong type or unknown profile; the message names
-            the file and the key.
+        ConfigError: file missing, unknown key, missing key (every field comes from the file),
+            wrong type or unknown profile; the message names the file and the key.
     """
     path = Path(path)
     raw = _compose(path, overrides)
     OmegaConf.set_struct(raw, False)
     profiles = raw.get("profiles") or {}
-    profile = raw.get("profile", "cpu")
-    if profile not in profiles and profile != "cpu":
+    profile = raw.get("profile")  # None: reported below as the missing key 'profile'
+    if profile is not None and profile not in profiles and profile != "cpu":
         raise ConfigError(f"{path}: profile '{profile}' is not a key of 'profiles' ({list(profiles)})")
     schema = OmegaConf.structured(Params)
     try:
@@ -648,6 +669,9 @@ def load_params(path: str | Path = "params.yaml", overrides: Sequence[str] = ())
             merged = OmegaConf.merge(merged, OmegaConf.from_dotlist(
                 [o.lstrip("+") for o in overrides if "=" in o and not o.startswith("~")]))
         params = OmegaConf.to_object(merged)
+    except MissingMandatoryValue as exc:
+        raise ConfigError(f"{path}: missing key '{exc.full_key}': params.yaml is the only source of "
+                          "settings (no defaults in code); add it") from exc
     except OmegaConfBaseException as exc:
         key = getattr(exc, "full_key", None)
         raise ConfigError(f"{path}: invalid key '{key}': {getattr(exc, 'msg', exc)}") from exc
@@ -658,10 +682,19 @@ def load_params(path: str | Path = "params.yaml", overrides: Sequence[str] = ())
 
 def _check(p: Params, path: Path) -> None:
     """Cross-field checks that types alone cannot express."""
-    if p.data.source not in ("synthetic", "kitti"):
-        raise ConfigError(f"{path}: data.source must be 'synthetic' or 'kitti', got '{p.data.source}'")
+    if p.data.source not in ("synthetic", "kitti", "kitti_raw"):
+        raise ConfigError(f"{path}: data.source must be 'synthetic', 'kitti' or 'kitti_raw', "
+                          f"got '{p.data.source}'")
     if p.data.source == "kitti" and not p.data.kitti_root:
         raise ConfigError(f"{path}: data.source=kitti needs data.kitti_root")
+    if p.data.source == "kitti_raw":
+        if len(p.data.kitti_raw) != len(p.data.sequences):
+            raise ConfigError(f"{path}: data.source=kitti_raw needs one data.kitti_raw entry per "
+                              f"data.sequences {p.data.sequences}, got {len(p.data.kitti_raw)}")
+        for i, d in enumerate(p.data.kitti_raw):
+            if d.first < 0 or (d.last is not None and d.last < d.first):
+                raise ConfigError(f"{path}: data.kitti_raw[{i}]: frame range {d.first}..{d.last} "
+                                  "is empty or negative")
     if p.render.backend not in ("pyrender", "raycast"):
         raise ConfigError(f"{path}: render.backend must be 'pyrender' or 'raycast', got '{p.render.backend}'")
     if p.render.platform not in ("egl", "osmesa"):

@@ -31,6 +31,7 @@ import torch
 from torch.utils.data import Dataset
 
 from meshedup import store
+from meshedup.errors import InputError
 from meshedup.model import STRIDE
 from meshedup.prior import PRIOR_CHANNELS, Prior
 from meshedup.render.features import channels_of
@@ -39,7 +40,7 @@ MIRROR_SIGN_CHANNELS = ("normal.X",)
 """Channels whose sign flips under a horizontal mirror of the image."""
 
 
-class DataError(ValueError):
+class DataError(InputError):
     """Bad dataset set-up (missing channel, empty split, stats that do not match)."""
 
 
@@ -84,7 +85,7 @@ def expand_features(features: Sequence[str]) -> list[str]:
         raise DataError("data.features is empty: the network needs at least one feature")
     try:
         return channels_of(features)
-    except ValueError as exc:
+    except InputError as exc:
         raise DataError(str(exc)) from exc
 
 

@@ -31,7 +31,7 @@ import platform
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol, Sequence
+from typing import Any, Callable, Protocol, Sequence
 
 import numpy as np
 
@@ -55,18 +55,23 @@ def correctors(params: Params) -> list[str]:
     return [*FIXED_CORRECTORS, *params.references.fillers, "corrected"]
 
 
-def reference_corrections(inv_c: np.ndarray, params: Params,
-                          min_inv: float) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """The non-learnt correctors of ``(N, H, W)`` camera inverse depth: name -> (corrected
-    inverse depth, clamped). ``baseline`` is the camera mesh as it is (holes at the far plane),
-    written out apart from :func:`correct` so that ``zero`` (Δ = 0 through it) equalling it is
-    a real check; ``median`` smooths the surface; the fillers fill holes only."""
-    out = {"baseline": (np.maximum(inv_c, np.float32(min_inv)), inv_c < min_inv),
-           "zero": correct(inv_c, np.zeros_like(inv_c), min_inv),
-           "median": correct(inv_c, median_reference(inv_c, params.evaluate.median_filter), min_inv)}
-    for name in params.references.fillers:
-        filled = fill(name, inv_c, params.references, params.data.A)
-        out[name] = correct(inv_c, inv_c - filled, min_inv)
+def reference_corrections(inv_c: np.ndarray, params: Params, min_inv: float,
+                          names: Sequence[str] | None = None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The non-learnt correctors of ``(N, H, W)`` camera inverse depth (all, or ``names``):
+    name -> (corrected inverse depth, clamped). ``baseline`` is the camera mesh as it is (holes
+    at the far plane), written out apart from :func:`correct` so that ``zero`` (Δ = 0 through
+    it) equalling it is a real check; ``median`` smooths the surface; the fillers fill holes only."""
+    names = [*FIXED_CORRECTORS, *params.references.fillers] if names is None else list(names)
+    out = {}
+    for name in names:
+        if name == "baseline":
+            out[name] = (np.maximum(inv_c, np.float32(min_inv)), inv_c < min_inv)
+        elif name == "zero":
+            out[name] = correct(inv_c, np.zeros_like(inv_c), min_inv)
+        elif name == "median":
+            out[name] = correct(inv_c, median_reference(inv_c, params.evaluate.median_filter), min_inv)
+        else:
+            out[name] = correct(inv_c, inv_c - fill(name, inv_c, params.references, params.data.A), min_inv)
     return out
 
 
@@ -80,13 +85,12 @@ def open_truth(truth_store: Path | None, scale: float, shape: tuple[int, int, in
         return None
     grp = store.scale_group(scale)
     g = store.open_group(truth_store, grp)
-    for name in ("invdepth", "dynamic"):
-        if name not in g:
-            raise StoreError(f"{truth_store}/{grp}: missing array '{name}'")
-        if tuple(g[name].shape) != tuple(shape):
-            raise StoreError(f"{truth_store}/{grp}/{name}: shape {g[name].shape} does not match the "
+    arrays = [store.open_array(g, name, truth_store) for name in ("invdepth", "dynamic")]
+    for name, a in zip(("invdepth", "dynamic"), arrays):
+        if tuple(a.shape) != tuple(shape):
+            raise StoreError(f"{truth_store}/{grp}/{name}: shape {a.shape} does not match the "
                              f"feature store's frames {shape}")
-    return g["invdepth"], g["dynamic"]
+    return arrays[0], arrays[1]
 
 
 class PredictorLike(Protocol):
@@ -128,6 +132,8 @@ class ScaleInputs:
     n: int
     h: int
     w: int
+    group: str = ""
+    """The stores' group name, ``s<scale>``."""
 
 
 def open_scale(features_store: Path, gt_store: Path, scale: float) -> ScaleInputs:
@@ -135,11 +141,8 @@ def open_scale(features_store: Path, gt_store: Path, scale: float) -> ScaleInput
     grp = store.scale_group(scale)
     fg = store.open_group(features_store, grp)
     gg = store.open_group(gt_store, grp)
-    for g, path, names in ((fg, features_store, ("features",)), (gg, gt_store, ("delta", "mask"))):
-        missing = [k for k in names if k not in g]
-        if missing:
-            raise StoreError(f"{path}/{grp}: missing array(s) {missing}")
-    feats, delta, mask = fg["features"], gg["delta"], gg["mask"]
+    feats = store.open_array(fg, "features", features_store)
+    delta, mask = store.open_array(gg, "delta", gt_store), store.open_array(gg, "mask", gt_store)
     if feats.ndim != 4:
         raise StoreError(f"{features_store}/{grp}/features: expected (frame, channel, y, x), got {feats.shape}")
     n, _, h, w = feats.shape
@@ -151,7 +154,7 @@ def open_scale(features_store: Path, gt_store: Path, scale: float) -> ScaleInput
         raise StoreError(f"{features_store}/{grp}/features: no frames")
     channels = list(feats.attrs.get("channels", []))
     store.channel_index(feats, ["invdepth", "laser_invdepth"], features_store)
-    return ScaleInputs(feats, delta, mask, channels, n, h, w)
+    return ScaleInputs(feats, delta, mask, channels, n, h, w, grp)
 
 
 def figure_indices(n: int, k: int) -> list[int]:
@@ -219,182 +222,363 @@ def _rgb(feats: np.ndarray, channels: list[str]) -> np.ndarray:
     return np.zeros(feats.shape[1:] + (3,), np.float32)
 
 
+@dataclass
+class Batch:
+    """A batch of consecutive frames of one scale, everything a corrector or an output reads
+    (arrays ``(N, H, W)``; ``features`` ``(N, C_store, H, W)``)."""
+
+    frames: slice
+    features: np.ndarray
+    channels: list[str]
+    inv_c: np.ndarray
+    inv_l: np.ndarray
+    delta_gt: np.ndarray
+    mask: np.ndarray
+    delta_pred: np.ndarray
+    """The network's Δ* (computed once per batch; the ``corrected`` corrector reads it)."""
+    truth_inv: np.ndarray | None = None
+    truth_dynamic: np.ndarray | None = None
+
+
+Corrected = tuple[np.ndarray, np.ndarray]
+"""A corrector's result: (corrected inverse depth, clamped-to-far mask), both ``(N, H, W)``."""
+
+Corrector = Callable[[Batch], Corrected]
+
+
+def corrector_functions(params: Params, min_inv: float) -> list[tuple[str, Corrector]]:
+    """Every corrector of :func:`correctors`, as a named function of a batch, in report order."""
+    fns: list[tuple[str, Corrector]] = [
+        (name, (lambda b, n=name: reference_corrections(b.inv_c, params, min_inv, [n])[n]))
+        for name in (*FIXED_CORRECTORS, *params.references.fillers)]
+    fns.append(("corrected", lambda b: correct(b.inv_c, b.delta_pred, min_inv)))
+    return fns
+
+
+def ablation_functions(predictor: PredictorLike, params: Params, min_inv: float,
+                       shape_check: Callable[[np.ndarray, Batch, str], np.ndarray]
+                       ) -> list[tuple[str, list[str], Corrector]]:
+    """The feature ablation (the paper's Fig. 4) as named correctors: each group of
+    ``evaluate.ablation`` that the model uses disabled in turn, then every group outside
+    ``evaluate.reduced_features`` at once (``reduced_without_finetune``). (name, groups, fn)."""
+    groups = list(predictor.features)
+    sets = [(g, [g]) for g in params.evaluate.ablation if g in groups]
+    reduced_off = [g for g in groups if g not in params.evaluate.reduced_features]
+    if reduced_off:
+        sets.append(("reduced_without_finetune", reduced_off))
+
+    def fn(off: list[str], key: str) -> Corrector:
+        return lambda b: correct(b.inv_c, shape_check(predictor.predict(b.features, b.channels, disabled=off), b,
+                                                      f"ablation {key}"), min_inv)
+
+    return [(key, off, fn(off, key)) for key, off in sets]
+
+
+@dataclass
+class EvalContext:
+    """What outputs know about the run (given to :meth:`EvalOutput.begin`)."""
+
+    fold: str
+    out_dir: Path
+    params: Params
+    predictor: PredictorLike
+    features_store: Path
+    gt_store: Path
+    fig_scale: float
+    """The scale figures are drawn at: the model's training scale, else the largest."""
+
+
+class EvalOutput:
+    """An optional output of :func:`evaluate_fold`, fed as frames stream past. Override what
+    you need; :func:`default_outputs` lists the stage's."""
+
+    def begin(self, ctx: EvalContext) -> None:
+        self.ctx = ctx
+
+    def begin_scale(self, scale: float, inputs: ScaleInputs) -> None:
+        pass
+
+    def add_batch(self, scale: float, batch: Batch, preds: dict[str, Corrected]) -> None:
+        pass
+
+    def end_scale(self, scale: float, per_range_rows: list[dict[str, Any]], result: dict[str, Any]) -> None:
+        pass
+
+    def end(self, metrics: dict[str, Any]) -> None:
+        pass
+
+
+class PredictionStore(EvalOutput):
+    """``pred.zarr``: groups ``s<scale>`` with ``delta`` = Δ* and ``invdepth`` = corrected
+    inverse depth (0 where clamped to the far plane), ``(frame, y, x)`` float32 A/m."""
+
+    def begin(self, ctx: EvalContext) -> None:
+        super().begin(ctx)
+        p = ctx.params
+        min_inv = float(p.data.A) / float(p.render.zfar)
+        self.path = ctx.out_dir / "pred.zarr"
+        store.create_group(self.path, {
+            "fold": ctx.fold, "A": float(p.data.A), "far_invdepth": min_inv, "units": "A/m",
+            "source": str(ctx.features_store), "model_features": list(ctx.predictor.features),
+            "params": to_dict(p),
+            "description": "delta = predicted error Δ* (estimate of A/d_c - A/d_l; the raw network "
+                           "output on every pixel); invdepth = A/d_c - Δ* (A/d_c = 0 in camera-mesh holes, "
+                           "so the correction may fill them), 0 where that is <= far_invdepth = "
+                           "A/render.zfar (no surface)"})
+
+    def begin_scale(self, scale: float, inputs: ScaleInputs) -> None:
+        p = self.ctx.params
+        grp = store.create_group(self.path, {"scale": scale, "A": float(p.data.A)}, group=store.scale_group(scale))
+        self.writers = {name: store.FrameWriter(grp, name, inputs.n, (inputs.h, inputs.w), p.evaluate.shard_frames,
+                                                {"units": "A/m", "description": desc})
+                        for name, desc in (("delta", "predicted error Δ*, A/m"),
+                                           ("invdepth", "corrected inverse depth, A/m"))}
+
+    def add_batch(self, scale: float, batch: Batch, preds: dict[str, Corrected]) -> None:
+        corr, clamped = preds["corrected"]
+        for j in range(batch.inv_c.shape[0]):
+            self.writers["delta"].append(batch.delta_pred[j])
+            self.writers["invdepth"].append(np.where(clamped[j], np.float32(0), corr[j]))
+
+    def end_scale(self, scale: float, per_range_rows: list[dict[str, Any]], result: dict[str, Any]) -> None:
+        for w in self.writers.values():
+            w.close()
+
+
+class Figures(EvalOutput):
+    """``figures/``: per-range error, correction/feature pictures of ``evaluate.figure_frames``
+    evenly spaced frames at the figure scale, their error grid, and the ablation chart."""
+
+    def begin(self, ctx: EvalContext) -> None:
+        super().begin(ctx)
+        self.kept: list[FrameData] = []
+        self.dir = ctx.out_dir / "figures"
+
+    def begin_scale(self, scale: float, inputs: ScaleInputs) -> None:
+        self.idx = (set(figure_indices(inputs.n, self.ctx.params.evaluate.figure_frames))
+                    if scale == self.ctx.fig_scale else set())
+
+    def add_batch(self, scale: float, batch: Batch, preds: dict[str, Corrected]) -> None:
+        corr = preds["corrected"][0]
+        for j in range(batch.inv_c.shape[0]):
+            i = batch.frames.start + j
+            if i in self.idx:
+                self.kept.append(FrameData(
+                    i, _rgb(batch.features[j], batch.channels), batch.inv_c[j], batch.delta_pred[j], corr[j],
+                    batch.delta_gt[j], batch.inv_l[j], batch.mask[j],
+                    {c: batch.features[j, k] for k, c in enumerate(batch.channels)}))
+
+    def end_scale(self, scale: float, per_range_rows: list[dict[str, Any]], result: dict[str, Any]) -> None:
+        viz.per_range_figure(per_range_rows, self.dir / f"per_range_{store.scale_group(scale)}.png",
+                             title=f"fold {self.ctx.fold}, scale {scale:g}")
+
+    def end(self, metrics: dict[str, Any]) -> None:
+        fold, A, fs = self.ctx.fold, float(self.ctx.params.data.A), self.ctx.fig_scale
+        if "disabled" in metrics.get("ablation", {}):
+            viz.ablation_figure({fold: metrics["ablation"]}, self.dir / "ablation.png")
+        for fd in self.kept:
+            viz.correction_figure(fd, A, self.dir / f"correction_{fd.index:06d}.png",
+                                  title=f"fold {fold}, frame {fd.index}, scale {fs:g}")
+            viz.features_figure(fd, self.dir / f"features_{fd.index:06d}.png",
+                                title=f"fold {fold}, frame {fd.index}, scale {fs:g}")
+        if self.kept:
+            viz.error_grid_figure(self.kept, self.dir / "errors.png", A, title=f"fold {fold}, scale {fs:g}")
+
+
+class InferenceTiming(EvalOutput):
+    """``timing.json``: one frame's inference time at ``evaluate.timing_scale`` (:func:`time_inference`)."""
+
+    def end(self, metrics: dict[str, Any]) -> None:
+        ev, c = self.ctx.params.evaluate, self.ctx
+        ts = float(ev.timing_scale)
+        try:
+            tin = open_scale(c.features_store, c.gt_store, ts)
+            t = time_inference(c.predictor, tin, c.features_store, ev.timing_repeats)
+            t["scale"] = ts
+        except StoreError as exc:
+            t = {"skipped": f"scale {ts:g} not available: {exc}"}
+        store.write_json(c.out_dir / "timing.json", t)
+
+
+def default_outputs() -> list[EvalOutput]:
+    """The evaluate stage's outputs: predictions, figures, inference timing."""
+    return [PredictionStore(), Figures(), InferenceTiming()]
+
+
+def read_batch(inp: ScaleInputs, sl: slice, features_store: Path, gt_store: Path,
+               truth: tuple[Any, Any] | None, truth_store: Path | None) -> Batch:
+    """Read frames ``sl`` of one scale (Δ* left empty); StoreError on non-finite inverse depth."""
+    feats = store.read_frames(inp.features, sl, features_store).astype(np.float32)
+    ci = {c: i for i, c in enumerate(inp.channels)}
+    inv_c, inv_l = feats[:, ci["invdepth"]], feats[:, ci["laser_invdepth"]]
+    if not (np.isfinite(inv_c).all() and np.isfinite(inv_l).all()):
+        raise StoreError(f"{features_store}/{inp.group}/features: non-finite "
+                         f"inverse depth in frames {sl.start}..{sl.stop - 1}")
+    b = Batch(sl, feats, inp.channels, inv_c, inv_l, store.read_frames(inp.delta, sl, gt_store),
+              store.read_frames(inp.mask, sl, gt_store).astype(bool), np.empty(0, np.float32))
+    if truth is not None:
+        b.truth_inv = store.read_frames(truth[0], sl, truth_store)
+        b.truth_dynamic = store.read_frames(truth[1], sl, truth_store).astype(bool)
+    return b
+
+
+def per_range_rows(per_range: dict[str, list[dict[str, Any]]], names: Sequence[str]) -> list[dict[str, Any]]:
+    """One row per depth range: every corrector's RMSE and δ1 (``plots/per_range_s<scale>.json``)."""
+    rows = []
+    for i, lo in enumerate(per_range["baseline"]):
+        row = {"depth_m": 0.5 * (lo["lo_m"] + lo["hi_m"]), "range": f"{lo['lo_m']:g}-{lo['hi_m']:g} m",
+               "pixels": lo["pixels"]}
+        for k in names:
+            row[f"{k}_rmse"] = per_range[k][i]["rmse"]
+            row[f"{k}_delta1"] = per_range[k][i]["delta1"]
+        rows.append(row)
+    return rows
+
+
+def scale_result(scored: dict[str, Any], names: Sequence[str], params: Params,
+                 inp: ScaleInputs) -> tuple[dict[str, Any], dict[str, list[dict[str, Any]]]]:
+    """One scale's metrics from the scoreboard: every corrector on X, its sets, fills, the
+    gains over the baseline and over the strongest reference; and the per-range results."""
+    res: dict[str, Any] = {k: dict(scored["correctors"][k]["all"]) for k in names}
+    per_range = {k: r.pop("per_range") for k, r in res.items()}
+    res["sets"] = {k: {s: (None if r is None else {**r["pooled"], "pixels": r["pixels"]})
+                       for s, r in sets.items() if s != "all"}
+                   for k, sets in scored["correctors"].items()}
+    res["fill_no_reference"] = scored["fill_no_reference"]
+    res["shares"] = scored["shares"]
+    res["truth"] = scored.get("truth", False)
+    b, c = res["baseline"]["pooled"], res["corrected"]["pooled"]
+    res["rmse_gain"] = (b["rmse"] - c["rmse"]) / b["rmse"] if b["rmse"] > 0 else float("nan")
+    res["delta1_gain"] = c["delta1"] - b["delta1"]
+    fillers = params.references.fillers
+    if fillers:
+        best = min(fillers, key=lambda k: res[k]["pooled"]["rmse"])
+        res["strongest_reference"] = best
+        r = res[best]["pooled"]["rmse"]
+        res["rmse_gain_vs_strongest_reference"] = (r - c["rmse"]) / r if r > 0 else float("nan")
+    res["frames"] = inp.n
+    res["size"] = [inp.h, inp.w]
+    return res, per_range
+
+
 def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_store: Path,
-                  params: Params, out_dir: Path, *, write_pred: bool = True, ablation: bool = True,
-                  figures: bool = True, timing: bool = True,
+                  params: Params, out_dir: Path, *, ablation: bool = True,
+                  outputs: Sequence[EvalOutput] | None = None,
                   scales: Sequence[float] | None = None, truth_store: Path | None = None) -> dict[str, Any]:
     """Score the fold's held-out sequence; write outputs under ``out_dir``; return the metrics.
 
-    Writes (each switchable): ``pred.zarr`` (groups ``s<scale>`` with ``delta`` = Δ* and
-    ``invdepth`` = corrected inverse depth, both ``(frame, y, x)`` float32 A/m), ``details.json``
-    (every metric), ``metrics.json`` (the headline subset, :func:`compact`), ``timing.json``,
-    ``plots/per_range_s<scale>.json`` and ``figures/*.png``. ``out_dir`` should be a temporary
-    directory that the caller publishes atomically.
+    Always writes ``details.json`` (every metric), ``metrics.json`` (the headline subset,
+    :func:`compact`) and ``plots/per_range_s<scale>.json``; ``outputs`` (default
+    :func:`default_outputs`: ``pred.zarr``, ``figures/``, ``timing.json``) add the rest.
+    ``ablation``: score the feature ablation at the training scale. ``out_dir`` should be a
+    temporary directory that the caller publishes atomically.
     """
     ev, A = params.evaluate, float(params.data.A)
     min_inv = A / float(params.render.zfar)
     scales = list(ev.scales if scales is None else scales)
     train_scale = float(predictor.scale)  # the scale the model was trained at (= train.scale)
     out_dir = Path(out_dir)
+    outputs = default_outputs() if outputs is None else list(outputs)
     metrics: dict[str, Any] = {
         "fold": fold, "A": A, "far_invdepth": min_inv, "train_scale": train_scale,
         "model": {"features": list(predictor.features), "scale": float(predictor.scale)},
         "units": {"rmse": "1/m (inverse depth, A divided out)", "rmse_m": "m", "delta": "fraction"},
     }
-    pred_root = None
-    if write_pred:
-        pred_root = store.create_group(out_dir / "pred.zarr", {
-            "fold": fold, "A": A, "far_invdepth": min_inv, "units": "A/m", "source": str(features_store),
-            "model_features": list(predictor.features), "params": to_dict(params),
-            "description": "delta = predicted error Δ* (estimate of A/d_c - A/d_l; the raw network "
-                           "output on every pixel); invdepth = A/d_c - Δ* (A/d_c = 0 in camera-mesh holes, "
-                           "so the correction may fill them), 0 where that is <= far_invdepth = "
-                           "A/render.zfar (no surface)"})
     plot_dir = out_dir / "plots"
     plot_dir.mkdir(parents=True, exist_ok=True)
-    # figures at the scale the model was trained for (the headline table's), else the largest
-    fig_scale = train_scale if train_scale in scales else max(scales)
-    kept: list[FrameData] = []
-    ablation_out: dict[str, Any] | None = None
+    ctx = EvalContext(fold, out_dir, params, predictor, Path(features_store), Path(gt_store),
+                      train_scale if train_scale in scales else max(scales))
+    for o in outputs:
+        o.begin(ctx)
+
+    def checked(d: np.ndarray, b: Batch, what: str) -> np.ndarray:
+        return _check_delta(d, b.inv_c.shape, what)
 
     names = correctors(params)
+    fns = corrector_functions(params, min_inv)
     for scale in scales:
         inp = open_scale(features_store, gt_store, scale)
-        ci = {c: i for i, c in enumerate(inp.channels)}
         truth = open_truth(truth_store, scale, (inp.n, inp.h, inp.w))
         board = Scoreboard(names, A, ev.thresholds, ev.depth_cap, ev.range_edges, truth=truth is not None)
-        abl: dict[str, tuple[list[str], MetricAccumulator]] = {}
-        if ablation and scale == train_scale:
-            model_groups = list(predictor.features)
-            for g in ev.ablation:
-                if g in model_groups:
-                    abl[g] = ([g], MetricAccumulator(A, ev.thresholds, ev.depth_cap))
-            reduced_off = [g for g in model_groups if g not in ev.reduced_features]
-            if reduced_off:
-                abl["reduced_without_finetune"] = (reduced_off, MetricAccumulator(A, ev.thresholds, ev.depth_cap))
-        writers = {}
-        if pred_root is not None:
-            grp = store.create_group(out_dir / "pred.zarr", {"scale": scale, "A": A}, group=store.scale_group(scale))
-            for name, desc in (("delta", "predicted error Δ*, A/m"), ("invdepth", "corrected inverse depth, A/m")):
-                writers[name] = store.FrameWriter(grp, name, inp.n, (inp.h, inp.w), ev.shard_frames,
-                                                  {"units": "A/m", "description": desc})
-        fig_idx = set(figure_indices(inp.n, ev.figure_frames)) if figures and scale == fig_scale else set()
+        abl = ablation_functions(predictor, params, min_inv, checked) if ablation and scale == train_scale else []
+        abl_acc = {key: MetricAccumulator(A, ev.thresholds, ev.depth_cap) for key, _, _ in abl}
+        for o in outputs:
+            o.begin_scale(scale, inp)
         clamped_total = 0
         for start in progress(range(0, inp.n, ev.batch_frames), desc=f"evaluate {fold} s{scale:g}",
                               total=-(-inp.n // ev.batch_frames), unit="batch"):
-            sl = slice(start, min(start + ev.batch_frames, inp.n))
-            feats = store.read_frames(inp.features, sl, features_store).astype(np.float32)
-            dgt = store.read_frames(inp.delta, sl, gt_store)
-            mask = store.read_frames(inp.mask, sl, gt_store).astype(bool)
-            inv_c, inv_l = feats[:, ci["invdepth"]], feats[:, ci["laser_invdepth"]]
-            if not (np.isfinite(inv_c).all() and np.isfinite(inv_l).all()):
-                raise StoreError(f"{features_store}/{store.scale_group(scale)}/features: non-finite "
-                                 f"inverse depth in frames {sl.start}..{sl.stop - 1}")
-            shape = inv_c.shape
-            d_pred = _check_delta(predictor.predict(feats, inp.channels), shape, f"fold {fold} s{scale:g}")
-            preds = reference_corrections(inv_c, params, min_inv)
-            preds["corrected"] = correct(inv_c, d_pred, min_inv)
+            b = read_batch(inp, slice(start, min(start + ev.batch_frames, inp.n)), features_store, gt_store,
+                           truth, truth_store)
+            b.delta_pred = checked(predictor.predict(b.features, inp.channels), b, f"fold {fold} s{scale:g}")
+            preds = {name: fn(b) for name, fn in fns}
             clamped_total += int(preds["corrected"][1].sum())
-            t_inv = t_dyn = None
-            if truth is not None:
-                t_inv = store.read_frames(truth[0], sl, truth_store)
-                t_dyn = store.read_frames(truth[1], sl, truth_store).astype(bool)
-            abl_pred = {}
-            for key, (off, _) in abl.items():
-                d = _check_delta(predictor.predict(feats, inp.channels, disabled=off), shape, f"ablation {key}")
-                abl_pred[key] = correct(inv_c, d, min_inv)
-            for j in range(shape[0]):
-                board.add({k: (v[0][j], v[1][j]) for k, v in preds.items()}, inv_c[j], inv_l[j], mask[j],
-                          min_inv, None if t_inv is None else t_inv[j], None if t_dyn is None else t_dyn[j])
-                for key, (_, a) in abl.items():
-                    a.add(abl_pred[key][0][j], inv_l[j], mask[j], inv_c[j], abl_pred[key][1][j])
-                corr, clamped = preds["corrected"][0][j], preds["corrected"][1][j]
-                if writers:
-                    writers["delta"].append(d_pred[j])
-                    writers["invdepth"].append(np.where(clamped, np.float32(0), corr))
-                i = sl.start + j
-                if i in fig_idx:
-                    kept.append(FrameData(
-                        i, _rgb(feats[j], inp.channels), inv_c[j], d_pred[j], corr, dgt[j], inv_l[j], mask[j],
-                        {c: feats[j, ci[c]] for c in inp.channels if c in ci}))
-        for w in writers.values():
-            w.close()
+            abl_pred = {key: fn(b) for key, _, fn in abl}
+            for j in range(b.inv_c.shape[0]):
+                board.add({k: (v[0][j], v[1][j]) for k, v in preds.items()}, b.inv_c[j], b.inv_l[j], b.mask[j],
+                          min_inv, None if b.truth_inv is None else b.truth_inv[j],
+                          None if b.truth_dynamic is None else b.truth_dynamic[j])
+                for key, (inv, clamped) in abl_pred.items():
+                    abl_acc[key].add(inv[j], b.inv_l[j], b.mask[j], b.inv_c[j], clamped[j])
+            for o in outputs:
+                o.add_batch(scale, b, preds)
         scored = board.result()
-        res: dict[str, Any] = {k: dict(scored["correctors"][k]["all"]) for k in names}
-        per_range = {k: r.pop("per_range") for k, r in res.items()}
-        res["sets"] = {k: {s: (None if r is None else {**r["pooled"], "pixels": r["pixels"]})
-                           for s, r in sets.items() if s != "all"}
-                       for k, sets in scored["correctors"].items()}
-        res["fill_no_reference"] = scored["fill_no_reference"]
-        res["shares"] = scored["shares"]
-        res["truth"] = truth is not None
-        b, c = res["baseline"]["pooled"], res["corrected"]["pooled"]
-        res["rmse_gain"] = (b["rmse"] - c["rmse"]) / b["rmse"] if b["rmse"] > 0 else float("nan")
-        res["delta1_gain"] = c["delta1"] - b["delta1"]
-        fillers = params.references.fillers
-        if fillers:
-            best = min(fillers, key=lambda k: res[k]["pooled"]["rmse"])
-            res["strongest_reference"] = best
-            r = res[best]["pooled"]["rmse"]
-            res["rmse_gain_vs_strongest_reference"] = (r - c["rmse"]) / r if r > 0 else float("nan")
-        res["frames"] = inp.n
-        res["size"] = [inp.h, inp.w]
+        scored["truth"] = truth is not None
+        res, per_range = scale_result(scored, names, params, inp)
         metrics[store.scale_group(scale)] = res
-        rows = []
-        for i, lo in enumerate(per_range["baseline"]):
-            row = {"depth_m": 0.5 * (lo["lo_m"] + lo["hi_m"]), "range": f"{lo['lo_m']:g}-{lo['hi_m']:g} m",
-                   "pixels": lo["pixels"]}
-            for k in names:
-                row[f"{k}_rmse"] = per_range[k][i]["rmse"]
-                row[f"{k}_delta1"] = per_range[k][i]["delta1"]
-            rows.append(row)
+        rows = per_range_rows(per_range, names)
         store.write_json(plot_dir / f"per_range_{store.scale_group(scale)}.json", nan_to_none(rows))
-        if figures:
-            viz.per_range_figure(rows, out_dir / "figures" / f"per_range_{store.scale_group(scale)}.png",
-                                 title=f"fold {fold}, scale {scale:g}")
+        for o in outputs:
+            o.end_scale(scale, rows, res)
+        b0, c0 = res["baseline"]["pooled"], res["corrected"]["pooled"]
         if abl:
-            ablation_out = {"scale": scale, "all_features": {"delta1": c["delta1"], "rmse": c["rmse"]},
-                            "baseline": {"delta1": b["delta1"], "rmse": b["rmse"]}, "disabled": {}}
-            for key, (off, a) in abl.items():
-                r = a.result()["pooled"]
+            a_out: dict[str, Any] = {"scale": scale, "all_features": {"delta1": c0["delta1"], "rmse": c0["rmse"]},
+                                     "baseline": {"delta1": b0["delta1"], "rmse": b0["rmse"]}, "disabled": {}}
+            for key, off, _ in abl:
+                r = abl_acc[key].result()["pooled"]
                 entry = {"delta1": r["delta1"], "rmse": r["rmse"], "groups": off}
                 if key == "reduced_without_finetune":
-                    ablation_out[key] = entry
+                    a_out[key] = entry
                 else:
-                    ablation_out["disabled"][key] = entry
+                    a_out["disabled"][key] = entry
             for g in ev.ablation:
-                if g not in ablation_out["disabled"]:
-                    ablation_out["disabled"][g] = {"skipped": "not an input of this model"}
+                if g not in a_out["disabled"]:
+                    a_out["disabled"][g] = {"skipped": "not an input of this model"}
+            metrics["ablation"] = a_out
         log.info("fold %s s%g: RMSE %.4f -> %.4f, δ1 %.3f -> %.3f (%d frames, %d px, %d clamped)",
-                 fold, scale, b["rmse"], c["rmse"], b["delta1"], c["delta1"], inp.n,
+                 fold, scale, b0["rmse"], c0["rmse"], b0["delta1"], c0["delta1"], inp.n,
                  res["corrected"]["pixels"], clamped_total)
-    if ablation_out is not None:
-        metrics["ablation"] = ablation_out
-        if figures:
-            viz.ablation_figure({fold: ablation_out}, out_dir / "figures" / "ablation.png")
-    elif ablation:
+    if ablation and "ablation" not in metrics:
         metrics["ablation"] = {"skipped": f"the model's training scale {train_scale:g} is not in evaluate.scales"}
-    if figures:
-        fig = out_dir / "figures"
-        for fd in kept:
-            viz.correction_figure(fd, A, fig / f"correction_{fd.index:06d}.png",
-                                  title=f"fold {fold}, frame {fd.index}, scale {fig_scale:g}")
-            viz.features_figure(fd, fig / f"features_{fd.index:06d}.png",
-                                title=f"fold {fold}, frame {fd.index}, scale {fig_scale:g}")
-        if kept:
-            viz.error_grid_figure(kept, fig / "errors.png", A, title=f"fold {fold}, scale {fig_scale:g}")
-    if timing:
-        ts = float(ev.timing_scale)
-        try:
-            tin = open_scale(features_store, gt_store, ts)
-            t = time_inference(predictor, tin, features_store, ev.timing_repeats)
-            t["scale"] = ts
-        except StoreError as exc:
-            t = {"skipped": f"scale {ts:g} not available: {exc}"}
-        store.write_json(out_dir / "timing.json", t)
+    for o in outputs:
+        o.end(metrics)
     store.write_json(out_dir / "details.json", nan_to_none(metrics))
     store.write_json(out_dir / "metrics.json", nan_to_none(compact(metrics)))
     return metrics
+
+
+HEADLINE_KEYS = ("rmse", "delta1")
+"""The metrics DVC compares across experiments (``data/metrics/*.json``, git-tracked)."""
+
+
+def headline(res: dict[str, Any]) -> dict[str, Any]:
+    """The few numbers ``dvc metrics show`` and ``dvc exp show`` compare, from one scale's result
+    of :func:`evaluate_fold` (or the report's mean over folds): pooled RMSE and δ1 of the
+    uncorrected camera mesh (``baseline``), the network (``corrected``) and the strongest
+    non-learnt reference by RMSE (``reference``; which one it is: ``strongest_reference`` in
+    details.json)."""
+    out = {k: {m: res[k]["pooled"][m] for m in HEADLINE_KEYS} for k in ("baseline", "corrected")}
+    best = res.get("strongest_reference")
+    if best:
+        out["reference"] = {m: res[best]["pooled"][m] for m in HEADLINE_KEYS}
+    return out
+
+
+def headline_scale(metrics: dict[str, Any]) -> dict[str, Any]:
+    """The result at the model's training scale (the paper's headline table), else the first."""
+    key = store.scale_group(metrics["train_scale"])
+    if key not in metrics:
+        key = next(k for k in metrics if k.startswith("s") and isinstance(metrics[k], dict) and "baseline" in metrics[k])
+    return metrics[key]
 
 
 COMPACT_POOLED = ("rmse", "delta1", "delta2", "delta3", "abs_rel", "rmse_m")

@@ -16,10 +16,11 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from meshedup.errors import InputError
 from meshedup.render.features import unit_of
 
 
-class ExrError(ValueError):
+class ExrError(InputError):
     """An EXR file that is missing or unreadable; the message names it."""
 
 

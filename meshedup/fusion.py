@@ -42,12 +42,13 @@ from typing import Any, Iterable, Iterator, Optional
 import numpy as np
 
 from meshedup.config import FusionConfig, Params, to_dict
+from meshedup.errors import InputError
 from meshedup.kitti import KittiSequence
 from meshedup.progress import progress
 from meshedup.store import StoreError, open_group, read_frames
 
 
-class FusionError(ValueError):
+class FusionError(InputError):
     """Input that cannot be fused into a mesh (no valid depth, no triangles, wrong shapes)."""
 
 
@@ -239,11 +240,15 @@ class VolumeStats:
     skipped: list[int] = field(default_factory=list)
 
     def report(self) -> dict[str, Any]:
-        n = max(self.frames_integrated, 1)
+        """What went in: a pure function of the inputs (report.json, a cached output)."""
         return {"frames": self.frames, "frames_integrated": self.frames_integrated,
                 "frames_skipped": self.skipped, "depth_images": self.images,
-                "valid_pixels": self.valid_pixels,
-                "seconds_per_frame": (self.seconds_prepare + self.seconds_integrate) / n,
+                "valid_pixels": self.valid_pixels}
+
+    def timing(self) -> dict[str, float]:
+        """How long it took (the stage's separate, uncached timing file)."""
+        n = max(self.frames_integrated, 1)
+        return {"seconds_per_frame": (self.seconds_prepare + self.seconds_integrate) / n,
                 "seconds_integrate_per_frame": self.seconds_integrate / n,
                 "seconds_extract": self.seconds_extract}
 
@@ -420,13 +425,14 @@ def write_mesh(path: Path, mesh: Any) -> None:
 
 
 # ----------------------------------------------------------------------------- the stage
-def run(raw_dir: Path, stereo_path: Path, out: Path, params: Params) -> dict[str, Any]:
+def run(raw_dir: Path, stereo_path: Path, out: Path, params: Params) -> tuple[dict[str, Any], dict[str, Any]]:
     """Fuse both volumes of ``raw_dir`` and write camera.ply, laser.ply, the previews and
     report.json into ``out`` (a temporary directory; the caller publishes it atomically).
 
     On synthetic data (``raw_dir/truth.ply``) the report has a ``quality`` section (see
     meshedup.quality): accuracy/completeness of both meshes and the stereo depth's errors.
-    Returns the report.
+    Returns ``(report, timing)``: the report is a pure function of inputs and params (the same
+    bytes on every run); wall-clock times are returned apart, for an uncached file.
     """
     from meshedup.kitti import open_raw
     from meshedup.preview import preview_pose, write_preview
@@ -440,8 +446,8 @@ def run(raw_dir: Path, stereo_path: Path, out: Path, params: Params) -> dict[str
     write_mesh(out / "camera.ply", camera)
     write_mesh(out / "laser.ply", laser)
     pose = preview_pose(seq.poses_cam(2), cfg)
-    write_preview(out / "camera.png", camera, pose, cfg)
-    write_preview(out / "laser.png", laser, pose, cfg)
+    write_preview(out / "camera.png", camera, pose, cfg, params.render.platform)
+    write_preview(out / "laser.png", laser, pose, cfg, params.render.platform)
     report: dict[str, Any] = {
         "sequence": seq.seq, "source": seq.meta, "params": to_dict(params)["fusion"],
         "camera": {**mesh_summary(camera), **cam_stats.report()},
@@ -449,8 +455,10 @@ def run(raw_dir: Path, stereo_path: Path, out: Path, params: Params) -> dict[str
         "laser_view": _view_summary(laser_views(cfg), cfg),
         "quality": truth_quality(raw_dir, seq, stereo_path, camera, laser, params),
     }
+    quality_seconds = report["quality"].pop("seconds", None)
     write_json(out / "report.json", report)
-    return report
+    timing = {"camera": cam_stats.timing(), "laser": las_stats.timing(), "quality_seconds": quality_seconds}
+    return report, timing
 
 
 def _view_summary(views: list[LaserView], cfg: FusionConfig) -> dict[str, Any]:

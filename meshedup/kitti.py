@@ -8,7 +8,7 @@ Layout (one root, as in the KITTI odometry development kit and pykitti)::
     <root>/sequences/<seq>/velodyne/NNNNNN.bin          float32 (x, y, z, reflectance) rows
     <root>/poses/<seq>.txt                 cam0 -> world, 12 numbers (3x4 row-major) per row
 
-Conventions (``../shared/design.md`` §4): world = cam0 frame of the first pose; all transforms
+Conventions (README, "Conventions"): world = cam0 frame of the first pose; all transforms
 are 4x4 and named ``T_<to>_<from>`` (``T_cam0_velo`` maps velodyne points to cam0). Every
 camera/lidar transform is derived here, once.
 
@@ -25,11 +25,13 @@ from typing import Iterable
 
 import numpy as np
 
+from meshedup.errors import InputError
+
 CAMERAS = ("image_0", "image_1", "image_2", "image_3")
 CALIB_KEYS = ("P0", "P1", "P2", "P3", "Tr")
 
 
-class KittiFormatError(ValueError):
+class KittiFormatError(InputError):
     """A KITTI file that is missing or malformed; the message names the file."""
 
 
@@ -307,8 +309,8 @@ def open_raw(raw_dir: Path) -> KittiSequence:
     """Open the output of the ``synthesize`` stage (``data/raw/<seq>``).
 
     ``raw_dir/meta.json`` names the sequence and, for real KITTI, the user's tree
-    (``{"source": "kitti", "root": ..., "seq": ...}``); for synthetic data the KITTI layout is
-    inside ``raw_dir/dataset``.
+    (``{"source": "kitti", "root": ..., "seq": ...}``); for synthetic data and for a converted
+    KITTI raw drive (``"source": "kitti_raw"``) the KITTI layout is inside ``raw_dir/dataset``.
     """
     raw_dir = Path(raw_dir)
     meta_path = _need(raw_dir / META_FILE)

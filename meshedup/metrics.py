@@ -37,8 +37,10 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from meshedup.errors import InputError
 
-class MetricsError(ValueError):
+
+class MetricsError(InputError):
     """Metrics that cannot be computed (no valid pixel, bad shapes, non-finite input)."""
 
 

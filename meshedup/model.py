@@ -50,6 +50,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from meshedup.errors import InputError
+
 if TYPE_CHECKING:
     from meshedup.config import ModelConfig
 
@@ -201,9 +203,9 @@ class FCRN(nn.Module):
     def __init__(self, spec: FCRNSpec) -> None:
         super().__init__()
         if len(spec.blocks) != 4 or min(spec.blocks) < 1:
-            raise ValueError(f"model.blocks must be 4 positive counts, got {list(spec.blocks)}")
+            raise InputError(f"model.blocks must be 4 positive counts, got {list(spec.blocks)}")
         if spec.in_channels < 1 or spec.width <= 0 or spec.refine < 0:
-            raise ValueError(f"bad FCRN spec {spec}")
+            raise InputError(f"bad FCRN spec {spec} (model.width, model.refine, features)")
         self.spec = spec
         w = spec.width
         stem = scaled(STEM_CHANNELS, w)

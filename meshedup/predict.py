@@ -25,15 +25,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 import torch
 
 from meshedup.data import DataError, NormStats, expand_features
+from meshedup.errors import InputError
 from meshedup.prior import PRIOR_CHANNELS, Prior, input_channels
 from meshedup.model import FCRN, FCRNSpec, pad_to_stride
 from meshedup.render.features import FEATURES
+
+if TYPE_CHECKING:
+    from meshedup.config import Params
 
 MODEL_FORMAT = "meshedup-fcrn/1"
 
@@ -78,7 +82,10 @@ class Predictor:
         ckpt = load_checkpoint(model_pt)
         features = list(ckpt["features"])
         channels = list(ckpt["channels"])
-        prior = Prior.from_checkpoint(ckpt)
+        try:
+            prior = Prior.from_checkpoint(ckpt)
+        except InputError as exc:  # name the file
+            raise DataError(f"{model_pt}: {exc}") from exc
         if input_channels(expand_features(features), prior) != channels:
             raise DataError(f"{model_pt}: channels {channels} do not match features {features}")
         stats = NormStats.from_dict(ckpt["norm"])
@@ -149,3 +156,23 @@ class Predictor:
                 xp, (h, w) = pad_to_stride(xb)
                 out[s:s + self.batch] = self.model(xp)[:, 0, :h, :w].float().cpu().numpy()
         return out if offset is None else offset[0] + offset[1] * out
+
+
+def load_fold_predictor(model_pt: Path, fold: str, params: "Params") -> Predictor:
+    """Load a fold's ``model.pt`` on ``train.device`` for scoring held-out sequence ``fold``;
+    refuses a model trained on that sequence or with another ``data.A`` (DataError naming
+    the file)."""
+    from meshedup.device import select_device
+
+    model_pt = Path(model_pt)
+    device = select_device(params.train.device, params.train.threads)
+    p = Predictor.load(model_pt, device=device, batch=params.evaluate.batch_frames)
+    # train_sequences holds sequence names or their feature-store paths (<seq>.zarr)
+    trained_on = [Path(str(s)).name.removesuffix(".zarr") for s in (p.meta.get("train_sequences") or [])]
+    if fold in trained_on:
+        raise DataError(f"{model_pt}: trained on {trained_on}, which includes the held-out "
+                        f"sequence {fold}: its scores would not be honest")
+    model_A = p.meta.get("A")
+    if model_A is not None and abs(float(model_A) - params.data.A) > 1e-9 * params.data.A:
+        raise DataError(f"{model_pt}: trained with A={model_A}, params data.A={params.data.A}")
+    return p

@@ -14,10 +14,7 @@ from typing import Any
 import numpy as np
 
 from meshedup.config import FusionConfig
-from meshedup.render.gl import import_pyrender
-
-CV_TO_GL = np.diag([1.0, -1.0, -1.0, 1.0])
-"""OpenCV camera (x right, y down, z forward) -> OpenGL camera (x right, y up, z backward)."""
+from meshedup.render.gl import CV_TO_GL, import_pyrender
 
 GREY = 0.7
 """Albedo of meshes without vertex colours."""
@@ -37,11 +34,12 @@ def preview_pose(poses_cam2: np.ndarray, cfg: FusionConfig) -> np.ndarray:
     return T @ shift @ pitch
 
 
-def render_mesh(mesh: Any, pose_cv: np.ndarray, cfg: FusionConfig) -> np.ndarray:
-    """RGB image (H, W, 3) uint8 of an open3d TriangleMesh seen from ``pose_cv`` (cam -> world)."""
+def render_mesh(mesh: Any, pose_cv: np.ndarray, cfg: FusionConfig, platform: str) -> np.ndarray:
+    """RGB image (H, W, 3) uint8 of an open3d TriangleMesh seen from ``pose_cv`` (cam -> world),
+    rendered on the PyOpenGL ``platform`` (``render.platform``: the one GL setting)."""
     import trimesh
 
-    pr = import_pyrender(cfg.preview_platform)
+    pr = import_pyrender(platform)
     v = np.asarray(mesh.vertices)
     f = np.asarray(mesh.triangles)
     if mesh.has_vertex_colors():
@@ -65,8 +63,8 @@ def render_mesh(mesh: Any, pose_cv: np.ndarray, cfg: FusionConfig) -> np.ndarray
     return np.ascontiguousarray(color[..., :3])
 
 
-def write_preview(path: Path, mesh: Any, pose_cv: np.ndarray, cfg: FusionConfig) -> None:
-    """Render and save a PNG."""
+def write_preview(path: Path, mesh: Any, pose_cv: np.ndarray, cfg: FusionConfig, platform: str) -> None:
+    """Render on ``platform`` (``render.platform``) and save a PNG."""
     from meshedup.kitti import write_image
 
-    write_image(Path(path), render_mesh(mesh, pose_cv, cfg))
+    write_image(Path(path), render_mesh(mesh, pose_cv, cfg, platform))

@@ -21,12 +21,13 @@ measure, an absolute residual is not.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
 from meshedup.config import ReferencesConfig
+from meshedup.errors import InputError
 from meshedup.references import fill
 
 if TYPE_CHECKING:
@@ -44,7 +45,7 @@ class Prior:
     travel together (``model.prior``, ``references``, ``data.A``, ``model.relative``)."""
 
     filler: str
-    references: ReferencesConfig = field(default_factory=ReferencesConfig)
+    references: ReferencesConfig
     A: float = 1.0
     relative: bool = False
 
@@ -61,7 +62,13 @@ class Prior:
         name = str(ckpt.get("prior", "none"))
         if name == "none":
             return None
-        refs = ReferencesConfig(**ckpt["references"]) if ckpt.get("references") else ReferencesConfig()
+        if not ckpt.get("references"):  # the filler's settings are part of the model
+            raise InputError(f"model trained with prior '{name}' but without its 'references' settings")
+        try:
+            refs = ReferencesConfig(**ckpt["references"])
+        except TypeError as exc:  # a field added or removed since the model was trained
+            raise InputError(f"model's 'references' settings do not match the schema ({exc}); "
+                             "retrain it") from exc
         return Prior(name, refs, float(ckpt.get("A", 1.0)), bool(ckpt.get("relative", False)))
 
     def inputs(self, inv_c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -25,8 +25,10 @@ from typing import Any, Iterable
 
 import numpy as np
 
+from meshedup.errors import InputError
 
-class QualityError(ValueError):
+
+class QualityError(InputError):
     """A truth mesh that cannot be used (missing, empty)."""
 
 

@@ -30,11 +30,12 @@ from typing import Callable
 import numpy as np
 
 from meshedup.config import ReferencesConfig
+from meshedup.errors import InputError
 
 Filler = Callable[[np.ndarray, ReferencesConfig, float], np.ndarray]
 
 
-class ReferenceError(ValueError):
+class ReferenceError(InputError):
     """A filler got an image it cannot fill (wrong shape, non-finite or negative values)."""
 
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from meshedup import store, viz
 from meshedup.config import Params
-from meshedup.evaluate import correctors
+from meshedup.evaluate import correctors, headline
 from meshedup.scoring import LASER_NAME
 from meshedup.store import StoreError
 
@@ -168,10 +168,11 @@ SET_COLUMNS = ("surface", "holes", "truth")
 
 
 def correction_bar(r: Mapping[str, Any], corrs: Sequence[str]) -> dict[str, Any]:
-    """Issue 8's bar for one fold and scale (``r`` = a scale block of ``details.json``): the CNN
-    beats the strongest filler on X (RMSE and δ1); on camera-surface pixels its RMSE is >= 10 %
-    below the uncorrected mesh's and its δ1 not lower; on holes it beats the best filler (RMSE and
-    δ1); against the truth it beats every reference (RMSE). Each item True/False (None: n/a)."""
+    """The correction bar (README, "Results on the embedded default", per-fold table) for one
+    fold and scale (``r`` = a scale block of ``details.json``): the CNN beats the strongest
+    filler on X (RMSE and δ1); on camera-surface pixels its RMSE is >= 10 % below the
+    uncorrected mesh's and its δ1 not lower; on holes it beats the best filler (RMSE and δ1);
+    against the truth it beats every reference (RMSE). Each item True/False (None: n/a)."""
     fillers = [c for c in corrs if c not in ("baseline", "zero", "median", "corrected")]
     refs = [c for c in corrs if c not in ("zero", "corrected")]
     c = r["corrected"]["pooled"]
@@ -415,6 +416,15 @@ def compact(summary: Mapping[str, Any]) -> dict[str, Any]:
     if "timing" in summary:
         out["ms_per_frame"] = summary["timing"]["ms_min"]
     return out
+
+
+def mean_headline(summary: Mapping[str, Any]) -> dict[str, Any]:
+    """:func:`meshedup.evaluate.headline` averaged over the folds at the checks' scale (for the
+    reference: the mean of each fold's strongest one), for ``data/metrics/mean.json``."""
+    ts = summary["checks"]["scale"]
+    per = [headline(dict(summary["folds"][f][ts])) for f in summary["folds"]]
+    return {k: {m: _mean([h[k][m] for h in per]) for m in per[0][k]}
+            for k in per[0] if all(k in h for h in per)}
 
 
 def _pct(v: Any) -> str:

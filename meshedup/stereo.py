@@ -24,6 +24,7 @@ import numpy as np
 
 from meshedup import workers
 from meshedup.config import Params, StereoConfig, to_dict
+from meshedup.errors import InputError
 from meshedup.kitti import KittiSequence, open_raw
 from meshedup.progress import progress
 from meshedup.store import FrameWriter, create_group
@@ -42,16 +43,16 @@ def _cv2() -> Any:
 def check_config(cfg: StereoConfig) -> None:
     """Raise ValueError naming the ``stereo.*`` key that OpenCV would reject."""
     if cfg.num_disparities <= 0 or cfg.num_disparities % 16:
-        raise ValueError(f"stereo.num_disparities must be a positive multiple of 16, got {cfg.num_disparities}")
+        raise InputError(f"stereo.num_disparities must be a positive multiple of 16, got {cfg.num_disparities}")
     if cfg.block_size < 1 or cfg.block_size % 2 == 0:
-        raise ValueError(f"stereo.block_size must be odd and >= 1, got {cfg.block_size}")
+        raise InputError(f"stereo.block_size must be odd and >= 1, got {cfg.block_size}")
     if cfg.mode not in MODES:
-        raise ValueError(f"stereo.mode must be one of {MODES}, got '{cfg.mode}'")
+        raise InputError(f"stereo.mode must be one of {MODES}, got '{cfg.mode}'")
     if not 0 < cfg.min_depth < cfg.max_depth:
-        raise ValueError(f"stereo depth range must satisfy 0 < min_depth < max_depth, "
+        raise InputError(f"stereo depth range must satisfy 0 < min_depth < max_depth, "
                          f"got [{cfg.min_depth}, {cfg.max_depth}]")
     if cfg.workers < 1:
-        raise ValueError(f"stereo.workers must be >= 1, got {cfg.workers}")
+        raise InputError(f"stereo.workers must be >= 1, got {cfg.workers}")
 
 
 def make_matcher(cfg: StereoConfig, channels: int) -> Any:
@@ -134,7 +135,7 @@ def depth_from_disparity(disp: np.ndarray, focal: float, baseline: float,
                          min_depth: float, max_depth: float) -> np.ndarray:
     """Depth (H, W) float32 in metres, ``f * b / disp``; 0 where disp <= 0 or out of range."""
     if focal <= 0 or baseline <= 0:
-        raise ValueError(f"focal ({focal} px) and baseline ({baseline} m) must be > 0")
+        raise InputError(f"focal ({focal} px) and baseline ({baseline} m) must be > 0")
     disp = np.asarray(disp, dtype=np.float64)
     with np.errstate(divide="ignore"):
         depth = np.where(disp > 0, focal * baseline / np.where(disp > 0, disp, 1.0), 0.0)

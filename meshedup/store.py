@@ -21,6 +21,8 @@ from typing import Any, Iterator, Sequence
 
 import numpy as np
 
+from meshedup.errors import InputError
+
 DIMS_FCYX = ("frame", "channel", "y", "x")
 DIMS_FYX = ("frame", "y", "x")
 
@@ -29,7 +31,7 @@ DIMS_FYX = ("frame", "y", "x")
 CODEC = {"cname": "lz4", "clevel": 5}
 
 
-class StoreError(ValueError):
+class StoreError(InputError):
     """A store or file that is missing, corrupt or of the wrong schema; the message names it."""
 
 
@@ -183,11 +185,26 @@ def open_group(path: Path | str, group: str | None = None) -> Any:
         raise StoreError(f"{path}: not a zarr v3 store (missing zarr.json)")
     try:
         root = zarr.open_group(str(path), mode="r", zarr_format=3)
-        return root[group] if group else root
+        node = root[group] if group else root
+        # read every member's metadata now, so corrupt metadata is a StoreError naming the
+        # store here rather than a JSONDecodeError wherever a member is first touched
+        node.members(max_depth=None)
+        return node
     except KeyError as exc:
         raise StoreError(f"{path}: no group '{group}' (has {sorted(root.group_keys())})") from exc
     except Exception as exc:  # zarr raises several types for corrupt metadata
         raise StoreError(f"{path}: cannot open store ({type(exc).__name__}: {exc})") from exc
+
+
+def open_array(group: Any, name: str, store_path: Path | str) -> Any:
+    """``group[name]``; StoreError naming the file when it is missing or its metadata corrupt."""
+    where = f"{store_path}/{group.path}" if group.path else str(store_path)
+    try:
+        return group[name]
+    except KeyError as exc:
+        raise StoreError(f"{where}: missing array '{name}'") from exc
+    except Exception as exc:  # zarr raises several types for corrupt metadata
+        raise StoreError(f"{where}/{name}: cannot open array ({type(exc).__name__}: {exc})") from exc
 
 
 def read_frames(array: Any, index: Any, store_path: Path | str) -> np.ndarray:

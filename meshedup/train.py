@@ -1,6 +1,7 @@
-"""Training loop: Adam + step-down learning rate, BerHu, DVCLive logs, atomic resumable checkpoints.
+"""Training loop: Adam + step-down learning rate, BerHu, atomic resumable checkpoints, callbacks for logging.
 
-Entry points:
+Entry points (the pieces — data set-up, resume, one epoch, the model.pt payload — are
+functions of their own, testable alone):
 
 - :func:`train_fold` — one leave-one-out fold: trains on ``data.sequences`` minus the fold,
   reading ``<features_dir>/<seq>.zarr`` and ``<gt_dir>/<seq>.zarr`` (the held-out sequence's
@@ -52,6 +53,7 @@ from torch.utils.data import DataLoader
 
 from meshedup import store
 from meshedup.config import Params, to_dict
+from meshedup.device import select_device
 from meshedup.data import (CropDataset, DataError, FrameDataset, SequenceFrames, collate, compute_stats,
                            expand_features, split_frames)
 from meshedup.losses import berhu
@@ -104,18 +106,6 @@ def _init_dist(device: torch.device) -> _Dist:
         dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
         created = True
     return _Dist(dist.get_rank(), dist.get_world_size(), created)
-
-
-def _device(name: str) -> torch.device:
-    if name == "auto":
-        name = "cuda" if torch.cuda.is_available() else "cpu"
-    if name not in ("cpu", "cuda"):
-        raise DataError(f"train.device must be auto, cpu or cuda, got '{name}'")
-    if name == "cuda":
-        if not torch.cuda.is_available():
-            raise DataError("train.device=cuda but no CUDA device is available")
-        return torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
-    return torch.device("cpu")
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -277,14 +267,174 @@ def _init_from(model: FCRN, path: Path, channels: Sequence[str]) -> None:
     model.load_state_dict(own)
 
 
+# ----------------------------------------------------------------------------- callbacks
+class TrainCallback:
+    """Hooks a caller passes to :func:`train_model` (rank 0 only), e.g. the train stage's
+    DVCLive logger; this module knows nothing of DVC. Override what you need."""
+
+    def on_start(self, history: Sequence[dict[str, float]]) -> None:
+        """Before the first epoch of this invocation; ``history``: a resumed run's epochs."""
+
+    def on_epoch(self, epoch: int, metrics: dict[str, float]) -> None:
+        """After each epoch (0-based ``epoch``), with that epoch's metrics."""
+
+    def on_end(self) -> None:
+        """After the last epoch of this invocation."""
+
+
+@dataclass
+class OnEpoch(TrainCallback):
+    """A plain function as a callback: ``fn(epoch, metrics)`` after every epoch."""
+
+    fn: Callable[[int, dict[str, float]], None]
+
+    def on_epoch(self, epoch: int, metrics: dict[str, float]) -> None:
+        self.fn(epoch, metrics)
+
+
+# ----------------------------------------------------------------------------- pieces
+@dataclass
+class TrainData:
+    """Everything the loop reads, from the training sequences only."""
+
+    sources: list[SequenceFrames]
+    train_frames: list[list[int]]
+    val_frames: list[list[int]]
+    stats: Any
+    """:class:`meshedup.data.NormStats` of the training frames."""
+    crops: CropDataset
+    val_loader: DataLoader
+    val_depth: ValDepth | None
+
+
+def prepare_data(params: Params, feature_stores: Sequence[Path], gt_stores: Sequence[Path],
+                 channels: Sequence[str], prior: Prior | None) -> TrainData:
+    """Open the stores, split frames into training and validation (the last
+    ``train.val_fraction`` of each sequence), normalise on the training frames, and build the
+    epoch's random crops and the full-frame validation loader."""
+    tp = params.train
+    t0 = time.perf_counter()
+    sources = [SequenceFrames(f, g, tp.scale, list(channels), tp.cache_mb, prior)
+               for f, g in zip(feature_stores, gt_stores)]
+    for s in sources:
+        if s.A is not None and not np.isclose(float(s.A), params.data.A):
+            raise DataError(f"{s.features_path}: rendered with A={s.A}, params data.A={params.data.A}")
+    splits = [split_frames(s.n_frames, tp.val_fraction) for s in sources]
+    train_frames = [tr for tr, _ in splits]
+    val_frames = [va for _, va in splits]
+    if sum(len(t) for t in train_frames) == 0:
+        raise DataError(f"train: no training frames in {[str(p) for p in feature_stores]}")
+    stats = compute_stats(sources, train_frames)
+    val_depth = None
+    # the inverse depth the network's Δ* is relative to: the camera's, or the filled prior
+    base = PRIOR_CHANNELS[0] if prior is not None else "invdepth"
+    if base in stats.channels:
+        i = stats.channels.index(base)
+        j = stats.channels.index(PRIOR_CHANNELS[1]) if prior is not None else None
+        val_depth = ValDepth(i, float(stats.mean[i]), float(stats.std[i]),
+                             params.data.A / params.render.zfar, params.evaluate.thresholds[0],
+                             j, float(stats.mean[j]) if j is not None else 0.0,
+                             float(stats.std[j]) if j is not None else 1.0, params.model.relative)
+    crops = CropDataset(sources, train_frames, stats, tp.crop_height, tp.crop_width,
+                        tp.crops_per_frame, tp.seed, tp.hflip)
+    val_loader = DataLoader(FrameDataset(sources, val_frames, stats), batch_size=tp.infer_batch,
+                            collate_fn=collate)
+    log.info("data: %d training crops/epoch from %d frames, %d validation frames, %s (%.1f s)",
+             len(crops), sum(map(len, train_frames)), sum(map(len, val_frames)),
+             "cached" if all(s.cached for s in sources) else "lazy", time.perf_counter() - t0)
+    return TrainData(sources, train_frames, val_frames, stats, crops, val_loader, val_depth)
+
+
+def run_fingerprint(params: Params, features: Sequence[str], schedule: tuple[int, int, float],
+                    feature_stores: Sequence[Path], gt_stores: Sequence[Path],
+                    init_from: Path | None, world: int) -> str:
+    """sha256 of what decides a run's result: a checkpoint resumes only a run with the same one."""
+    pdict = to_dict(params)
+    return hashlib.sha256(json.dumps({
+        "model": pdict["model"], "A": params.data.A,
+        "references": pdict["references"] if Prior.from_params(params) is not None else None,
+        # settings that do not change the result may differ between a run and its resume
+        "train": {k: v for k, v in pdict["train"].items() if k not in ("cache_mb", "num_workers", "infer_batch")},
+        "features": list(features), "epochs": list(schedule),
+        "stores": [[str(f), _store_identity(f), str(g), _store_identity(g)]
+                   for f, g in zip(feature_stores, gt_stores)],
+        "init_from": _file_sha(Path(init_from)) if init_from else None,
+        "world": world}, sort_keys=True).encode()).hexdigest()
+
+
+def resume(ckpt_path: Path, fingerprint: str, model: FCRN, optim: torch.optim.Optimizer,
+           sched: Any, announce: bool = True) -> tuple[int, list[dict[str, float]]]:
+    """Load ``ckpt_path`` into model, optimiser, scheduler and the RNGs when it belongs to this
+    run (same fingerprint); returns (completed epochs, history), ``(0, [])`` otherwise."""
+    if not ckpt_path.is_file():
+        return 0, []
+    ck = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+    if ck.get("fingerprint") != fingerprint:
+        if announce:
+            log.info("ignoring %s: it belongs to a different run (config or data changed)", ckpt_path)
+        return 0, []
+    model.load_state_dict(ck["model"])
+    optim.load_state_dict(ck["optimizer"])
+    sched.load_state_dict(ck["scheduler"])
+    _set_rng_state(ck["rng"])
+    log.info("resumed from %s after epoch %d", ckpt_path, int(ck["epoch"]))
+    return int(ck["epoch"]), list(ck["history"])
+
+
+def train_epoch(net: torch.nn.Module, crops: CropDataset, epoch: int, params: Params, d: _Dist,
+                optim: torch.optim.Optimizer, device: torch.device) -> float:
+    """One pass over the epoch's crops (shuffled by seed and epoch, this rank's share); returns
+    the mean BerHu loss of this rank's batches."""
+    tp = params.train
+    crops.set_epoch(epoch)
+    g = torch.Generator().manual_seed(tp.seed * 1_000_003 + epoch)
+    n_per = len(crops) // d.world
+    order = torch.randperm(len(crops), generator=g)[d.rank::d.world][:n_per].tolist()
+    per_rank = tp.batch_size // d.world
+    batches = [order[i:i + per_rank] for i in range(0, len(order), per_rank)]
+    if len(batches) > 1 and len(batches[-1]) == 1:
+        batches.pop()  # BatchNorm cannot train on one sample with a 1x1 bottleneck
+    loader = DataLoader(crops, batch_sampler=batches, num_workers=tp.num_workers, collate_fn=collate)
+    net.train()
+    losses = []
+    for x, delta, mask in loader:
+        x, delta, mask = x.to(device), delta.to(device), mask.to(device)
+        loss = berhu(net(x)[:, 0], delta, mask, tp.berhu_c)
+        optim.zero_grad(set_to_none=True)
+        loss.backward()
+        optim.step()
+        losses.append(loss.item())
+    return float(np.mean(losses)) if losses else 0.0
+
+
+def model_payload(model: FCRN, params: Params, features: Sequence[str], channels: Sequence[str],
+                  stats: Any, history: Sequence[dict[str, float]], feature_stores: Sequence[Path],
+                  init_from: Path | None, world: int) -> dict[str, Any]:
+    """``model.pt``'s contents (format: :mod:`meshedup.predict`). No wall-clock times, and JSON
+    round trips so that pickle's memo (shared key strings) is the same whether or not the run
+    was resumed: same params and data give the same bytes."""
+    pdict = to_dict(params)
+    return {
+        "format": MODEL_FORMAT, "state_dict": model.state_dict(), "spec": model.spec.to_dict(),
+        "features": list(features), "channels": list(channels), "norm": stats.to_dict(),
+        "prior": params.model.prior, "references": pdict["references"],
+        "relative": bool(params.model.relative),
+        "scale": float(params.train.scale), "A": float(params.data.A), "infer_batch": int(params.train.infer_batch),
+        "train_sequences": [str(p) for p in feature_stores],
+        "history": json.loads(json.dumps([{k: v for k, v in h.items() if k != "epoch_s"} for h in history])),
+        "params": json.loads(json.dumps({k: pdict[k] for k in ("data", "model", "train", "profile")})),
+        "init_from": str(init_from) if init_from else None,
+        "world_size": world,
+    }
+
+
 # ----------------------------------------------------------------------------- training
 def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Sequence[Path],
                 out_dir: Path, features: Sequence[str] | None = None,
                 init_from: Path | None = None, epochs: int | None = None,
                 epochs_low: int | None = None, lr: float | None = None,
-                checkpoint_dir: Path | None = None, live_dir: Path | None = None,
-                stop_after: int | None = None,
-                on_epoch: Callable[[int, dict[str, float]], None] | None = None) -> TrainResult:
+                checkpoint_dir: Path | None = None, stop_after: int | None = None,
+                callbacks: Sequence[TrainCallback] = ()) -> TrainResult:
     """Train an FCRN on the given sequences; publish ``<out_dir>/model.pt``.
 
     Args:
@@ -299,10 +449,9 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
         epochs_low: epochs at ``train.lr_low`` (default ``train.epochs_low``).
         lr: learning rate of the first phase (default ``train.lr``).
         checkpoint_dir: where ``last.pt`` lives (default ``<out_dir>/checkpoints``); not a DVC out.
-        live_dir: DVCLive directory (default ``<out_dir>/live``).
         stop_after: stop after this many epochs *of this invocation*, leaving the checkpoint
             and no model.pt (a planned interruption; the next call resumes).
-        on_epoch: called as ``on_epoch(epoch, metrics)`` on rank 0 after each epoch.
+        callbacks: :class:`TrainCallback` s, called on rank 0 (logging, tests).
     Returns:
         :class:`TrainResult`.
     Raises:
@@ -312,7 +461,6 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
     tp = params.train
     out_dir = Path(out_dir)
     checkpoint_dir = Path(checkpoint_dir) if checkpoint_dir else out_dir / "checkpoints"
-    live_dir = Path(live_dir) if live_dir else out_dir / "live"
     feature_stores, gt_stores = [Path(p) for p in feature_stores], [Path(p) for p in gt_stores]
     if not feature_stores:
         raise DataError("train_model: the training set is empty (no feature stores)")
@@ -331,45 +479,12 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
     if n_epochs < 0 or n_low < 0 or total < 1:
         raise DataError(f"train: need at least one epoch (epochs={n_epochs}, epochs_low={n_low})")
 
-    device = _device(tp.device)
-    if device.type == "cpu":
-        torch.set_num_threads(max(1, tp.threads))
+    device = select_device(tp.device, tp.threads)
     d = _init_dist(device)
     if tp.batch_size % d.world:
         raise DataError(f"train.batch_size={tp.batch_size} is not divisible by WORLD_SIZE={d.world}")
     try:
-        # ---- data (training sequences only)
-        t0 = time.perf_counter()
-        sources = [SequenceFrames(f, g, tp.scale, channels, tp.cache_mb, prior)
-                   for f, g in zip(feature_stores, gt_stores)]
-        for s in sources:
-            if s.A is not None and not np.isclose(float(s.A), params.data.A):
-                raise DataError(f"{s.features_path}: rendered with A={s.A}, params data.A={params.data.A}")
-        splits = [split_frames(s.n_frames, tp.val_fraction) for s in sources]
-        train_frames = [tr for tr, _ in splits]
-        val_frames = [va for _, va in splits]
-        if sum(len(t) for t in train_frames) == 0:
-            raise DataError(f"train: no training frames in {[str(p) for p in feature_stores]}")
-        stats = compute_stats(sources, train_frames)
-        val_depth = None
-        # the inverse depth the network's Δ* is relative to: the camera's, or the filled prior
-        base = PRIOR_CHANNELS[0] if prior is not None else "invdepth"
-        if base in stats.channels:
-            i = stats.channels.index(base)
-            j = stats.channels.index(PRIOR_CHANNELS[1]) if prior is not None else None
-            val_depth = ValDepth(i, float(stats.mean[i]), float(stats.std[i]),
-                                 params.data.A / params.render.zfar, params.evaluate.thresholds[0],
-                                 j, float(stats.mean[j]) if j is not None else 0.0,
-                                 float(stats.std[j]) if j is not None else 1.0, params.model.relative)
-        crops = CropDataset(sources, train_frames, stats, tp.crop_height, tp.crop_width,
-                            tp.crops_per_frame, tp.seed, tp.hflip)
-        val_loader = DataLoader(FrameDataset(sources, val_frames, stats), batch_size=tp.infer_batch,
-                                collate_fn=collate)
-        log.info("data: %d training crops/epoch from %d frames, %d validation frames, %s (%.1f s)",
-                 len(crops), sum(map(len, train_frames)), sum(map(len, val_frames)),
-                 "cached" if all(s.cached for s in sources) else "lazy", time.perf_counter() - t0)
-
-        # ---- model, optimiser, schedule
+        data = prepare_data(params, feature_stores, gt_stores, channels, prior)
         torch.manual_seed(tp.seed)
         model = model_from_config(params.model, len(channels))
         if init_from:
@@ -380,79 +495,38 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
         optim = torch.optim.Adam(model.parameters(), lr=lr0, weight_decay=tp.weight_decay)
         gamma = tp.lr_low / lr0 if lr0 > 0 else 1.0
         sched = torch.optim.lr_scheduler.MultiStepLR(optim, milestones=[n_epochs], gamma=gamma)
-
-        pdict = to_dict(params)
-        fingerprint = hashlib.sha256(json.dumps({
-            "model": pdict["model"], "A": params.data.A,
-            "references": pdict["references"] if prior is not None else None,
-            # settings that do not change the result may differ between a run and its resume
-            "train": {k: v for k, v in pdict["train"].items()
-                      if k not in ("cache_mb", "num_workers", "infer_batch")},
-            "features": features, "epochs": [n_epochs, n_low, lr0],
-            "stores": [[str(f), _store_identity(f), str(g), _store_identity(g)]
-                       for f, g in zip(feature_stores, gt_stores)],
-            "init_from": _file_sha(Path(init_from)) if init_from else None,
-            "world": d.world}, sort_keys=True).encode()).hexdigest()
-
-        start, history = 0, []
+        fingerprint = run_fingerprint(params, features, (n_epochs, n_low, lr0), feature_stores, gt_stores,
+                                      init_from, d.world)
         ckpt_path = checkpoint_dir / CHECKPOINT_NAME
-        if ckpt_path.is_file():
-            ck = torch.load(ckpt_path, map_location="cpu", weights_only=True)
-            if ck.get("fingerprint") == fingerprint:
-                model.load_state_dict(ck["model"])
-                optim.load_state_dict(ck["optimizer"])
-                sched.load_state_dict(ck["scheduler"])
-                _set_rng_state(ck["rng"])
-                start, history = int(ck["epoch"]), list(ck["history"])
-                log.info("resumed from %s after epoch %d", ckpt_path, start)
-            elif d.main:
-                log.info("ignoring %s: it belongs to a different run (config or data changed)", ckpt_path)
+        start, history = resume(ckpt_path, fingerprint, model, optim, sched, announce=d.main)
 
         net: torch.nn.Module = model
         if d.world > 1:
             net = torch.nn.parallel.DistributedDataParallel(
                 model, device_ids=[device.index] if device.type == "cuda" else None)
-
-        live = _open_live(live_dir, history) if d.main else None
-        per_rank = tp.batch_size // d.world
-        n_per = len(crops) // d.world
+        cbs = list(callbacks) if d.main else []
+        for cb in cbs:
+            cb.on_start(history)
         run = 0
         for epoch in range(start, total):
             if stop_after is not None and run >= stop_after:
                 break
             te = time.perf_counter()
-            crops.set_epoch(epoch)
-            g = torch.Generator().manual_seed(tp.seed * 1_000_003 + epoch)
-            order = torch.randperm(len(crops), generator=g)[d.rank::d.world][:n_per].tolist()
-            batches = [order[i:i + per_rank] for i in range(0, len(order), per_rank)]
-            if len(batches) > 1 and len(batches[-1]) == 1:
-                batches.pop()  # BatchNorm cannot train on one sample with a 1x1 bottleneck
-            loader = DataLoader(crops, batch_sampler=batches, num_workers=tp.num_workers, collate_fn=collate)
-            net.train()
-            losses = []
-            for x, delta, mask in loader:
-                x, delta, mask = x.to(device), delta.to(device), mask.to(device)
-                loss = berhu(net(x)[:, 0], delta, mask, tp.berhu_c)
-                optim.zero_grad(set_to_none=True)
-                loss.backward()
-                optim.step()
-                losses.append(loss.item())
-            metrics = {"train/loss": _reduce_mean(float(np.mean(losses)) if losses else 0.0, d, device),
-                       "lr": float(optim.param_groups[0]["lr"])}
+            loss = train_epoch(net, data.crops, epoch, params, d, optim, device)
+            metrics = {"train/loss": _reduce_mean(loss, d, device), "lr": float(optim.param_groups[0]["lr"])}
             sched.step()
             _broadcast_buffers(model, d)
             if d.main:
-                metrics.update(validate(model, val_loader, device, tp.berhu_c, val_depth))
+                metrics.update(validate(model, data.val_loader, device, tp.berhu_c, data.val_depth))
                 metrics["epoch_s"] = time.perf_counter() - te
                 history.append(metrics)
-                _log_epoch(live, metrics)
                 _save_atomic({"model": model.state_dict(), "optimizer": optim.state_dict(),
                               "scheduler": sched.state_dict(), "epoch": epoch + 1, "rng": _rng_state(),
                               "history": history, "fingerprint": fingerprint}, ckpt_path)
                 log.info("epoch %d/%d: %s", epoch + 1, total,
                          ", ".join(f"{k} {v:.4g}" for k, v in metrics.items()))
-                if on_epoch:
-                    on_epoch(epoch, metrics)
+                for cb in cbs:
+                    cb.on_epoch(epoch, metrics)
             if d.world > 1:
                 dist.barrier()
             run += 1
@@ -460,27 +534,12 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
         if d.world > 1:
             history = _broadcast_object(history, d)
         result = TrainResult(model.cpu().eval(), history, None, run, finished)
-        if live is not None:
-            live.end()
+        for cb in cbs:
+            cb.on_end()
         if finished and d.main:
-            payload = {
-                "format": MODEL_FORMAT, "state_dict": model.state_dict(), "spec": model.spec.to_dict(),
-                "features": features, "channels": channels, "norm": stats.to_dict(),
-                "prior": params.model.prior, "references": pdict["references"],
-                "relative": bool(params.model.relative),
-                "scale": float(tp.scale), "A": float(params.data.A), "infer_batch": int(tp.infer_batch),
-                "train_sequences": [str(p) for p in feature_stores],
-                # no wall-clock times in model.pt, and a JSON round trip so that pickle's
-                # memo (shared key strings) is the same whether or not the run was resumed:
-                # same params and data give the same bytes
-                "history": json.loads(json.dumps(
-                    [{k: v for k, v in h.items() if k != "epoch_s"} for h in history])),
-                "params": json.loads(json.dumps({k: pdict[k] for k in ("data", "model", "train", "profile")})),
-                "init_from": str(init_from) if init_from else None,
-                "world_size": d.world,
-            }
             result.model_path = out_dir / "model.pt"
-            _save_atomic(payload, result.model_path)
+            _save_atomic(model_payload(model, params, features, channels, data.stats, history,
+                                       feature_stores, init_from, d.world), result.model_path)
             shutil.rmtree(checkpoint_dir, ignore_errors=True)
         if d.world > 1:
             dist.barrier()
@@ -494,25 +553,6 @@ def _broadcast_object(obj: Any, d: _Dist) -> Any:
     box = [obj if d.main else None]
     dist.broadcast_object_list(box, src=0)
     return box[0]
-
-
-def _open_live(live_dir: Path, history: list[dict[str, float]]) -> Any:
-    """A fresh DVCLive run; a resumed run replays its checkpointed history first (DVC removes
-    the metrics files before rerunning the stage, so they are rebuilt from the checkpoint)."""
-    from dvclive import Live
-
-    live = Live(dir=str(live_dir), dvcyaml=False, save_dvc_exp=False, report=None)
-    for m in history:
-        _log_epoch(live, m)
-    return live
-
-
-def _log_epoch(live: Any, metrics: dict[str, float]) -> None:
-    if live is None:
-        return
-    for k, v in metrics.items():
-        live.log_metric(k, v)
-    live.next_step()
 
 
 def fold_stores(params: Params, fold: str, features_dir: Path, gt_dir: Path) -> tuple[list[Path], list[Path]]:

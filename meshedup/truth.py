@@ -32,6 +32,7 @@ import numpy as np
 
 from meshedup import store
 from meshedup.config import Params
+from meshedup.errors import InputError
 from meshedup.kitti import KittiFormatError, check_rigid, open_raw
 from meshedup.render.camera import pixel_rays, scale_intrinsics
 from meshedup.synth.scene import GAP
@@ -204,9 +205,9 @@ def render_truth(raw_dir: Path, out_store: Path, params: Params) -> dict[str, An
     A, znear, zfar = float(params.data.A), float(r.znear), float(r.zfar)
     scales = [float(s) for s in r.scales]
     if not scales:
-        raise ValueError("render.scales is empty")
+        raise InputError("render.scales is empty")
     if not 0 < znear < zfar:
-        raise ValueError(f"render.znear/zfar must satisfy 0 < znear < zfar, got {znear}, {zfar}")
+        raise InputError(f"render.znear/zfar must satisfy 0 < znear < zfar, got {znear}, {zfar}")
     truth_ply = raw_dir / TRUTH_FILE
     seq = open_raw(raw_dir)
     if not truth_ply.exists():

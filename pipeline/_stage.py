@@ -3,20 +3,44 @@
 Every stage is ``python -m pipeline.<stage> [--params params.yaml] PATHS... [key=value ...]``:
 positional paths come from ``dvc.yaml``; trailing ``key=value`` items are Hydra-style overrides
 (for tests and one-off runs; DVC runs use ``params.yaml`` as it is).
+
+Exit statuses: 0 done; 2 bad input (:class:`meshedup.errors.InputError`, or a missing input file),
+one line naming the file or key; 3 this machine lacks something
+(:class:`meshedup.errors.EnvironmentUnavailable`, e.g. no headless OpenGL), one line saying
+what to do; 130 Ctrl-C, one line; anything else is a bug: Python's traceback and status 1.
+``MESHEDUP_TRACEBACK=1`` in the environment adds the traceback to the one-line errors too.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 import time
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable, NoReturn, Sequence
 
-from meshedup.config import ConfigError, Params, load_params
+from meshedup.config import Params, load_params
+from meshedup.errors import EnvironmentUnavailable, InputError
 
 log = logging.getLogger("meshedup")
+
+EXIT_INPUT = 2
+"""Bad input: params, a file or store (InputError), or a missing input file (FileNotFoundError)."""
+EXIT_ENVIRONMENT = 3
+"""Something this machine lacks (EnvironmentUnavailable)."""
+EXIT_INTERRUPTED = 130
+"""Ctrl-C (the shell's convention for SIGINT)."""
+TRACEBACK_ENV = "MESHEDUP_TRACEBACK"
+"""Set to 1 to print the traceback of input and environment errors too."""
+
+
+def _fail(exc: BaseException, status: int) -> NoReturn:
+    """Report ``exc`` in one line (with its traceback if ``MESHEDUP_TRACEBACK`` is set), exit."""
+    show = os.environ.get(TRACEBACK_ENV, "").strip().lower() not in ("", "0", "false", "no")
+    log.error("%s: %s", type(exc).__name__, exc, exc_info=exc if show else None)
+    raise SystemExit(status) from exc
 
 
 def run_stage(name: str, add_paths: Callable[[argparse.ArgumentParser], None],
@@ -24,8 +48,9 @@ def run_stage(name: str, add_paths: Callable[[argparse.ArgumentParser], None],
               argv: Sequence[str] | None = None) -> None:
     """Parse ``argv``, load params, call ``main(args, params)``; print its one-line summary.
 
-    Errors the user can fix (bad params, bad input files) exit with status 2 and one clear line;
-    Ctrl-C exits with 130 (the shell's convention) and one line, not a traceback.
+    Errors the user can fix print one clear line: bad params or input files exit with status 2,
+    a missing library or platform with 3; Ctrl-C exits with 130. Any other exception is a bug and
+    propagates (traceback, status 1). See the module docstring.
     """
     ap = argparse.ArgumentParser(prog=f"python -m pipeline.{name}")
     ap.add_argument("--params", type=Path, default=Path("params.yaml"), help="params file")
@@ -37,10 +62,11 @@ def run_stage(name: str, add_paths: Callable[[argparse.ArgumentParser], None],
     try:
         params = load_params(args.params, args.overrides)
         summary = main(args, params)
-    except (ConfigError, ValueError, FileNotFoundError, RuntimeError) as exc:
-        log.error("%s: %s", type(exc).__name__, exc)
-        raise SystemExit(2) from exc
+    except (InputError, FileNotFoundError) as exc:
+        _fail(exc, EXIT_INPUT)
+    except EnvironmentUnavailable as exc:
+        _fail(exc, EXIT_ENVIRONMENT)
     except KeyboardInterrupt:
         log.error("interrupted: nothing published (outputs appear only when a stage completes)")
-        raise SystemExit(130) from None
+        raise SystemExit(EXIT_INTERRUPTED) from None
     log.info("%s (%.1f s)", summary, time.perf_counter() - t0)

@@ -23,36 +23,16 @@ def _paths(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("eval_dir", type=Path, help="output folder data/eval/<fold>")
     ap.add_argument("--truth", type=Path, default=None,
                     help="data/truth (holds <seq>.zarr: the true scene's inverse depth, synthetic data)")
-
-
-def load_predictor(model_dir: Path, fold: str, params: Params):  # -> meshedup.predict.Predictor
-    """Load ``<model_dir>/model.pt``; refuse a model trained on the held-out sequence."""
-    import torch
-
-    from meshedup.predict import Predictor
-
-    device = params.train.device
-    if device == "auto":
-        device = "cuda" if torch.cuda.is_available() else "cpu"
-    if device == "cpu":
-        torch.set_num_threads(max(1, params.train.threads))
-    model_pt = model_dir / "model.pt"
-    p = Predictor.load(model_pt, device=device, batch=params.evaluate.batch_frames)
-    # train_sequences holds sequence names or their feature-store paths (<seq>.zarr)
-    trained_on = [Path(str(s)).name.removesuffix(".zarr") for s in (p.meta.get("train_sequences") or [])]
-    if fold in trained_on:
-        raise ValueError(f"{model_pt}: trained on {trained_on}, which includes the held-out "
-                         f"sequence {fold}: its scores would not be honest")
-    model_A = p.meta.get("A")
-    if model_A is not None and abs(float(model_A) - params.data.A) > 1e-9 * params.data.A:
-        raise ValueError(f"{model_pt}: trained with A={model_A}, params data.A={params.data.A}")
-    return p
+    ap.add_argument("--metrics", type=Path, default=None,
+                    help="write the headline metrics here (data/metrics/<fold>.json, git-tracked)")
 
 
 def main(args: argparse.Namespace, params: Params) -> str:
-    from meshedup.evaluate import evaluate_fold
+    from meshedup.evaluate import evaluate_fold, headline, headline_scale
+    from meshedup.metrics import nan_to_none
+    from meshedup.predict import load_fold_predictor
 
-    predictor = load_predictor(args.model_dir, args.fold, params)
+    predictor = load_fold_predictor(args.model_dir / "model.pt", args.fold, params)
     fs = args.features_dir / f"{args.fold}.zarr"
     gs = args.gt_dir / f"{args.fold}.zarr"
     with store.atomic_dir(args.eval_dir) as tmp:
@@ -60,6 +40,8 @@ def main(args: argparse.Namespace, params: Params) -> str:
         if ts is not None and not ts.exists():
             raise FileNotFoundError(f"{ts}: truth store not found (run the truth stage)")
         m = evaluate_fold(predictor, args.fold, fs, gs, params, tmp, truth_store=ts)
+    if args.metrics is not None:
+        store.write_json(args.metrics, nan_to_none(headline(headline_scale(m))))
     parts = []
     for s in params.evaluate.scales:
         r = m[store.scale_group(s)]

@@ -17,7 +17,6 @@ from pathlib import Path
 from meshedup import store
 from meshedup.config import Params
 from pipeline._stage import run_stage
-from pipeline.evaluate import load_predictor
 
 
 def _paths(ap: argparse.ArgumentParser) -> None:
@@ -29,35 +28,25 @@ def _paths(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("eval_dir", type=Path, help="output data/eval/<fold>_reduced")
 
 
-def training_sequences(params: Params, fold: str) -> list[str]:
-    """The fold's training sequences: all of ``data.sequences`` but the held-out one."""
-    seqs = [s for s in params.data.sequences if s != fold]
-    if len(seqs) == len(params.data.sequences):
-        raise ValueError(f"fold '{fold}' is not one of data.sequences {params.data.sequences}")
-    if not seqs:
-        raise ValueError(f"fold '{fold}' leaves no training sequence in {params.data.sequences}")
-    return seqs
-
-
 def main(args: argparse.Namespace, params: Params) -> str:
     from meshedup.evaluate import evaluate_fold
-    from meshedup.train import train_model
+    from meshedup.predict import load_fold_predictor
+    from meshedup.train import fold_stores, train_model
 
     ev = params.evaluate
     init = args.model_dir / "model.pt"
     if not init.is_file():
         raise FileNotFoundError(f"{init}: model to fine-tune not found")
-    seqs = training_sequences(params, args.fold)
+    feats, gts = fold_stores(params, args.fold, args.features_dir, args.gt_dir)
+    seqs = [f.name.removesuffix(".zarr") for f in feats]
     with store.atomic_dir(args.out_model_dir) as tmp:
-        train_model(params, [args.features_dir / f"{s}.zarr" for s in seqs],
-                    [args.gt_dir / f"{s}.zarr" for s in seqs], tmp,
-                    features=list(ev.reduced_features), init_from=init, epochs=ev.finetune_epochs,
-                    epochs_low=0, lr=params.train.lr_low)
-    predictor = load_predictor(args.out_model_dir, args.fold, params)
+        train_model(params, feats, gts, tmp, features=list(ev.reduced_features), init_from=init,
+                    epochs=ev.finetune_epochs, epochs_low=0, lr=params.train.lr_low)
+    predictor = load_fold_predictor(args.out_model_dir / "model.pt", args.fold, params)
     with store.atomic_dir(args.eval_dir) as tmp:
         m = evaluate_fold(predictor, args.fold, args.features_dir / f"{args.fold}.zarr",
-                          args.gt_dir / f"{args.fold}.zarr", params, tmp, write_pred=False,
-                          ablation=False, figures=False, timing=False, scales=[params.train.scale])
+                          args.gt_dir / f"{args.fold}.zarr", params, tmp, ablation=False,
+                          outputs=[], scales=[params.train.scale])
     r = m[store.scale_group(params.train.scale)]["corrected"]["pooled"]
     return (f"{args.out_model_dir}: fine-tuned on {seqs} with {list(ev.reduced_features)} for "
             f"{ev.finetune_epochs} epochs; held-out {args.fold}: δ1 {r['delta1']:.3f}, RMSE {r['rmse']:.4f}")

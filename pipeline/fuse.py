@@ -1,7 +1,9 @@
 """Stage ``fuse@<seq>``: ``python -m pipeline.fuse <raw_dir> <stereo.zarr> <out_dir> [overrides]``.
 
 TSDF fusion of the camera and laser meshes (see meshedup.fusion), published atomically:
-camera.ply, laser.ply, camera.png, laser.png, report.json.
+camera.ply, laser.ply, camera.png, laser.png, report.json; with ``--timing PATH`` the
+wall-clock times go to that JSON file (an uncached DVC output beside the folder, so the cached
+folder is the same bytes on every machine).
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ from pathlib import Path
 
 from meshedup.config import Params
 from meshedup.fusion import run
-from meshedup.store import atomic_dir
+from meshedup.store import atomic_dir, write_json
 from pipeline._stage import run_stage
 
 
@@ -19,11 +21,15 @@ def _paths(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("raw_dir", type=Path, help="output of the synthesize stage (data/raw/<seq>)")
     ap.add_argument("stereo", type=Path, help="stereo depth store (data/stereo/<seq>.zarr)")
     ap.add_argument("out", type=Path, help="output folder (data/fused/<seq>)")
+    ap.add_argument("--timing", type=Path, default=None,
+                    help="write the stage's timings here (data/fused/<seq>.timing.json)")
 
 
 def main(args: argparse.Namespace, params: Params) -> str:
     with atomic_dir(args.out) as tmp:
-        r = run(args.raw_dir, args.stereo, tmp, params)
+        r, timing = run(args.raw_dir, args.stereo, tmp, params)
+    if args.timing is not None:
+        write_json(args.timing, timing)
     c, l = r["camera"], r["laser"]
     q = r["quality"]
     acc = ""

@@ -18,15 +18,20 @@ from pipeline._stage import run_stage
 def _paths(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("eval_root", type=Path, help="data/eval (holds <fold>/metrics.json)")
     ap.add_argument("report_dir", type=Path, help="output folder data/report")
+    ap.add_argument("--metrics", type=Path, default=None,
+                    help="write the mean headline metrics here (data/metrics/mean.json, git-tracked)")
 
 
 def main(args: argparse.Namespace, params: Params) -> str:
-    from meshedup.report import build_report
+    from meshedup.metrics import nan_to_none
+    from meshedup.report import build_report, mean_headline
 
     with store.atomic_dir(args.report_dir) as tmp:
         s = build_report(args.eval_root, params, tmp)
     c = s["checks"]
     m = s["mean"][c["scale"]]
+    if args.metrics is not None:
+        store.write_json(args.metrics, nan_to_none(mean_headline(s)))
     return (f"{args.report_dir}: mean of {len(s['folds'])} folds at {c['scale']}: RMSE "
             f"{m['baseline']['pooled']['rmse']:.4f} -> {m['corrected']['pooled']['rmse']:.4f}, δ1 "
             f"{m['baseline']['pooled']['delta1']:.3f} -> {m['corrected']['pooled']['delta1']:.3f}; "

@@ -2,7 +2,10 @@
 
 ``data.source: synthetic`` generates the sequence (KITTI layout + truth.ply + meta.json) into
 ``out_raw_dir``; ``data.source: kitti`` validates ``data.kitti_root`` for ``seq`` and writes
-only ``meta.json`` pointing at it (no copying). Published atomically either way.
+only ``meta.json`` pointing at it (no copying); ``data.source: kitti_raw`` converts the
+sequence's drive and frame range (``data.kitti_raw``, same order as ``data.sequences``) into the
+odometry layout under ``out_raw_dir/dataset`` (calib, times and poses computed, images and scans
+hard-linked or copied; meshedup.kitti_raw). Published atomically either way.
 """
 
 from __future__ import annotations
@@ -10,8 +13,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from meshedup import kitti
-from meshedup.config import Params
+from meshedup import kitti, kitti_raw
+from meshedup.config import ConfigError, Params
 from meshedup.progress import progress
 from meshedup.store import atomic_dir, write_json
 from meshedup.synth.generate import generate_sequence, seed_of
@@ -32,6 +35,8 @@ def main(args: argparse.Namespace, params: Params) -> str:
             write_json(tmp / kitti.META_FILE, {"source": "kitti", "root": str(root), "seq": seq,
                                                "frames": len(seqobj)})
         return f"kitti {seq}: {len(seqobj)} frames validated under {root}"
+    if params.data.source == "kitti_raw":
+        return _kitti_raw(seq, args.out, params)
     seed_of(params.synth, seq)  # clear error before any work
     with atomic_dir(args.out) as tmp:
         meta = generate_sequence(params, seq, tmp,
@@ -40,6 +45,23 @@ def main(args: argparse.Namespace, params: Params) -> str:
     n = params.synth.frames
     return (f"synthetic {seq} (seed {meta['seed']}): {n} frames -> {args.out}; per frame "
             f"render {t['render'] / n:.3f} s, lidar {t['lidar'] / n:.3f} s, write {t['write'] / n:.3f} s")
+
+
+def _kitti_raw(seq: str, out: Path, params: Params) -> str:
+    if seq not in params.data.sequences:
+        raise ConfigError(f"sequence '{seq}' is not one of data.sequences {params.data.sequences}, "
+                          "so it has no data.kitti_raw entry")
+    spec = params.data.kitti_raw[params.data.sequences.index(seq)]
+    drive = kitti_raw.read_drive(Path(spec.drive), Path(spec.calib_dir) if spec.calib_dir else None,
+                                 spec.first, spec.last)
+    with atomic_dir(out) as tmp:
+        kitti_raw.write_odometry(drive, tmp / "dataset", seq)
+        write_json(tmp / kitti.META_FILE, {
+            "source": "kitti_raw", "seq": seq, "drive": str(drive.drive_dir),
+            "calib_dir": str(drive.calib_dir), "first": drive.first, "last": drive.last,
+            "frames": len(drive)})
+    return (f"kitti_raw {seq}: frames {drive.first}..{drive.last} of {drive.drive_dir} "
+            f"-> {out}/dataset ({len(drive)} frames)")
 
 
 if __name__ == "__main__":

@@ -15,7 +15,7 @@ import argparse
 from pathlib import Path
 
 from meshedup.config import Params
-from meshedup.train import train_fold
+from meshedup.train import TrainCallback, train_fold
 from pipeline._stage import run_stage
 
 
@@ -28,9 +28,34 @@ def _paths(ap: argparse.ArgumentParser) -> None:
                     help="resumable checkpoint folder (default <model_dir>/checkpoints)")
 
 
+class LiveLogger(TrainCallback):
+    """Every epoch's metrics to DVCLive (``<model_dir>/live``: metrics.json and plots). A resumed
+    run replays its checkpointed history first (DVC removes the files before rerunning a stage,
+    so they are rebuilt from the checkpoint)."""
+
+    def __init__(self, live_dir: Path) -> None:
+        self.live_dir = live_dir
+        self.live = None
+
+    def on_start(self, history) -> None:
+        from dvclive import Live
+
+        self.live = Live(dir=str(self.live_dir), dvcyaml=False, save_dvc_exp=False, report=None)
+        for m in history:
+            self.on_epoch(-1, m)
+
+    def on_epoch(self, epoch: int, metrics: dict[str, float]) -> None:
+        for k, v in metrics.items():
+            self.live.log_metric(k, v)
+        self.live.next_step()
+
+    def on_end(self) -> None:
+        self.live.end()
+
+
 def main(args: argparse.Namespace, params: Params) -> str:
     res = train_fold(params, args.fold, args.features_dir, args.gt_dir, args.model_dir,
-                     checkpoint_dir=args.checkpoints, live_dir=args.model_dir / "live")
+                     checkpoint_dir=args.checkpoints, callbacks=[LiveLogger(args.model_dir / "live")])
     last = res.history[-1] if res.history else {}
     return (f"fold {args.fold}: {res.epochs_run} epochs run, "
             + ", ".join(f"{k} {last[k]:.4g}" for k in ("train/loss", "val/rmse", "val/rmse_zero") if k in last)

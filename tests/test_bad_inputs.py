@@ -1,5 +1,5 @@
 """Each stage, fed its typical bad input, stops with a clear message naming the culprit and
-leaves no partial output (issue 7, item 5). Stages run as a user runs them: ``python -m``."""
+leaves no partial output (README, "Data layout": exit statuses). Stages run as a user runs them: ``python -m``."""
 
 from __future__ import annotations
 

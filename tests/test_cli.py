@@ -83,5 +83,6 @@ def test_bad_paths_give_clear_errors(tmp_path: Path, capsys: pytest.CaptureFixtu
     store = _store(tmp_path / "x.zarr")
     assert main(["inspect", str(store), "--export-frame", "5", "--out", str(tmp_path / "o")]) == 2
     assert "frame 5 out of range" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
+    with pytest.raises(SystemExit) as exc:
         main(["inspect", str(store), "--export-frame", "0"])
+    assert "--export-frame needs --out DIR" in str(exc.value.code)   # the message, not a bare exit

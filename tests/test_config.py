@@ -3,6 +3,7 @@
 from pathlib import Path
 
 import pytest
+import yaml
 
 from meshedup.config import ConfigError, Params, load_params
 
@@ -18,12 +19,35 @@ def test_default_is_cpu_profile():
     assert set(p.folds) <= set(p.data.sequences)
 
 
+def _leaves(d: dict, prefix: tuple = ()) -> dict[tuple, object]:
+    out = {}
+    for k, v in d.items():
+        out.update(_leaves(v, prefix + (k,)) if isinstance(v, dict) else {prefix + (k,): v})
+    return out
+
+
+def _get(p: Params, key: tuple) -> object:
+    for k in key:
+        p = getattr(p, k)
+    return p
+
+
 def test_paper_profile_overlays_the_papers_schedule():
-    p = load_params(PARAMS, ["profile=paper"])
-    assert (p.train.epochs, p.train.epochs_low) == (250, 50)
-    assert (p.train.lr, p.train.lr_low) == (1e-4, 1e-5)
-    assert p.train.batch_size == 16 and p.train.weight_decay == 1e-6
-    assert p.model.width == 1.0 and p.model.blocks == [3, 4, 6, 3]
+    cpu, paper = load_params(PARAMS), load_params(PARAMS, ["profile=paper"])
+    # the paper's schedule and network (Table III; its training section)
+    assert (paper.train.epochs, paper.train.epochs_low) == (250, 50)
+    assert (paper.train.lr, paper.train.lr_low) == (1e-4, 1e-5)
+    assert paper.model.width == 1.0 and paper.model.blocks == [3, 4, 6, 3]
+    # every key of profiles.paper takes the profile's value under profile=paper and the
+    # section's own value under cpu; the keys whose values differ are the ones that show it
+    raw = yaml.safe_load(PARAMS.read_text())
+    overlay = _leaves(raw["profiles"]["paper"])
+    for key, value in overlay.items():
+        base = _leaves(raw[key[0]])[key[1:]]
+        assert _get(paper, key) == value, key
+        assert _get(cpu, key) == base, key
+    differing = {key for key, value in overlay.items() if value != _leaves(raw[key[0]])[key[1:]]}
+    assert {("train", "epochs"), ("train", "lr"), ("model", "width"), ("model", "blocks")} <= differing
 
 
 def test_override_acts_on_default_profile():
@@ -70,3 +94,97 @@ def test_missing_file(tmp_path):
 def test_cross_field_checks(override, match):
     with pytest.raises(ConfigError, match=match):
         load_params(PARAMS, [override])
+
+
+# ----------------------------------------------------------------------------- one source of numbers
+def _schema_leaves(cls: type, prefix: str = "") -> dict[str, "dataclasses.Field"]:
+    """Every leaf field of the sections reachable from ``cls`` by dataclass-typed fields
+    (``{'synth.lidar.rings': Field, ...}``); list elements (``data.kitti_raw`` entries) are
+    user data, not sections, and are not walked."""
+    import dataclasses
+    import typing
+
+    hints = typing.get_type_hints(cls)
+    out = {}
+    for f in dataclasses.fields(cls):
+        key = prefix + f.name
+        if dataclasses.is_dataclass(hints[f.name]):
+            out[f"{key}"] = f
+            out.update(_schema_leaves(hints[f.name], key + "."))
+        else:
+            out[key] = f
+    return out
+
+
+def test_no_field_has_a_code_default():
+    """params.yaml is the only source: no section field carries a default in code."""
+    import dataclasses
+
+    leaves = _schema_leaves(Params)
+    assert len(leaves) > 200 and "synth.lidar.fov_up" in leaves and "train.epochs" in leaves
+    with_default = [k for k, f in leaves.items()
+                    if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING]
+    assert not with_default, f"fields with a code default (put the value in params.yaml): {with_default}"
+
+
+def test_params_yaml_sets_every_field():
+    """Every schema leaf is a key of params.yaml itself (not only reachable after composing)."""
+    import dataclasses
+    import typing
+
+    raw = yaml.safe_load(PARAMS.read_text())
+    absent = []
+    for key, f in _schema_leaves(Params).items():
+        node = raw
+        for part in key.split("."):
+            if not isinstance(node, dict) or part not in node:
+                absent.append(key)
+                break
+            node = node[part]
+    assert not absent, f"params.yaml lacks {absent}"
+    # and the structured schema alone is all missing: nothing can come from code
+    from omegaconf import OmegaConf
+
+    schema = OmegaConf.structured(Params)
+    assert all(OmegaConf.is_missing(schema, k) for k in schema), "a top-level key has a code default"
+    assert {f.name for f in dataclasses.fields(Params)} == set(typing.get_type_hints(Params))
+
+
+def test_docstring_values_agree_with_params_yaml():
+    """The fields whose old code defaults disagreed with params.yaml read params.yaml's values."""
+    p = load_params(PARAMS)
+    assert p.fusion.laser_pixel_deg_y == pytest.approx(45 / 127, abs=5e-3)  # docstring: 45/127 = 0.35
+    assert (p.synth.lidar.rings, p.synth.lidar.fov_up, p.synth.lidar.fov_down) == (128, 22.5, -22.5)
+    assert p.fusion.depth_max == p.fusion.laser_depth_max          # docstring: equal in params.yaml
+
+
+@pytest.mark.parametrize("key", ["fusion.laser_pixel_deg_y", "synth.lidar.rings", "evaluate.finetune_epochs",
+                                 "train.device", "profile"])
+def test_missing_key_is_an_error_naming_it(key):
+    with pytest.raises(ConfigError, match=rf"params\.yaml: missing key '{key}'"):
+        load_params(PARAMS, [f"~{key}"])
+
+
+@pytest.mark.parametrize("line,key", [("  laser_pixel_deg_y:", "fusion.laser_pixel_deg_y"),
+                                      ("  kitti_root:", "data.kitti_root")])  # null: Optional, still required
+def test_missing_key_in_file_names_file_and_key(tmp_path, line, key):
+    bad = tmp_path / "params.yaml"
+    lines = PARAMS.read_text().splitlines(keepends=True)
+    kept = [ln for ln in lines if not ln.startswith(line)]
+    assert len(kept) == len(lines) - 1
+    bad.write_text("".join(kept))
+    with pytest.raises(ConfigError, match=rf"{tmp_path}/params\.yaml: missing key '{key}'"):
+        load_params(bad)
+
+
+def test_missing_section_is_an_error_naming_it():
+    with pytest.raises(ConfigError, match="missing key 'references'"):
+        load_params(PARAMS, ["~references"])
+
+
+def test_sections_cannot_be_built_from_code_defaults():
+    from meshedup.config import ReferencesConfig, SynthLidarConfig
+
+    for cls in (ReferencesConfig, SynthLidarConfig, Params):
+        with pytest.raises(TypeError, match="missing"):
+            cls()

@@ -172,7 +172,7 @@ def test_prior_channels_and_residual_target(tmp_path: Path) -> None:
     build_groundtruth(fs, tmp_path / "g.zarr", 1.0)
     ch = expand_features(["invdepth"]) + list(PRIOR_CHANNELS)
     for cache_mb in (100.0, 0.0):
-        src = SequenceFrames(fs, tmp_path / "g.zarr", 0.25, ch, cache_mb, prior=Prior("nearest"))
+        src = SequenceFrames(fs, tmp_path / "g.zarr", 0.25, ch, cache_mb, prior=Prior("nearest", load_params("params.yaml").references))
         f = src.features(1)
         assert f.shape == (3, 36, 44)
         assert np.allclose(f[1], 0.4)                                   # filled everywhere
@@ -181,4 +181,4 @@ def test_prior_channels_and_residual_target(tmp_path: Path) -> None:
         assert np.allclose(t[10:20, 10:20], -0.1, atol=1e-6) and m[10:20, 10:20].all()
         assert np.allclose(t[m & (f[0] > 0)], -0.1, atol=1e-6)          # surface: Δgt unchanged
     with pytest.raises(DataError, match="must end with the prior"):
-        SequenceFrames(fs, tmp_path / "g.zarr", 0.25, expand_features(["invdepth"]), 0.0, prior=Prior("nearest"))
+        SequenceFrames(fs, tmp_path / "g.zarr", 0.25, expand_features(["invdepth"]), 0.0, prior=Prior("nearest", load_params("params.yaml").references))

@@ -11,7 +11,7 @@ import pytest
 from eval_fixtures import ConstantPredictor, OraclePredictor, frame_arrays, write_fold
 from meshedup import store
 from meshedup.config import load_params
-from meshedup.evaluate import evaluate_fold, figure_indices
+from meshedup.evaluate import PredictionStore, evaluate_fold, figure_indices
 from meshedup.metrics import MetricAccumulator, MetricsError, correct, median_reference
 from meshedup.render.features import CHANNELS
 from meshedup.store import StoreError
@@ -28,7 +28,7 @@ def _run(tmp_path: Path, predictor, **kw):
 
 
 def test_perfect_corrector_scores_zero_rmse_and_delta_one(tmp_path):
-    m, out, fs, gs = _run(tmp_path, OraclePredictor(), figures=False, timing=False)
+    m, out, fs, gs = _run(tmp_path, OraclePredictor(), outputs=[PredictionStore()])
     for s in ("s0.25", "s0.5"):
         c, b = m[s]["corrected"], m[s]["baseline"]
         assert c["pooled"]["rmse"] == pytest.approx(0.0, abs=1e-7)
@@ -52,8 +52,7 @@ def test_perfect_corrector_scores_zero_rmse_and_delta_one(tmp_path):
 
 
 def test_metrics_match_hand_computation_on_the_fixture(tmp_path):
-    m, *_ = _run(tmp_path, ConstantPredictor(0.0), ablation=False, figures=False, timing=False,
-                 write_pred=False)
+    m, *_ = _run(tmp_path, ConstantPredictor(0.0), ablation=False, outputs=[])
     # rebuild the baseline of s0.25 directly from the fixture's definition
     acc = MetricAccumulator(1.0, PARAMS.evaluate.thresholds, PARAMS.evaluate.depth_cap)
     sq, n = 0.0, 0
@@ -70,7 +69,7 @@ def test_metrics_match_hand_computation_on_the_fixture(tmp_path):
 
 
 def test_prediction_store_schema_and_values(tmp_path):
-    m, out, fs, gs = _run(tmp_path, OraclePredictor(), figures=False, timing=False, ablation=False)
+    m, out, fs, gs = _run(tmp_path, OraclePredictor(), outputs=[PredictionStore()], ablation=False)
     g = store.open_group(out / "pred.zarr", "s0.5")
     assert g["delta"].shape == (3, 16, 24) and g["invdepth"].shape == (3, 16, 24)
     assert tuple(g["delta"].metadata.dimension_names) == store.DIMS_FYX
@@ -87,7 +86,7 @@ def test_prediction_store_schema_and_values(tmp_path):
 
 def test_ablation_disables_each_group_at_train_scale_only(tmp_path):
     pred = OraclePredictor()
-    m, *_ = _run(tmp_path, pred, figures=False, timing=False, write_pred=False)
+    m, *_ = _run(tmp_path, pred, outputs=[])
     a = m["ablation"]
     assert a["scale"] == PARAMS.train.scale
     assert set(a["disabled"]) == set(PARAMS.evaluate.ablation)
@@ -101,14 +100,13 @@ def test_ablation_disables_each_group_at_train_scale_only(tmp_path):
 
 
 def test_ablation_skips_groups_the_model_lacks(tmp_path):
-    m, *_ = _run(tmp_path, OraclePredictor(["rgb", "invdepth", "normal"]), figures=False, timing=False,
-                 write_pred=False)
+    m, *_ = _run(tmp_path, OraclePredictor(["rgb", "invdepth", "normal"]), outputs=[])
     assert m["ablation"]["disabled"]["area"] == {"skipped": "not an input of this model"}
     assert "reduced_without_finetune" not in m["ablation"]
 
 
 def test_empty_frame_is_counted_not_scored(tmp_path):
-    m, *_ = _run(tmp_path, OraclePredictor(), empty_frame=1, figures=False, timing=False, write_pred=False)
+    m, *_ = _run(tmp_path, OraclePredictor(), empty_frame=1, outputs=[])
     r = m["s0.25"]["baseline"]
     assert r["frames"] == 3 and r["frames_empty"] == 1
 
@@ -116,12 +114,11 @@ def test_empty_frame_is_counted_not_scored(tmp_path):
 def test_all_invalid_sequence_is_a_clear_error(tmp_path):
     fs, gs = write_fold(tmp_path, "06", n=1, empty_frame=0)
     with pytest.raises(MetricsError, match="no valid pixel"):
-        evaluate_fold(OraclePredictor(), "06", fs, gs, PARAMS, tmp_path / "e", figures=False, timing=False)
+        evaluate_fold(OraclePredictor(), "06", fs, gs, PARAMS, tmp_path / "e", outputs=[PredictionStore()])
 
 
 def test_median_reference_is_scored_like_the_direct_computation(tmp_path):
-    m, *_ = _run(tmp_path, ConstantPredictor(0.0), ablation=False, figures=False, timing=False,
-                 write_pred=False)
+    m, *_ = _run(tmp_path, ConstantPredictor(0.0), ablation=False, outputs=[])
     acc = MetricAccumulator(1.0, PARAMS.evaluate.thresholds, PARAMS.evaluate.depth_cap)
     for i in range(3):
         f, _, mask = frame_arrays(i, 8, 12)
@@ -134,8 +131,7 @@ def test_median_reference_is_scored_like_the_direct_computation(tmp_path):
 
 
 def test_large_delta_is_clamped_and_counted(tmp_path):
-    m, *_ = _run(tmp_path, ConstantPredictor(10.0), ablation=False, figures=False, timing=False,
-                 write_pred=False)
+    m, *_ = _run(tmp_path, ConstantPredictor(10.0), ablation=False, outputs=[])
     c = m["s0.25"]["corrected"]
     assert c["pixels_clamped"] == c["pixels"]           # every pixel pushed to the far plane
     assert c["pooled"]["delta3"] == 0.0
@@ -169,7 +165,7 @@ def test_bad_predictor_output_is_an_error(tmp_path, bad):
             return np.zeros((n, h, w + 1), np.float32) if bad == "shape" else np.full((n, h, w), np.nan, np.float32)
 
     with pytest.raises(MetricsError, match="shape" if bad == "shape" else "non-finite"):
-        _run(tmp_path, Bad(), figures=False, timing=False)
+        _run(tmp_path, Bad(), outputs=[PredictionStore()])
 
 
 def test_missing_or_mismatched_stores_are_named(tmp_path):
@@ -229,19 +225,25 @@ def test_evaluate_and_finetune_stages_end_to_end(trained):
     assert list(k for k in r if k.startswith("s")) == ["s0.25"] and "ablation" not in r
 
 
-def test_evaluate_stage_refuses_model_trained_on_the_fold(trained):
+def test_evaluate_stage_refuses_model_trained_on_the_fold(trained, caplog):
     d = trained
-    with pytest.raises(SystemExit):
+    with pytest.raises(SystemExit) as exc:
         _stage("evaluate", ["05", str(d / "models/06"), str(d / "features"), str(d / "gt"), str(d / "eval/05")])
+    assert exc.value.code == 2
+    assert f"{d / 'models/06/model.pt'}: trained on ['05', '00'], which includes the held-out sequence 05" \
+        in caplog.text
     assert not (d / "eval/05").exists() and not list(d.glob("eval/.05.tmp-*"))
 
 
-def test_evaluate_stage_bad_input_leaves_no_output(trained):
+def test_evaluate_stage_bad_input_leaves_no_output(trained, caplog):
     d = trained
-    with pytest.raises(SystemExit):
+    with pytest.raises(SystemExit) as exc:
         _stage("evaluate", ["06", str(d / "models/missing"), str(d / "features"), str(d / "gt"), str(d / "eval/06")])
+    assert exc.value.code == 2 and f"{d / 'models/missing/model.pt'}: model file not found" in caplog.text
+    caplog.clear()
     (d / "gt/06.zarr/s0.5/mask/zarr.json").write_text("{ truncated")
-    with pytest.raises(SystemExit):
+    with pytest.raises(SystemExit) as exc:
         _stage("evaluate", ["06", str(d / "models/06"), str(d / "features"), str(d / "gt"), str(d / "eval/06")])
+    assert exc.value.code == 2 and str(d / "gt/06.zarr") in caplog.text
     assert not (d / "eval/06").exists()
     assert not list(d.glob("eval/.06.tmp-*"))

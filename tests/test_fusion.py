@@ -177,7 +177,7 @@ def test_stage_outputs_and_report(street: dict[str, Path]) -> None:
     for name, m in (("camera", cam), ("laser", las)):
         assert r[name]["frames_integrated"] == 4
         assert r[name]["triangles"] == len(m.triangles)
-        assert r[name]["seconds_per_frame"] > 0
+        assert not any(k.startswith("seconds") for k in r[name])  # timings live apart
     assert r["laser"]["depth_images"] > 4  # several virtual views per scan
     for png in ("camera.png", "laser.png"):
         img = read_image(out / png)
@@ -221,21 +221,14 @@ def test_real_data_skips_quality(street: dict[str, Path], tmp_path: Path) -> Non
 
 
 def test_rerun_is_identical(street: dict[str, Path], tmp_path: Path) -> None:
-    """Same inputs and params: byte-identical meshes and previews; the report differs only in
-    its timings."""
+    """Same inputs and params: byte-identical meshes, previews and report (its timings are
+    written to a separate file)."""
     out = tmp_path / "again"
-    run(street["raw"], street["stereo"], out)
-    for name in ("camera.ply", "laser.ply", "camera.png", "laser.png"):
+    run(street["raw"], street["stereo"], out, "--timing", str(tmp_path / "again.timing.json"))
+    for name in ("camera.ply", "laser.ply", "camera.png", "laser.png", "report.json"):
         assert (out / name).read_bytes() == (street["out"] / name).read_bytes(), name
-
-    def untimed(path: Path) -> dict:
-        r = json.loads(path.read_text())
-        for k in ("camera", "laser"):
-            r[k] = {a: b for a, b in r[k].items() if not a.startswith("seconds")}
-        r["quality"].pop("seconds")
-        return r
-
-    assert untimed(out / "report.json") == untimed(street["out"] / "report.json")
+    timing = json.loads((tmp_path / "again.timing.json").read_text())
+    assert timing["camera"]["seconds_per_frame"] > 0 and timing["laser"]["seconds_per_frame"] > 0
 
 
 def no_output(out: Path) -> bool:
@@ -248,7 +241,8 @@ def no_output(out: Path) -> bool:
     (np.nan, "NaN"),
 ])
 def test_bad_camera_depth_is_a_clear_error(street: dict[str, Path], tmp_path: Path,
-                                           fill: float, match: str) -> None:
+                                           fill: float, match: str,
+                                           caplog: pytest.LogCaptureFixture) -> None:
     from meshedup.kitti import open_raw
 
     seq = open_raw(street["raw"])
@@ -259,7 +253,7 @@ def test_bad_camera_depth_is_a_clear_error(street: dict[str, Path], tmp_path: Pa
     out = tmp_path / "fused"
     with pytest.raises(SystemExit) as e:
         run(street["raw"], bad, out)
-    assert e.value.code == 2 and no_output(out)
+    assert e.value.code == 2 and match in caplog.text and no_output(out)
 
 
 def test_laser_out_of_range_is_a_clear_error(street: dict[str, Path]) -> None:
@@ -282,13 +276,18 @@ def test_failed_stage_leaves_no_output(street: dict[str, Path], tmp_path: Path,
                                        monkeypatch: pytest.MonkeyPatch) -> None:
     import meshedup.preview
 
-    def broken(*a, **k):  # noqa: ANN002, ANN003, ANN202
+    platforms = []
+
+    def broken(path, mesh, pose, cfg, platform):  # noqa: ANN001, ANN202
+        platforms.append(platform)
         raise RuntimeError("renderer died")
 
     monkeypatch.setattr(meshedup.preview, "write_preview", broken)
     out = tmp_path / "fused"
-    with pytest.raises(SystemExit):
-        run(street["raw"], street["stereo"], out)
+    # a RuntimeError is a bug, not bad input: it propagates with its traceback (not exit 2)
+    with pytest.raises(RuntimeError, match="renderer died"):
+        run(street["raw"], street["stereo"], out, "render.platform=osmesa")
+    assert platforms == ["osmesa"]   # the previews render on render.platform, the one GL setting
     assert no_output(out)
 
 

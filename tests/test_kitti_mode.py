@@ -1,4 +1,5 @@
-"""Real-KITTI mode, through exactly the code path a user's tree takes (issue 7, item 3).
+"""Real-KITTI mode, through exactly the code path a user's tree takes (README, "Running on your
+KITTI odometry data").
 
 No real KITTI here: a synthetic sequence is copied into a bare KITTI odometry tree (sequences/,
 poses/, no truth mesh, no meta file) and the real ``dvc.yaml`` runs on it with

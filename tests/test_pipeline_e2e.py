@@ -71,8 +71,16 @@ def test_second_repro_runs_nothing(project: Path):
 
 
 def test_dvc_shows_metrics_and_plots(project: Path):
-    shown = run(["dvc", "metrics", "show", "--json"], project).stdout
-    assert "data/report/metrics.json" in shown and "data/eval/06/metrics.json" in shown
+    shown = json.loads(run(["dvc", "metrics", "show", "--json"], project).stdout)
+    files = shown["workspace"]["data"]
+    assert set(files) == {"data/metrics/mean.json", "data/metrics/06.json", "data/metrics/05.json",
+                          "data/metrics/00.json"}
+    for f in files.values():
+        assert set(f["data"]) == {"baseline", "corrected", "reference"}
+    table = run(["dvc", "metrics", "show"], project).stdout
+    assert max(map(len, table.splitlines())) <= 200, table
+    # the metrics are in git, so HEAD has them (a diff against HEAD needs no rerun)
+    assert "data/metrics/mean.json" in run(["git", "ls-files", "data/metrics"], project).stdout
     plots = run(["dvc", "plots", "show", "--json"], project).stdout
     assert "data/models/06/live/plots/metrics" in plots
 
@@ -94,11 +102,9 @@ def test_forced_rerun_is_deterministic(project: Path):
                "train@06", "evaluate@06"]
     run(["dvc", "repro", "--force", "--single-item", *targets], project)
     after = _lock_hashes(project)
-    # fuse's folder holds report.json with its timings: compare its meshes file by file
-    changed = [k for k in before if before[k] != after.get(k) and k != "fuse@00:data/fused/00"]
+    changed = [k for k in before if before[k] != after.get(k)]
     assert not changed, changed
     assert [hashlib.sha256(p.read_bytes()).hexdigest() for p in meshes] == before_meshes
-    # render depends on the two meshes, not on fuse's whole folder (report.json has timings):
     # fuse rerun alone leaves render up to date
     run(["dvc", "repro", "--force", "--single-item", "fuse@00"], project)
     assert "up to date" in run(["dvc", "status", "render@00"], project).stdout
@@ -109,5 +115,12 @@ def test_exp_run_with_train_param_reruns_only_downstream(project: Path):
     kinds = {s.split("@")[0] for s in _stages_run(res.stdout)}
     assert "train" in kinds
     assert kinds <= {"train", "evaluate", "finetune", "report"}, kinds
-    table = run(["dvc", "exp", "show", "--json"], project).stdout
-    assert "lr3e-4" in table
+    rows = json.loads(run(["dvc", "exp", "show", "--json"], project).stdout)
+
+    def corrected(row: dict) -> float:
+        return row["data"]["metrics"]["data/metrics/mean.json"]["data"]["corrected"]["rmse"]
+
+    base = rows[0]                                       # the commit the experiment started from
+    exp = next(e for r in rows for e in (r.get("experiments") or []) if e.get("name") == "lr3e-4")
+    exp_row = exp["revs"][0]
+    assert corrected(base) != corrected(exp_row)         # both carry metrics, and they differ

@@ -3,14 +3,17 @@ hand-made frames with known answers."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from meshedup.config import ReferencesConfig
+from meshedup.config import load_params
 from meshedup.prior import PRIOR_CHANNELS, Prior, input_channels
 from meshedup.references import FILLERS, ReferenceError, fill
 
-CFG = ReferencesConfig()
+CFG = load_params(Path(__file__).resolve().parents[1] / "params.yaml").references
 
 
 def _two_planes() -> np.ndarray:
@@ -49,8 +52,8 @@ def test_ipbasic_prefers_the_nearer_surface_and_extends_to_the_top():
     out = fill("ipbasic", inv, CFG)
     assert out[8, 4] == pytest.approx(0.5, rel=1e-4)
     assert np.all(out[:4] > 0)                        # extended to the image top (sky filled)
-    cfg = ReferencesConfig(ipbasic_extend_top=False, ipbasic_large_fill=1, ipbasic_small_fill=1,
-                           ipbasic_close=1, ipbasic_dilate=1)
+    cfg = replace(CFG, ipbasic_extend_top=False, ipbasic_large_fill=1, ipbasic_small_fill=1,
+                  ipbasic_close=1, ipbasic_dilate=1)
     out2 = fill("ipbasic", inv, cfg)
     assert np.all(out2[:3] == 0)                      # nothing invents the sky without those steps
 
@@ -82,7 +85,7 @@ def test_bad_inputs_are_named():
     with pytest.raises(ReferenceError, match="finite"):
         fill("nearest", bad, CFG)
     with pytest.raises(ReferenceError, match="ipbasic_dilate"):
-        fill("ipbasic", _two_planes(), ReferencesConfig(ipbasic_dilate=4))
+        fill("ipbasic", _two_planes(), replace(CFG, ipbasic_dilate=4))
 
 
 def test_prior_offset_makes_a_zero_residual_equal_the_filler():
@@ -98,5 +101,5 @@ def test_prior_offset_makes_a_zero_residual_equal_the_filler():
     # relative: the output is scaled by the filled inverse depth
     _, offset_r, scale_r = Prior("nearest", CFG, 1.0, relative=True).inputs(inv)
     assert np.array_equal(offset_r, offset) and np.array_equal(scale_r[0], filled)
-    assert input_channels(["invdepth"], Prior("nearest")) == ["invdepth", *PRIOR_CHANNELS]
+    assert input_channels(["invdepth"], Prior("nearest", CFG)) == ["invdepth", *PRIOR_CHANNELS]
     assert input_channels(["invdepth"], None) == ["invdepth"]

@@ -272,6 +272,38 @@ def test_unavailable_backend_is_a_clear_error(monkeypatch: pytest.MonkeyPatch) -
         open_backend("pyrender", {"m": mesh}, 0.1, 10.0)
 
 
+def test_backends_import_the_shared_base_not_the_registry() -> None:
+    """No import cycle: each backend imports :mod:`meshedup.render.base`, never the registry
+    :mod:`meshedup.render.backends` that imports the backends (own process: a clean
+    ``sys.modules``)."""
+    import subprocess
+    import sys
+
+    script = ("import sys, meshedup.render.pyrender_backend, meshedup.render.raycast_backend; "
+              "print('meshedup.render.base' in sys.modules, 'meshedup.render.backends' in sys.modules)")
+    res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.stdout.split() == ["True", "False"]
+
+
+def test_cv_to_gl_is_one_axis_flip_shared_by_every_gl_user() -> None:
+    """``T_world_cam @ CV_TO_GL`` is the same camera with OpenGL axes: it looks along its -z
+    (OpenCV's +z) with its +y up (OpenCV's -y); the synthetic cameras and the previews use
+    the same matrix as the feature renderer."""
+    from meshedup import preview
+    from meshedup.render import gl, pyrender_backend
+    from meshedup.synth import camera as synth_camera
+
+    T = _pose(30.0, (1.0, 2.0, 3.0))
+    T_gl = T @ gl.CV_TO_GL
+    np.testing.assert_array_equal(T_gl @ [0.0, 0.0, -1.0, 0.0], T @ [0.0, 0.0, 1.0, 0.0])
+    np.testing.assert_array_equal(T_gl @ [0.0, 1.0, 0.0, 0.0], T @ [0.0, -1.0, 0.0, 0.0])
+    np.testing.assert_array_equal(T_gl @ [1.0, 0.0, 0.0, 0.0], T @ [1.0, 0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(T_gl[:, 3], T[:, 3])   # same centre
+    assert preview.CV_TO_GL is gl.CV_TO_GL and synth_camera.CV_TO_GL is gl.CV_TO_GL
+    assert pyrender_backend.gl is gl and not hasattr(pyrender_backend, "CV_TO_GL")
+
+
 # ----------------------------------------------------------------------------- the stage
 @lru_cache(maxsize=None)
 def _meshes() -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]]:

@@ -10,7 +10,7 @@ import pytest
 
 from eval_fixtures import ConstantPredictor, OraclePredictor, write_fold
 from meshedup.config import load_params
-from meshedup.evaluate import evaluate_fold
+from meshedup.evaluate import Figures, InferenceTiming, evaluate_fold
 from meshedup.report import build_report
 from meshedup.store import StoreError
 
@@ -27,11 +27,12 @@ def eval_root(tmp_path_factory) -> Path:
         fs, gs = write_fold(root, f, n=2)
         out = root / "eval" / f
         out.mkdir(parents=True)
-        evaluate_fold(preds[f], f, fs, gs, PARAMS, out, write_pred=False, figures=(k == 0))
+        evaluate_fold(preds[f], f, fs, gs, PARAMS, out,
+                      outputs=[Figures(), InferenceTiming()] if k == 0 else [InferenceTiming()])
         red = root / "eval" / f"{f}_reduced"
         red.mkdir()
         evaluate_fold(OraclePredictor(["rgb", "invdepth", "normal"]), f, fs, gs, PARAMS, red,
-                      write_pred=False, ablation=False, figures=False, timing=False, scales=[0.25])
+                      ablation=False, outputs=[], scales=[0.25])
     return root / "eval"
 
 
@@ -113,16 +114,17 @@ def test_missing_fold_is_a_clear_error(eval_root, tmp_path):
         build_report(eval_root, bad, tmp_path / "bad")
 
 
-def test_report_stage_publishes_atomically(eval_root, tmp_path):
+def test_report_stage_publishes_atomically(eval_root, tmp_path, caplog):
     from pipeline import report
     from pipeline._stage import run_stage
 
     out = tmp_path / "report"
     run_stage("report", report._paths, report.main, ["--params", "params.yaml", str(eval_root), str(out)])
     assert (out / "report.md").is_file() and (out / "metrics.json").is_file()
-    with pytest.raises(SystemExit):
+    with pytest.raises(SystemExit) as exc:
         run_stage("report", report._paths, report.main, ["--params", "params.yaml", str(tmp_path / "none"),
                                                           str(tmp_path / "r2")])
+    assert exc.value.code == 2 and str(tmp_path / "none") in caplog.text
     assert not (tmp_path / "r2").exists() and not list(tmp_path.glob(".r2.tmp-*"))
 
 

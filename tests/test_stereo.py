@@ -143,7 +143,8 @@ def no_output(out: Path) -> bool:
     return not out.exists() and not list(out.parent.glob(f".{out.name}.tmp-*"))
 
 
-def test_missing_image_is_named_and_leaves_no_output(raw: Path, tmp_path: Path) -> None:
+def test_missing_image_is_named_and_leaves_no_output(raw: Path, tmp_path: Path,
+                                                     caplog: pytest.LogCaptureFixture) -> None:
     import shutil
 
     broken = tmp_path / "raw"
@@ -153,7 +154,7 @@ def test_missing_image_is_named_and_leaves_no_output(raw: Path, tmp_path: Path) 
     out = tmp_path / "00.zarr"
     with pytest.raises(SystemExit) as e:
         run(broken, out)
-    assert e.value.code == 2
+    assert e.value.code == 2 and f"{victim.parent}: " in caplog.text   # names the image folder
     assert no_output(out)
 
 
@@ -170,6 +171,8 @@ def test_failure_mid_sequence_leaves_no_output(raw: Path, tmp_path: Path,
 
     monkeypatch.setattr(stereo, "stereo_depth", dies_on_second_frame)
     out = tmp_path / "00.zarr"
-    with pytest.raises(SystemExit):
+    # a RuntimeError is a bug, not bad input: it propagates with its traceback (not exit 2)
+    with pytest.raises(RuntimeError, match="killed"):
         run(raw, out)
+    assert len(calls) == 2
     assert no_output(out)

@@ -108,6 +108,17 @@ def test_not_a_store(tmp_path):
         store.open_group(tmp_path / "f.zarr", "s0.5")
 
 
+@pytest.mark.parametrize("group", [None, "s0.25"])
+def test_corrupt_member_metadata_names_the_store(tmp_path, group):
+    """A truncated zarr.json of an array is a StoreError naming the store when it is opened, not
+    a JSONDecodeError (a ValueError, but not bad input's class) when the array is first used."""
+    path = tmp_path / "f.zarr"
+    _write_store(path)
+    (path / "s0.25" / "features" / "zarr.json").write_text("{ truncated")
+    with pytest.raises(StoreError, match=rf"{path}: cannot open store \(JSONDecodeError"):
+        store.open_group(path, group)
+
+
 def test_writer_rejects_wrong_frame_shape_and_short_writes(tmp_path):
     g = store.create_group(tmp_path / "g.zarr")
     w = store.FrameWriter(g, "depth", 3, (4, 6), 2)

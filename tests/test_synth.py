@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -11,10 +12,11 @@ import pytest
 
 from meshedup import kitti
 from meshedup.config import load_params
+from meshedup.errors import InputError
 from meshedup.synth import primitives as prim
 from meshedup.synth import textures as tx
 from meshedup.synth.camera import CameraRig
-from meshedup.synth.generate import generate_sequence, plan_sequence
+from meshedup.synth.generate import check_seeds, generate_sequence, plan_sequence, seed_of
 from meshedup.synth.lidar import true_T_cam0_velo, written_T_cam0_velo
 from pipeline import synthesize
 
@@ -229,10 +231,56 @@ def test_trajectory_steps_and_rigid_poses() -> None:
 
 # ----------------------------------------------------------------------------- stage
 def test_stage_unknown_sequence_names_it(tmp_path: Path) -> None:
-    args = synthesize.argparse.Namespace(seq="42", out=tmp_path / "raw")
-    with pytest.raises(ValueError, match="'42'"):
+    args = synthesize.argparse.Namespace(seq="x1", out=tmp_path / "raw")
+    with pytest.raises(InputError, match=r"'x1'.*synth\.seed_base"):
         synthesize.main(args, load_params(PARAMS, TINY))
     assert not (tmp_path / "raw").exists()
+
+
+def test_unlisted_numeric_sequence_seeds_from_seed_base() -> None:
+    cfg = load_params(PARAMS, TINY + ["synth.seed_base=70"]).synth
+    assert seed_of(cfg, "07") == 70 + 7 and seed_of(cfg, "12") == 70 + 12
+    assert all(seed_of(cfg, s) == seed for s, seed in cfg.seeds.items())   # listed seeds win
+    # the same street as listing that seed under synth.seeds
+    listed = dataclasses.replace(cfg, seeds={**cfg.seeds, "07": 77}, seed_base=0)
+    a, b = plan_sequence(cfg, "07"), plan_sequence(listed, "07")
+    assert a.seed == b.seed == 77 and np.array_equal(a.trajectory.T_G_cam0, b.trajectory.T_G_cam0)
+    assert a.scene.layout == b.scene.layout
+
+
+def test_two_sequences_with_one_seed_are_refused(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    cfg = load_params(PARAMS, TINY).synth
+    clash = cfg.seeds["05"] - 7   # 07 then gets the seed of 05
+    msg = f"sequences 05, 07 share seed {cfg.seeds['05']}"
+    with pytest.raises(InputError, match=rf"{msg} .*synth\.seed_base {clash}\)"):
+        check_seeds(dataclasses.replace(cfg, seed_base=clash), ["00", "05", "06", "07"])
+    assert check_seeds(cfg, ["00", "05", "06", "07"])["07"] == cfg.seed_base + 7
+    out = tmp_path / "raw07"
+    with pytest.raises(SystemExit) as exc:
+        synthesize.run_stage("synthesize", synthesize._paths, synthesize.main,
+                             ["--params", str(PARAMS), "07", str(out), *TINY, f"synth.seed_base={clash}",
+                              'data.sequences=["00","05","06","07"]'])
+    assert exc.value.code == 2 and msg in caplog.text
+    assert not out.exists() and not list(tmp_path.glob(".raw07*"))
+
+
+def test_sequence_added_on_the_command_line(tmp_path: Path) -> None:
+    """The README's forms: stage overrides (Hydra grammar) and ``dvc exp run -S`` (DVC applies
+    the same grammar to params.yaml)."""
+    from dvc.utils.hydra import apply_overrides
+
+    added = ['data.sequences=["00","05","06","07"]', "synth.seed_base=70"]
+    out = tmp_path / "raw07"
+    synthesize.run_stage("synthesize", synthesize._paths, synthesize.main,
+                         ["--params", str(PARAMS), "07", str(out), *TINY, *added])
+    meta = json.loads((out / "meta.json").read_text())
+    assert (meta["seq"], meta["seed"]) == ("07", 77)
+    assert len(kitti.open_raw(out).validate()) == 3
+    edited = tmp_path / "params.yaml"
+    shutil.copy(PARAMS, edited)
+    apply_overrides(str(edited), added)
+    p = load_params(edited)
+    assert p.data.sequences == ["00", "05", "06", "07"] and seed_of(p.synth, "07") == 77
 
 
 def test_stage_kitti_mode_validates_and_writes_meta_only(tmp_path: Path, exact_raw: Path) -> None:
@@ -248,7 +296,8 @@ def test_stage_kitti_mode_validates_and_writes_meta_only(tmp_path: Path, exact_r
     assert len(kitti.open_raw(out).validate()) == 3
 
 
-def test_stage_kitti_mode_missing_tr_names_calib(tmp_path: Path, exact_raw: Path) -> None:
+def test_stage_kitti_mode_missing_tr_names_calib(tmp_path: Path, exact_raw: Path,
+                                                  caplog: pytest.LogCaptureFixture) -> None:
     root = tmp_path / "kitti"
     shutil.copytree(exact_raw / "dataset", root)
     calib = root / "sequences" / "00" / "calib.txt"
@@ -263,6 +312,7 @@ def test_stage_kitti_mode_missing_tr_names_calib(tmp_path: Path, exact_raw: Path
                              ["--params", str(PARAMS), "00", str(tmp_path / "raw"), "data.source=kitti",
                               f"data.kitti_root={root}"])
     assert exc.value.code == 2 and not (tmp_path / "raw").exists()
+    assert f"{calib}" in caplog.text and "'Tr'" in caplog.text
 
 
 # ----------------------------------------------------------------------------- building blocks

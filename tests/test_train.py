@@ -18,11 +18,12 @@ from meshedup import store
 from meshedup.config import load_params
 from meshedup.data import CropDataset, DataError, SequenceFrames, compute_stats, expand_features
 from meshedup.losses import berhu
-from meshedup.model import build_model
+from meshedup.model import build_model, model_from_config
 from meshedup.predict import Predictor
-from meshedup.train import CHECKPOINT_NAME, ValDepth, train_fold, train_model, validate
+from meshedup.train import CHECKPOINT_NAME, OnEpoch, ValDepth, train_fold, train_model, validate
 from pipeline import train as stage
 from pipeline._stage import run_stage
+from pipeline.train import LiveLogger
 
 FEATURES = ["rgb", "invdepth", "area", "normal", "edge_ratio", "view_angle"]
 
@@ -69,23 +70,25 @@ def test_resume_gives_same_weights(stores: tuple[Path, Path], tmp_path: Path) ->
     assert not (tmp_path / "ck_full").exists()  # removed once model.pt is published
 
     ck = tmp_path / "ck"
+    live = tmp_path / "resumed" / "live"
 
     def kill(epoch: int, metrics: dict) -> None:
         raise KeyboardInterrupt("killed after the first epoch")
 
     with pytest.raises(KeyboardInterrupt):
-        train_fold(p, "06", fdir, gdir, tmp_path / "resumed", checkpoint_dir=ck, on_epoch=kill)
+        train_fold(p, "06", fdir, gdir, tmp_path / "resumed", checkpoint_dir=ck,
+                   callbacks=[LiveLogger(live), OnEpoch(kill)])
     assert (ck / CHECKPOINT_NAME).is_file() and not (tmp_path / "resumed" / "model.pt").exists()
     # the resumed process starts with a different global RNG state: the checkpoint restores it
     torch.manual_seed(12345)
-    rest = train_fold(p, "06", fdir, gdir, tmp_path / "resumed", checkpoint_dir=ck)
+    rest = train_fold(p, "06", fdir, gdir, tmp_path / "resumed", checkpoint_dir=ck, callbacks=[LiveLogger(live)])
     assert rest.finished and rest.epochs_run == 2
     assert state_equal(full.model.state_dict(), rest.model.state_dict())
     assert [h["train/loss"] for h in full.history] == [h["train/loss"] for h in rest.history]
     # same params and data -> the same model.pt, byte for byte
     assert (tmp_path / "full" / "model.pt").read_bytes() == (tmp_path / "resumed" / "model.pt").read_bytes()
     # DVCLive logs are complete after the resume (rebuilt from the checkpoint's history)
-    tsv = (tmp_path / "resumed" / "live" / "plots" / "metrics" / "train" / "loss.tsv").read_text()
+    tsv = (live / "plots" / "metrics" / "train" / "loss.tsv").read_text()
     assert len(tsv.strip().splitlines()) == 1 + 3
 
 
@@ -121,8 +124,15 @@ def test_ddp_two_cpu_processes_agree(stores: tuple[Path, Path], tmp_path: Path) 
     a = torch.load(tmp_path / "rank0.pt", weights_only=True)
     b = torch.load(tmp_path / "rank1.pt", weights_only=True)
     assert state_equal(a, b)
-    init = build_model(a["conv1.weight"].shape[1], 0.0625, [1, 1, 1, 1], True).state_dict()
-    assert not torch.equal(a["conv1.weight"], init["conv1.weight"])  # it did train
+    # it did train: the weights moved away from the initialisation train_model starts from
+    # (same params, same seed), which is reproducible, so only training can explain a difference
+    p = params()
+    torch.manual_seed(p.train.seed)
+    init = model_from_config(p.model, a["conv1.weight"].shape[1]).state_dict()
+    torch.manual_seed(p.train.seed)
+    assert state_equal(init, model_from_config(p.model, a["conv1.weight"].shape[1]).state_dict())
+    assert init.keys() == a.keys()
+    assert not torch.equal(a["conv1.weight"], init["conv1.weight"])
     assert (tmp_path / "model" / "model.pt").is_file()
 
 

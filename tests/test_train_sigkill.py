@@ -1,5 +1,5 @@
 """A training run SIGKILLed mid-run resumes from its last checkpoint and ends with exactly the
-model an uninterrupted run writes (issue 7, item 4). Runs the stage as DVC does: ``python -m``."""
+model an uninterrupted run writes (README, "Design decisions": checkpoints). Runs the stage as DVC does: ``python -m``."""
 
 from __future__ import annotations
 

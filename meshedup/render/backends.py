@@ -7,41 +7,22 @@ for no surface within ``[znear, zfar]``). Features are computed from those ids b
 
 - ``pyrender`` (:mod:`.pyrender_backend`): OpenGL via pyrender offscreen (EGL or OSMesa).
 - ``raycast`` (:mod:`.raycast_backend`): open3d ``RaycastingScene`` on the CPU (no OpenGL).
+
+This module is only the registry and factory: the backends are imported when opened, and what
+they share (the :class:`Backend` interface, :class:`BackendUnavailable`, :func:`scene_origin`)
+lives in :mod:`.base`, re-exported here; no backend imports this module.
 """
 
 from __future__ import annotations
 
-from typing import Mapping, Protocol
+from typing import Mapping
 
-import numpy as np
-
-from meshedup.render.camera import Camera
+from meshedup.render.base import Backend, BackendUnavailable, scene_origin
 from meshedup.render.triangles import TriangleMesh
 
+__all__ = ["BACKENDS", "Backend", "BackendUnavailable", "open_backend", "scene_origin"]
+
 BACKENDS = ("pyrender", "raycast")
-
-
-class BackendUnavailable(RuntimeError):
-    """The requested backend cannot run here; the message names it and the alternative."""
-
-
-class Backend(Protocol):
-    name: str
-    renderer: str
-    """What does the work (GL vendor / renderer string, or the ray caster)."""
-
-    def ids(self, key: str, camera: Camera) -> np.ndarray:
-        """(H, W) int32 visible-triangle index of mesh ``key`` per pixel, -1 for none."""
-
-    def close(self) -> None: ...
-
-
-def scene_origin(meshes: Mapping[str, TriangleMesh]) -> np.ndarray:
-    """(3,) float64 local origin (centre of the meshes' bounding box): float32 GPU/ray
-    coordinates are taken relative to it so large world coordinates keep their precision."""
-    lo = np.min([m.vertices.min(axis=0) for m in meshes.values()], axis=0)
-    hi = np.max([m.vertices.max(axis=0) for m in meshes.values()], axis=0)
-    return np.round(0.5 * (lo + hi), 3)
 
 
 def open_backend(name: str, meshes: Mapping[str, TriangleMesh], znear: float, zfar: float,

@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from meshedup.errors import InputError
+
 
 @dataclass(frozen=True)
 class Camera:
@@ -69,10 +71,10 @@ class Camera:
 def scaled_size(width: int, height: int, scale: float) -> tuple[int, int]:
     """(w, h) of an image of ``width x height`` pixels at ``scale`` (round half to even)."""
     if not scale > 0:
-        raise ValueError(f"render scale must be > 0, got {scale}")
+        raise InputError(f"render scale must be > 0, got {scale}")
     w, h = int(round(width * scale)), int(round(height * scale))
     if w < 1 or h < 1:
-        raise ValueError(f"scale {scale} of {width} x {height} gives an empty image ({w} x {h})")
+        raise InputError(f"scale {scale} of {width} x {height} gives an empty image ({w} x {h})")
     return w, h
 
 

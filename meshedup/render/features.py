@@ -11,6 +11,8 @@ from __future__ import annotations
 
 from typing import Sequence
 
+from meshedup.errors import InputError
+
 FEATURES: dict[str, tuple[str, ...]] = {
     "rgb": ("rgb.R", "rgb.G", "rgb.B"),
     "mesh_rgb": ("mesh_rgb.R", "mesh_rgb.G", "mesh_rgb.B"),
@@ -46,10 +48,10 @@ ID_CHANNELS: tuple[str, ...] = ("camera_id", "laser_id")
 
 
 def channels_of(groups: Sequence[str]) -> list[str]:
-    """Expand feature groups to channel names; ValueError naming an unknown group."""
+    """Expand feature groups to channel names; InputError naming an unknown group."""
     unknown = [g for g in groups if g not in FEATURES]
     if unknown:
-        raise ValueError(f"unknown feature name(s) {unknown}; known: {sorted(FEATURES)}")
+        raise InputError(f"unknown feature name(s) {unknown}; known: {sorted(FEATURES)}")
     return [c for g in groups for c in FEATURES[g]]
 
 

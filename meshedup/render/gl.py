@@ -1,11 +1,13 @@
 """Headless OpenGL for pyrender: choose the platform before OpenGL is first imported.
 
-PyOpenGL binds its platform (EGL, OSMesa, GLX) at first import, so :func:`offscreen_renderer`
-must run before anything imports ``OpenGL`` or ``pyrender``. ``egl`` is tried first (works on a
-GPU and on Mesa llvmpipe); if an EGL context cannot be created (probed in a subprocess, since a
-failed EGL import cannot be undone in-process), ``osmesa`` is used. A ``PYOPENGL_PLATFORM``
-already set to the preferred platform is trusted as it is (set it to skip the ~1 s probe). Used by the synthetic camera
-renderer and by the feature renderer alike.
+PyOpenGL binds its platform (EGL, OSMesa, GLX) at first import, so :func:`select_platform` (or
+:func:`import_pyrender`, which calls it) must run before anything imports ``OpenGL`` or
+``pyrender``. The preferred platform (``egl`` by default: works on a GPU and on Mesa llvmpipe)
+is tried first; if its context cannot be created (probed in a subprocess, since a failed EGL
+import cannot be undone in-process), the other is used. A ``PYOPENGL_PLATFORM`` already set to
+the preferred platform is trusted as it is (set it to skip the ~1 s probe). Used by the
+synthetic camera renderer, the feature renderer and the fused-mesh previews alike, all on
+``render.platform``; :data:`CV_TO_GL`, the camera-axis change they all need, is defined here once.
 """
 
 from __future__ import annotations
@@ -18,10 +20,17 @@ from typing import Any
 
 import numpy as np
 
+from meshedup.errors import EnvironmentUnavailable
+
 PLATFORMS = ("egl", "osmesa")
 
+CV_TO_GL = np.diag([1.0, -1.0, -1.0, 1.0])
+"""OpenCV/KITTI camera axes (x right, y down, z forward; :mod:`meshedup.render.camera`) ->
+OpenGL camera axes (x right, y up, z backward): ``T_world_cam @ CV_TO_GL`` is the same pose with
+OpenGL axes, as pyrender wants it (the matrix is its own inverse)."""
 
-class RendererUnavailable(RuntimeError):
+
+class RendererUnavailable(EnvironmentUnavailable):
     """No headless OpenGL platform could create a context."""
 
 

@@ -24,15 +24,11 @@ from typing import Any, Mapping
 import numpy as np
 
 from meshedup.render import gl
-from meshedup.render.backends import BackendUnavailable, scene_origin
+from meshedup.render.base import BackendUnavailable, scene_origin
 from meshedup.render.camera import Camera
 from meshedup.render.triangles import TriangleMesh
 
 log = logging.getLogger("meshedup")
-
-CV_TO_GL = np.diag([1.0, -1.0, -1.0, 1.0])
-"""OpenCV camera axes (x right, y down, z forward) -> OpenGL camera axes (y up, z backward)."""
-
 
 SHADER_DIR = Path(__file__).with_name("shaders")
 """Holds ``flat.vert`` / ``flat.frag``: the triangle-id programs used for FLAT renders."""
@@ -106,7 +102,7 @@ class PyrenderBackend:
             znear=self.znear, zfar=self.zfar)
         T = camera.T_world_cam.copy()
         T[:3, 3] -= self.origin
-        pose = T @ CV_TO_GL
+        pose = T @ gl.CV_TO_GL
         if self._cam_node is None:
             self._cam_node = self.scene.add(cam, pose=pose)
         else:

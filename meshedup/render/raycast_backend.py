@@ -12,7 +12,7 @@ from typing import Mapping
 
 import numpy as np
 
-from meshedup.render.backends import BackendUnavailable, scene_origin
+from meshedup.render.base import BackendUnavailable, scene_origin
 from meshedup.render.camera import Camera, pixel_rays
 from meshedup.render.triangles import TriangleMesh
 

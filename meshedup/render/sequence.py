@@ -26,6 +26,7 @@ import numpy as np
 
 from meshedup import workers
 from meshedup.config import Params, to_dict
+from meshedup.errors import InputError
 from meshedup.render.backends import Backend, open_backend
 from meshedup.render.camera import Camera, pixel_rays, scale_intrinsics
 from meshedup.render.features import CHANNELS, ID_CHANNELS, unit_of
@@ -144,7 +145,7 @@ class _FrameSource:
         if self._image is None or self._image[0] != i:
             image = self.seq.image(2, i)
             if (image.shape[1], image.shape[0]) != (self.inputs.width, self.inputs.height):
-                raise ValueError(f"{self.seq.image_path(2, i)}: size {image.shape[1]}x{image.shape[0]} "
+                raise InputError(f"{self.seq.image_path(2, i)}: size {image.shape[1]}x{image.shape[0]} "
                                  f"!= {self.inputs.width}x{self.inputs.height}")
             self._image = (i, image)
         return self._image[1]
@@ -220,9 +221,9 @@ def render_sequence(inputs: SequenceInputs, params: Params, store: Path,
     r = params.render
     n = len(inputs.poses)
     if n == 0:
-        raise ValueError(f"{inputs.raw_dir}: no frames to render")
+        raise InputError(f"{inputs.raw_dir}: no frames to render")
     if not r.scales:
-        raise ValueError("render.scales is empty")
+        raise InputError("render.scales is empty")
     hashes = {"camera": sha256(inputs.camera_ply), "laser": sha256(inputs.laser_ply)}
     common = {
         "A": float(params.data.A), "poses": np.asarray(inputs.poses), "backend": r.backend,

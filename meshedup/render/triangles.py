@@ -5,7 +5,7 @@ does the ray through each pixel centre hit first" (an ``(H, W)`` id image, -1 fo
 feature is computed here from those ids, the camera and the mesh, in float64 and rounded once to
 float32, so the two backends agree exactly wherever their ids agree.
 
-Definitions (``design.md`` §4), for the visible triangle ``(a, b, c)`` (world frame, metres):
+Definitions (camera axes and pixel centres: :mod:`.camera`), for the visible triangle ``(a, b, c)`` (world frame, metres):
 
 - ``normal``: unit ``(b - a) x (c - a)`` (the mesh's own winding, not flipped towards the
   camera), expressed in the camera frame (x right, y down, z forward).
@@ -30,6 +30,7 @@ from typing import Optional
 
 import numpy as np
 
+from meshedup.errors import InputError
 from meshedup.render.camera import Camera
 
 MAX_TRIANGLES = (1 << 24) - 1
@@ -42,7 +43,7 @@ SURFACE_CHANNELS: tuple[str, ...] = (
 """Channels :func:`surface_features` computes (the camera-mesh features other than ``rgb``)."""
 
 
-class MeshError(ValueError):
+class MeshError(InputError):
     """A mesh that cannot be rendered (missing, empty, non-finite); the message names it."""
 
 

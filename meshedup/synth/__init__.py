@@ -11,7 +11,8 @@ Modules, one job each:
 - :mod:`~meshedup.synth.lidar`      spinning-lidar ray-cast scans, the velodyne mount and Tr
 - :mod:`~meshedup.synth.generate`   :func:`generate_sequence` writes one sequence
 
-Everything comes from ``params.synth`` and ``synth.seeds[seq]``.
+Everything comes from ``params.synth`` and the sequence's seed (``synth.seeds[seq]``, else
+``synth.seed_base + int(seq)``; :func:`~meshedup.synth.generate.seed_of`).
 """
 
 from meshedup.synth.generate import generate_sequence, plan_sequence

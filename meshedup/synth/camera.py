@@ -21,12 +21,9 @@ import numpy as np
 
 from meshedup.config import SynthConfig
 from meshedup.kitti import Calib
-from meshedup.render.gl import import_pyrender
+from meshedup.render.gl import CV_TO_GL, import_pyrender
 from meshedup.synth.primitives import Part
 from meshedup.synth.scene import Lighting, Scene
-
-GL_FROM_CV = np.diag([1.0, -1.0, -1.0, 1.0])
-"""OpenCV/KITTI camera axes (x right, y down, z forward) -> OpenGL (x right, y up, z back)."""
 
 
 def intrinsics(cfg: SynthConfig) -> np.ndarray:
@@ -146,7 +143,7 @@ class CameraRig:
             rgb (H, W, 3) uint8 (noise-free) and depth (H, W) float32 metres along the optical
             axis (0 where no surface).
         """
-        self.scene.set_pose(self.cam_node, T_G_cam @ GL_FROM_CV)
+        self.scene.set_pose(self.cam_node, T_G_cam @ CV_TO_GL)
         rgb, depth = self.renderer.render(self.scene, flags=self._pyrender.RenderFlags.FLAT)
         h, w = self.cfg.image_height, self.cfg.image_width
         if rgb.shape != (h, w, 3):

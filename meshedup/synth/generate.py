@@ -3,8 +3,9 @@
 ``out_dir/dataset/sequences/<seq>/`` (calib.txt, times.txt, image_0..3/, velodyne/),
 ``out_dir/dataset/poses/<seq>.txt``, ``out_dir/truth.ply`` (the true static scene, world frame =
 cam0 of the first pose, vertex colours) and ``out_dir/meta.json``. Everything follows from
-``params.synth`` and ``synth.seeds[seq]``: same params and seed give byte-identical files
-(on the same OpenGL renderer).
+``params.synth`` and the sequence's seed (:func:`seed_of`: ``synth.seeds[seq]``, else
+``synth.seed_base + int(seq)``): same params and seed give byte-identical files (on the same
+OpenGL renderer).
 
 Moving cars are rendered and scanned at their per-frame poses but are NOT in truth.ply (there is
 no single static pose for them); their per-frame world poses and sizes are in meta.json.
@@ -12,6 +13,7 @@ no single static pose for them); their per-frame world poses and sizes are in me
 
 from __future__ import annotations
 
+import re
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -22,6 +24,7 @@ import numpy as np
 
 from meshedup import kitti
 from meshedup.config import Params, SynthConfig, to_dict
+from meshedup.errors import InputError
 from meshedup.store import write_json
 from meshedup.synth.camera import CameraRig, add_noise, make_calib, to_grey
 from meshedup.synth.lidar import Lidar, true_T_cam0_velo, written_T_cam0_velo
@@ -38,10 +41,29 @@ TRUTH_NOTE = ("truth.ply: the static scene (road, curbs, sidewalks, yards, build
 
 
 def seed_of(cfg: SynthConfig, seq: str) -> int:
-    """The seed of sequence ``seq``; a clear error when params has none."""
-    if seq not in cfg.seeds:
-        raise ValueError(f"synth.seeds has no seed for sequence '{seq}' (known: {sorted(cfg.seeds)})")
-    return int(cfg.seeds[seq])
+    """The seed of sequence ``seq``: ``synth.seeds[seq]`` when listed, else
+    ``synth.seed_base + int(seq)`` for a numeric name; a clear error for any other name."""
+    if seq in cfg.seeds:
+        return int(cfg.seeds[seq])
+    if re.fullmatch(r"[0-9]+", seq):
+        return int(cfg.seed_base) + int(seq)
+    raise InputError(f"synth.seeds has no seed for sequence '{seq}' and the name is not a number "
+                     f"for synth.seed_base + <seq> (listed: {sorted(cfg.seeds)})")
+
+
+def check_seeds(cfg: SynthConfig, sequences: Iterable[str]) -> dict[str, int]:
+    """The seed of each of ``sequences``; a clear error when two share one (the same street
+    twice would put a held-out sequence into the training set)."""
+    seeds = {s: seed_of(cfg, s) for s in dict.fromkeys(sequences)}
+    by_seed: dict[int, list[str]] = {}
+    for s, seed in seeds.items():
+        by_seed.setdefault(seed, []).append(s)
+    same = {seed: names for seed, names in by_seed.items() if len(names) > 1}
+    if same:
+        clashes = "; ".join(f"sequences {', '.join(n)} share seed {seed}" for seed, n in sorted(same.items()))
+        raise InputError(f"{clashes} (synth.seeds {dict(cfg.seeds)}, synth.seed_base {cfg.seed_base}): "
+                         "they would be the same street")
+    return seeds
 
 
 @dataclass
@@ -60,7 +82,7 @@ class SynthPlan:
 def plan_sequence(cfg: SynthConfig, seq: str) -> SynthPlan:
     """Street, trajectory, scene and calibration of ``seq`` (no rendering)."""
     if cfg.frames < 1:
-        raise ValueError(f"synth.frames must be >= 1, got {cfg.frames}")
+        raise InputError(f"synth.frames must be >= 1, got {cfg.frames}")
     seed = seed_of(cfg, seq)
     sc = cfg.scene
     rng_traj = np.random.default_rng([seed, STREAM_TRAJ])
@@ -94,7 +116,7 @@ def write_png(path: Path, image: np.ndarray, level: int) -> None:
     from PIL import Image
 
     if not 0 <= level <= 9:
-        raise ValueError(f"synth.png_compression must be 0..9, got {level}")
+        raise InputError(f"synth.png_compression must be 0..9, got {level}")
     Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8)).save(
         path, format="PNG", optimize=False, compress_level=level)
 
@@ -117,7 +139,8 @@ def generate_sequence(params: Params, seq: str, out_dir: Path,
 
     Args:
         params: the whole params (synth section and render.platform used).
-        seq: sequence name, a key of ``synth.seeds``.
+        seq: sequence name, a key of ``synth.seeds`` or a number (:func:`seed_of`); its seed
+            must differ from those of ``data.sequences`` (:func:`check_seeds`).
         out_dir: destination (the caller publishes it atomically).
         wrap: wraps the frame iterator (e.g. a progress bar).
 
@@ -125,6 +148,7 @@ def generate_sequence(params: Params, seq: str, out_dir: Path,
         meta.json's content, plus ``timings`` (seconds per phase, not written to meta.json).
     """
     cfg = params.synth
+    check_seeds(cfg, [*params.data.sequences, seq])
     out_dir = Path(out_dir)
     seqd = plan_sequence(cfg, seq)
     root = out_dir / "dataset"

@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from meshedup.config import SynthConfig
+from meshedup.errors import InputError
 from meshedup.synth.primitives import Part
 from meshedup.synth.scene import Scene
 from meshedup.synth.trajectory import R_BODY_CAM, rotation
@@ -29,7 +30,7 @@ def true_T_cam0_velo(cfg: SynthConfig) -> np.ndarray:
     """4x4 true velodyne -> cam0 transform of the synthetic mount."""
     off = np.asarray(cfg.lidar.offset, dtype=np.float64)
     if off.shape != (3,):
-        raise ValueError(f"synth.lidar.offset must have 3 numbers, got {cfg.lidar.offset}")
+        raise InputError(f"synth.lidar.offset must have 3 numbers, got {cfg.lidar.offset}")
     T = np.eye(4)
     T[:3, :3] = R_CAM_VELO
     T[:3, 3] = off
@@ -49,7 +50,7 @@ def beam_directions(cfg: SynthConfig) -> np.ndarray:
     """(rings * azimuth_steps, 3) unit ray directions in the velodyne frame, ring-major."""
     lc = cfg.lidar
     if lc.rings < 1 or lc.azimuth_steps < 1:
-        raise ValueError("synth.lidar.rings and azimuth_steps must be >= 1")
+        raise InputError("synth.lidar.rings and azimuth_steps must be >= 1")
     el = np.deg2rad(np.linspace(lc.fov_up, lc.fov_down, lc.rings))
     az = 2.0 * np.pi * np.arange(lc.azimuth_steps) / lc.azimuth_steps
     e, a = np.meshgrid(el, az, indexing="ij")

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from meshedup.config import SynthConfig
+from meshedup.errors import InputError
 from meshedup.synth import textures as tx
 from meshedup.synth.primitives import UP, Part, blob, box, concat, cylinder, frame_from_x, quad
 from meshedup.synth.trajectory import Centreline, lane_centre, uniform
@@ -28,13 +29,13 @@ FACADE_SAMPLES = 7
 
 def _tint(values: list[float], what: str) -> tuple[float, float, float]:
     if len(values) != 3:
-        raise ValueError(f"synth.scene.{what} must have 3 values, got {values}")
+        raise InputError(f"synth.scene.{what} must have 3 values, got {values}")
     return (float(values[0]), float(values[1]), float(values[2]))
 
 
 def _pick(rng: np.random.Generator, palette: list[list[float]], what: str) -> tuple[float, float, float]:
     if not palette:
-        raise ValueError(f"synth.scene.{what} is empty")
+        raise InputError(f"synth.scene.{what} is empty")
     return _tint(palette[int(rng.integers(len(palette)))], what)
 
 
@@ -245,9 +246,9 @@ def build_scene(cfg: SynthConfig, line: Centreline, s_start: float, s_end: float
     """Build the street between arc lengths s_start..s_end (m) for a ``frames``-long sequence."""
     sc = cfg.scene
     if sc.lanes < 1:
-        raise ValueError(f"synth.scene.lanes must be >= 1, got {sc.lanes}")
+        raise InputError(f"synth.scene.lanes must be >= 1, got {sc.lanes}")
     if cfg.moving_cars > 0 and sc.lanes < 2:
-        raise ValueError("synth.moving_cars needs synth.scene.lanes >= 2 (they use the oncoming lane)")
+        raise InputError("synth.moving_cars needs synth.scene.lanes >= 2 (they use the oncoming lane)")
 
     def gen(stream: int) -> np.random.Generator:
         return np.random.default_rng([seed, stream])
@@ -255,9 +256,9 @@ def build_scene(cfg: SynthConfig, line: Centreline, s_start: float, s_end: float
     rng_tex, rng_layout, rng_light, rng_moving = gen(11), gen(12), gen(13), gen(14)
     strength = cfg.texture_strength
     if len(sc.brick_size) != 2:
-        raise ValueError(f"synth.scene.brick_size must be [length, height], got {sc.brick_size}")
+        raise InputError(f"synth.scene.brick_size must be [length, height], got {sc.brick_size}")
     if sc.texture_px % 4:
-        raise ValueError(f"synth.scene.texture_px must be a multiple of 4, got {sc.texture_px}")
+        raise InputError(f"synth.scene.texture_px must be a multiple of 4, got {sc.texture_px}")
     textures = tx.materials(rng_tex, sc.texture_px, strength, sc.texture_tile,
                             (sc.brick_size[0], sc.brick_size[1]), sc.panel_size, sc.paving_slab)
     tiles = {name: (sc.texture_tile, sc.texture_tile) for name in textures}

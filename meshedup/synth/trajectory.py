@@ -2,8 +2,8 @@
 
 Frames: the street is built in a ground frame G (x along the initial driving direction, y
 left, z up, origin on the road centreline below the first pose, road surface at z = 0). The
-KITTI world frame W is cam0 of the first pose; :func:`to_world` converts. Camera axes follow
-KITTI: x right, y down, z forward.
+KITTI world frame W is cam0 of the first pose; :attr:`Trajectory.T_W_G` converts
+(:meth:`Trajectory.poses_world`). Camera axes follow KITTI: x right, y down, z forward.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from meshedup.config import SynthConfig
+from meshedup.errors import InputError
 
 R_BODY_CAM = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 """Camera axes (x right, y down, z forward) in the body frame (x forward, y left, z up)."""
@@ -21,7 +22,7 @@ R_BODY_CAM = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 def uniform(rng: np.random.Generator, lo_hi: list[float], size: int | None = None) -> np.ndarray | float:
     """Draw from U[lo, hi] given a ``[min, max]`` params pair."""
     if len(lo_hi) != 2 or lo_hi[0] > lo_hi[1]:
-        raise ValueError(f"expected a [min, max] pair, got {lo_hi}")
+        raise InputError(f"synth: expected a [min, max] pair with min <= max, got {lo_hi}")
     return rng.uniform(lo_hi[0], lo_hi[1], size)
 
 

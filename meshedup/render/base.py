@@ -1,0 +1,39 @@
+"""What every triangle-id backend shares: the interface, its error and the local origin.
+
+A leaf module (it imports no backend), so :mod:`.pyrender_backend` and :mod:`.raycast_backend`
+import from here and :mod:`.backends` (the registry and factory) imports them lazily, without a
+cycle.
+"""
+
+from __future__ import annotations
+
+from typing import Mapping, Protocol
+
+import numpy as np
+
+from meshedup.errors import EnvironmentUnavailable
+from meshedup.render.camera import Camera
+from meshedup.render.triangles import TriangleMesh
+
+
+class BackendUnavailable(EnvironmentUnavailable):
+    """The requested backend cannot run here; the message names it and the alternative."""
+
+
+class Backend(Protocol):
+    name: str
+    renderer: str
+    """What does the work (GL vendor / renderer string, or the ray caster)."""
+
+    def ids(self, key: str, camera: Camera) -> np.ndarray:
+        """(H, W) int32 visible-triangle index of mesh ``key`` per pixel, -1 for none."""
+
+    def close(self) -> None: ...
+
+
+def scene_origin(meshes: Mapping[str, TriangleMesh]) -> np.ndarray:
+    """(3,) float64 local origin (centre of the meshes' bounding box): float32 GPU/ray
+    coordinates are taken relative to it so large world coordinates keep their precision."""
+    lo = np.min([m.vertices.min(axis=0) for m in meshes.values()], axis=0)
+    hi = np.max([m.vertices.max(axis=0) for m in meshes.values()], axis=0)
+    return np.round(0.5 * (lo + hi), 3)
