@@ -315,8 +315,47 @@ stages:
         - data/eval/${item}_reduced/metrics.json:
             cache: false
 
+  remesh:
+    foreach: ${folds}
+    do:
+      cmd: python -m pipeline.remesh ${item} data/features/${item}.zarr data/eval/${item} data/fused/${item} data/raw/${item} data/corrected/${item} --truth data/truth/${item}.zarr
+      deps:
+        - pipeline/remesh.py
+        - pipeline/__init__.py
+        - pipeline/_stage.py
+        - meshedup/__init__.py
+        - meshedup/config.py
+        - meshedup/errors.py
+        - meshedup/references.py
+        - meshedup/progress.py
+        - meshedup/store.py
+        - meshedup/remesh.py
+        - meshedup/mesh_metrics.py
+        - meshedup/quality.py
+        - meshedup/fusion.py
+        - meshedup/kitti.py
+        - meshedup/viz.py
+        - meshedup/preview.py
+        - meshedup/render/__init__.py
+        - meshedup/render/gl.py
+        - data/features/${item}.zarr
+        - data/eval/${item}/pred.zarr
+        - data/eval/${item}/details.json
+        - data/fused/${item}
+        - data/raw/${item}
+        - data/truth/${item}.zarr
+      params:
+        - remesh
+        - fusion
+        - stereo.min_depth
+        - train.scale
+        - data.A
+        - references
+      outs:
+        - data/corrected/${item}
+
   report:
-    cmd: python -m pipeline.report data/eval data/report --metrics data/metrics/mean.json
+    cmd: python -m pipeline.report data/eval data/report --metrics data/metrics/mean.json --meshes data/corrected
     deps:
       - pipeline/report.py
       - pipeline/__init__.py
@@ -328,6 +367,7 @@ stages:
       - meshedup/progress.py
       - meshedup/store.py
       - meshedup/report.py
+      - meshedup/mesh_report.py
       - meshedup/viz.py
       - meshedup/evaluate.py
       - meshedup/metrics.py
@@ -335,6 +375,7 @@ stages:
       - meshedup/render/__init__.py
       - meshedup/render/features.py
       - data/eval
+      - data/corrected
     params:
       - folds
       - evaluate

@@ -4,13 +4,19 @@
 # below (the sections below *are* the cpu profile, so `-S train.lr=...` acts on it directly);
 # switch with `dvc exp run -S profile=paper`, and tune paper's own values with
 # `-S profiles.paper.train.epochs=...`.
+# The file is kept in the form `dvc exp run -S` writes (block lists, comments on their own
+# line), so setting a value changes that line only (tests/test_config.py).
 profile: cpu
 profiles:
   cpu: {}   # the sections below are the cpu profile
   paper:
     model:
       width: 1.0
-      blocks: [3, 4, 6, 3]
+      blocks:
+      - 3
+      - 4
+      - 6
+      - 3
       refine: 0   # the paper's FCRN exactly; 16 adds the refinement head of the cpu profile
       skips: false
       prior: none
@@ -26,19 +32,31 @@ profiles:
     evaluate:
       finetune_epochs: 50
 
-folds: ["06", "05", "00"]   # held-out sequence of split 1, 2, 3 (the paper's order)
-
+# held-out sequence of split 1, 2, 3 (the paper's order)
+folds:
+- '06'
+- '05'
+- '00'
 data:
   source: synthetic
-  kitti_root: null
-  kitti_raw: []   # source kitti_raw: [{drive: <date>/<date>_drive_XXXX_sync, first: 0, last: null}, ...], one per sequence
-  sequences: ["00", "05", "06"]
+  kitti_root:   # empty = null
+  # source kitti_raw: [{drive: <date>/<date>_drive_XXXX_sync, first: 0, last: null}, ...], one per sequence
+  kitti_raw: []
+  sequences:
+  - '00'
+  - '05'
+  - '06'
   A: 1.0
-  features: [rgb, invdepth, area, normal, edge_ratio, view_angle]
-
+  features:
+  - rgb
+  - invdepth
+  - area
+  - normal
+  - edge_ratio
+  - view_angle
 synth:
   frames: 50
-  seeds: {"00": 0, "05": 5, "06": 6}
+  seeds: {'00': 0, '05': 5, '06': 6}
   seed_base: 0   # a sequence not in seeds, e.g. 07, gets seed_base + 7 (README "Configuration")
   image_width: 1241
   image_height: 376
@@ -66,16 +84,25 @@ synth:
     max_range: 120.0
     range_noise: 0.02
     dropout: 0.05
-    offset: [0.0, -0.08, -0.27]
+    offset:
+    - 0.0
+    - -0.08
+    - -0.27
   vehicle:
     cam0_height: 1.65
     step_jitter: 0.05
     lateral_wobble: 0.15
     yaw_wobble: 1.0
     pitch_roll: 0.3
-    wobble_period: [20.0, 60.0]
-    segment_length: [25.0, 70.0]
-    curve_radius: [60.0, 200.0]
+    wobble_period:
+    - 20.0
+    - 60.0
+    segment_length:
+    - 25.0
+    - 70.0
+    curve_radius:
+    - 60.0
+    - 200.0
     straight_prob: 0.35
     centreline_step: 0.25
   scene:
@@ -86,16 +113,34 @@ synth:
     parking_width: 2.2
     curb_height: 0.15
     curb_width: 0.2
-    sidewalk_width: [2.0, 4.0]
+    sidewalk_width:
+    - 2.0
+    - 4.0
     yard_depth: 30.0
-    setback: [0.0, 7.0]
-    building_length: [8.0, 22.0]
-    building_height: [6.0, 20.0]
-    building_depth: [8.0, 14.0]
-    building_gap: [0.0, 8.0]
-    floor_height: [2.8, 3.6]
-    window_width: [0.9, 1.6]
-    window_height: [1.2, 1.8]
+    setback:
+    - 0.0
+    - 7.0
+    building_length:
+    - 8.0
+    - 22.0
+    building_height:
+    - 6.0
+    - 20.0
+    building_depth:
+    - 8.0
+    - 14.0
+    building_gap:
+    - 0.0
+    - 8.0
+    floor_height:
+    - 2.8
+    - 3.6
+    window_width:
+    - 0.9
+    - 1.6
+    window_height:
+    - 1.2
+    - 1.8
     pier_min: 0.6
     sill_height: 0.9
     door_width: 1.2
@@ -103,27 +148,55 @@ synth:
     relief_depth: 0.2
     cornice: 0.3
     fence_prob: 0.4
-    fence_height: [0.9, 1.6]
+    fence_height:
+    - 0.9
+    - 1.6
     fence_post_spacing: 2.5
     slat_width: 0.08
     slat_gap: 0.07
     slat_depth: 0.02
-    car_spacing: [0.8, 12.0]
-    car_length: [3.8, 4.9]
-    car_width: [1.65, 1.9]
-    car_height: [1.4, 1.6]
+    car_spacing:
+    - 0.8
+    - 12.0
+    car_length:
+    - 3.8
+    - 4.9
+    car_width:
+    - 1.65
+    - 1.9
+    car_height:
+    - 1.4
+    - 1.6
     wheel_radius: 0.32
-    moving_car_speed: [0.5, 1.2]
-    moving_car_start: [15.0, 50.0]
-    pole_spacing: [15.0, 35.0]
-    pole_height: [4.0, 8.0]
+    moving_car_speed:
+    - 0.5
+    - 1.2
+    moving_car_start:
+    - 15.0
+    - 50.0
+    pole_spacing:
+    - 15.0
+    - 35.0
+    pole_height:
+    - 4.0
+    - 8.0
     pole_radius: 0.08
-    tree_spacing: [7.0, 25.0]
-    trunk_height: [1.5, 3.0]
-    trunk_radius: [0.1, 0.25]
-    crown_radius: [1.2, 3.0]
+    tree_spacing:
+    - 7.0
+    - 25.0
+    trunk_height:
+    - 1.5
+    - 3.0
+    trunk_radius:
+    - 0.1
+    - 0.25
+    crown_radius:
+    - 1.2
+    - 3.0
     bush_prob: 0.5
-    bush_radius: [0.4, 1.0]
+    bush_radius:
+    - 0.4
+    - 1.0
     blob_roughness: 0.25
     blob_subdivisions: 2
     cylinder_segments: 10
@@ -134,32 +207,97 @@ synth:
     dash_length: 3.0
     dash_period: 12.0
     line_width: 0.12
-    brick_size: [0.25, 0.075]
+    brick_size:
+    - 0.25
+    - 0.075
     paving_slab: 0.3
     panel_size: 1.5
-    wall_tints: [[1.0, 0.97, 0.90], [0.95, 0.95, 0.95], [1.0, 0.92, 0.75], [0.95, 0.85, 0.82],
-                 [0.80, 0.85, 0.90], [0.75, 0.75, 0.72], [0.98, 0.90, 0.85]]
-    car_tints: [[0.95, 0.95, 0.95], [0.12, 0.12, 0.13], [0.65, 0.66, 0.68], [0.70, 0.10, 0.08],
-                [0.12, 0.22, 0.55], [0.15, 0.35, 0.20], [0.85, 0.80, 0.65]]
-    glass_tint: [0.7, 0.7, 0.75]
-    pole_tint: [0.6, 0.62, 0.65]
-    fence_tint: [0.6, 1.0]
+    wall_tints:
+    - - 1.0
+      - 0.97
+      - 0.90
+    - - 0.95
+      - 0.95
+      - 0.95
+    - - 1.0
+      - 0.92
+      - 0.75
+    - - 0.95
+      - 0.85
+      - 0.82
+    - - 0.80
+      - 0.85
+      - 0.90
+    - - 0.75
+      - 0.75
+      - 0.72
+    - - 0.98
+      - 0.90
+      - 0.85
+    car_tints:
+    - - 0.95
+      - 0.95
+      - 0.95
+    - - 0.12
+      - 0.12
+      - 0.13
+    - - 0.65
+      - 0.66
+      - 0.68
+    - - 0.70
+      - 0.10
+      - 0.08
+    - - 0.12
+      - 0.22
+      - 0.55
+    - - 0.15
+      - 0.35
+      - 0.20
+    - - 0.85
+      - 0.80
+      - 0.65
+    glass_tint:
+    - 0.7
+    - 0.7
+    - 0.75
+    pole_tint:
+    - 0.6
+    - 0.62
+    - 0.65
+    fence_tint:
+    - 0.6
+    - 1.0
     car_clearance: 0.16
     car_belt: 0.55
-    car_cabin: [-0.3, 0.2]
+    car_cabin:
+    - -0.3
+    - 0.2
     car_cabin_inset: 0.06
     tyre_width: 0.22
     axle_inset: 1.3
     pole_curb_offset: 0.5
-    pole_arm: [1.5, 0.15]
+    pole_arm:
+    - 1.5
+    - 0.15
     tree_edge_offset: 0.8
-    fence_rails: [0.2, 0.8]
+    fence_rails:
+    - 0.2
+    - 0.8
     rail_height: 0.08
   lighting:
-    sun_elevation: [20.0, 65.0]
-    sun_intensity: [0.45, 0.75]
-    ambient: [0.3, 0.5]
-    sky_rgb: [0.55, 0.7, 0.9]
+    sun_elevation:
+    - 20.0
+    - 65.0
+    sun_intensity:
+    - 0.45
+    - 0.75
+    ambient:
+    - 0.3
+    - 0.5
+    sky_rgb:
+    - 0.55
+    - 0.7
+    - 0.9
     sky_jitter: 0.08
 
 stereo:
@@ -181,6 +319,7 @@ stereo:
 fusion:
   voxel_length: 0.2
   sdf_trunc: 0.6
+  camera_sdf_trunc: 0.6
   depth_max: 50.0   # = laser_depth_max: no camera holes built in by configuration (README, "Design decisions")
   laser_depth_max: 50.0
   laser_min_depth: 2.0
@@ -210,7 +349,9 @@ fusion:
 render:
   backend: pyrender
   platform: egl
-  scales: [0.25, 0.5]
+  scales:
+  - 0.25
+  - 0.5
   znear: 0.1
   zfar: 200.0
   write_exr: true
@@ -219,7 +360,11 @@ render:
 
 model:
   width: 0.125
-  blocks: [2, 2, 2, 2]
+  blocks:
+  - 2
+  - 2
+  - 2
+  - 2
   crelu: true
   refine: 16   # full-resolution refinement head (meshedup/model.py); chosen on training-data validation (README)
   skips: true      # encoder-decoder skips (meshedup/model.py); chosen on training-data validation (README)
@@ -230,7 +375,7 @@ train:
   scale: 0.25
   epochs: 5   # 5 + 2 at 12 crops per frame: the time budget (README, validation table)
   epochs_low: 2
-  lr: 1.0e-3
+  lr: 0.001
   lr_low: 1.0e-4
   batch_size: 16
   weight_decay: 1.0e-6
@@ -248,24 +393,49 @@ train:
   device: auto
 
 evaluate:
-  scales: [0.25, 0.5]
+  scales:
+  - 0.25
+  - 0.5
   depth_cap: 80.0
-  thresholds: [1.25, 1.5625, 1.953125]
+  thresholds:
+  - 1.25
+  - 1.5625
+  - 1.953125
   median_filter: 5
-  ablation: [rgb, invdepth, area, normal, edge_ratio, view_angle]
-  reduced_features: [rgb, invdepth, normal]
+  ablation:
+  - rgb
+  - invdepth
+  - area
+  - normal
+  - edge_ratio
+  - view_angle
+  reduced_features:
+  - rgb
+  - invdepth
+  - normal
   finetune_epochs: 1   # 12 crops per frame: 1 epoch = 3 of the earlier 4-crop epochs; set for the time budget, not tuned
-  range_edges: [0.0, 5.0, 10.0, 20.0, 40.0, 80.0]
+  range_edges:
+  - 0.0
+  - 5.0
+  - 10.0
+  - 20.0
+  - 40.0
+  - 80.0
   batch_frames: 4
   shard_frames: 16
   figure_frames: 3
   timing_repeats: 5
   timing_scale: 0.5
-  realism_delta1: [0.70, 0.90]
+  realism_delta1:
+  - 0.70
+  - 0.90
   target_rmse_gain: 0.10
 
 references:   # non-learnt hole fillers scored beside the network (meshedup/references.py)
-  fillers: [nearest, inpaint, ipbasic]
+  fillers:
+  - nearest
+  - inpaint
+  - ipbasic
   inpaint_radius: 3.0
   ipbasic_max_depth: 100.0
   ipbasic_dilate: 5
@@ -274,3 +444,15 @@ references:   # non-learnt hole fillers scored beside the network (meshedup/refe
   ipbasic_large_fill: 31
   ipbasic_median: 5
   ipbasic_extend_top: true
+
+remesh:   # re-fusion of corrected inverse depth, mesh scores (meshedup/remesh.py, stage remesh@fold)
+  fill_max_px: 8.0
+  depth_stride: 1
+  taus:
+  - 0.1
+  - 0.2
+  - 0.5
+  sample_spacing: 0.05   # half the smallest tau (Tanks and Temples samples at tau/2)
+  seed: 0
+  error_cap: 1.0
+  figure_points: 200000

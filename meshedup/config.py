@@ -389,7 +389,12 @@ class FusionConfig:
     voxel_length: float
     """TSDF voxel size, metres (the paper's 0.2 m)."""
     sdf_trunc: float
-    """TSDF truncation distance, metres."""
+    """TSDF truncation distance of the laser volume, metres."""
+    camera_sdf_trunc: float
+    """TSDF truncation distance of the camera volume, metres. Wider than the laser's: stereo depth
+    noise grows with depth squared (about 0.5 m at 25 m on KITTI), and with a truncation below the
+    noise, few frames per voxel leave no zero crossing, so the camera mesh has holes (README,
+    "Camera-mesh completeness")."""
     depth_max: float
     """Camera depth integrated up to this distance, metres (params.yaml sets it equal to
     ``laser_depth_max``, so the camera mesh has no holes that the configuration alone makes)."""
@@ -583,6 +588,32 @@ class EvaluateConfig:
 
 
 @dataclass
+class RemeshConfig:
+    """Re-fusion of corrected inverse depth into meshes and their scores (meshedup.remesh,
+    meshedup.mesh_metrics; stage ``remesh@<fold>``, at ``train.scale``, camera-mesh TSDF settings
+    of ``fusion``)."""
+
+    fill_max_px: float
+    """A camera-hole pixel that a filler or the corrector fills is integrated only within this
+    distance of a camera-surface pixel, pixels at the training scale (Euclidean); farther fills
+    (open sky, gaps above roofs) are dropped. Uses neither laser nor truth."""
+    depth_stride: int
+    """Depth sampling stride of the re-fusion volumes (block allocation; 1 = every pixel, the
+    training-scale images are small)."""
+    taus: list[float]
+    """F-score thresholds, metres (Tanks and Temples)."""
+    sample_spacing: float
+    """Surface sampling spacing for the metrics, metres: meshes get one sample per spacing² of
+    area, the reference's seen part one point per spacing voxel (half the smallest tau)."""
+    seed: int
+    """Seed of the surface sampling and of the picture's point subsampling."""
+    error_cap: float
+    """Top of the error colour scale of errors/<mesh>.ply and errors.png, metres."""
+    figure_points: int
+    """At most this many surface samples per mesh drawn in errors.png."""
+
+
+@dataclass
 class ReferencesConfig:
     """Non-learnt hole fillers (meshedup.references), scored beside the network and usable as the
     network's prior (``model.prior``). Each fills only camera-mesh holes (inverse depth 0) and
@@ -627,6 +658,7 @@ class Params:
     train: TrainConfig
     evaluate: EvaluateConfig
     references: ReferencesConfig
+    remesh: RemeshConfig
 
 
 def _compose(path: Path, overrides: Sequence[str]) -> Any:
@@ -704,6 +736,11 @@ def _check(p: Params, path: Path) -> None:
             raise ConfigError(f"{path}: fold '{fold}' is not one of data.sequences {p.data.sequences}")
     if p.data.A <= 0:
         raise ConfigError(f"{path}: data.A must be > 0")
+    if p.remesh.fill_max_px < 0 or p.remesh.depth_stride < 1 or p.remesh.sample_spacing <= 0:
+        raise ConfigError(f"{path}: remesh.fill_max_px must be >= 0, depth_stride >= 1, "
+                          "sample_spacing > 0")
+    if not p.remesh.taus or min(p.remesh.taus) <= 0:
+        raise ConfigError(f"{path}: remesh.taus must be a non-empty list of thresholds > 0")
     from meshedup.references import FILLERS
 
     if p.model.relative and p.model.prior == "none":

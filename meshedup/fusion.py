@@ -1,7 +1,7 @@
 """TSDF fusion of the stereo depth maps (camera mesh) and the velodyne scans (laser mesh).
 
 Both use open3d's legacy ``ScalableTSDFVolume`` (voxel ``fusion.voxel_length``, truncation
-``fusion.sdf_trunc``) and marching cubes. Transforms (world = cam0 of the first pose):
+``fusion.camera_sdf_trunc`` for the camera, ``fusion.sdf_trunc`` for the laser) and marching cubes. Transforms (world = cam0 of the first pose):
 
 - camera: frame i's depth (metres along cam2's optical axis) and image_2 colour are integrated at
   ``T_world_cam2 = seq.poses_cam(2)[i]``; open3d wants world -> camera, so the extrinsic is
@@ -184,14 +184,17 @@ def scan_depth_images(points: np.ndarray, views: list[LaserView], cfg: FusionCon
 
 
 # ----------------------------------------------------------------------------- volumes
-def new_volume(cfg: FusionConfig, color: bool, stride: int) -> Any:
-    """An empty ScalableTSDFVolume (RGB8 colour or none) with depth sampling ``stride``."""
+def new_volume(cfg: FusionConfig, color: bool, stride: int, sdf_trunc: float | None = None) -> Any:
+    """An empty ScalableTSDFVolume (RGB8 colour or none) with depth sampling ``stride`` and
+    truncation ``sdf_trunc`` (None: ``fusion.sdf_trunc``, the laser's)."""
     o3d = _o3d()
-    if cfg.voxel_length <= 0 or cfg.sdf_trunc <= 0 or stride < 1:
-        raise FusionError("fusion.voxel_length, sdf_trunc must be > 0 and strides >= 1")
+    trunc = cfg.sdf_trunc if sdf_trunc is None else sdf_trunc
+    if cfg.voxel_length <= 0 or trunc <= 0 or stride < 1:
+        raise FusionError("fusion.voxel_length, sdf_trunc, camera_sdf_trunc must be > 0 and "
+                          "strides >= 1")
     ct = o3d.pipelines.integration.TSDFVolumeColorType
     return o3d.pipelines.integration.ScalableTSDFVolume(
-        voxel_length=cfg.voxel_length, sdf_trunc=cfg.sdf_trunc,
+        voxel_length=cfg.voxel_length, sdf_trunc=trunc,
         color_type=ct.RGB8 if color else ct.NoColor,
         volume_unit_resolution=cfg.volume_unit_resolution, depth_sampling_stride=stride)
 
@@ -393,7 +396,7 @@ def extract_mesh(volume: Any, what: str, stats: VolumeStats) -> Any:
 def fuse_camera(seq: KittiSequence, stereo_path: Path, cfg: FusionConfig) -> tuple[Any, VolumeStats]:
     """The camera mesh (vertex colours) from the stereo store at ``stereo_path``."""
     depth = open_depth(stereo_path, len(seq), seq.image_size)
-    volume = new_volume(cfg, color=True, stride=cfg.camera_stride)
+    volume = new_volume(cfg, color=True, stride=cfg.camera_stride, sdf_trunc=cfg.camera_sdf_trunc)
     stats = integrate_all(volume, camera_inputs(seq, depth, stereo_path, cfg),
                           VolumeStats(frames=len(seq)), f"fuse camera {seq.seq}", cfg.prefetch)
     return extract_mesh(volume, f"camera volume from {stereo_path}", stats), stats

@@ -455,10 +455,13 @@ def pooled_ranges(paths: Sequence[Path]) -> list[dict[str, Any]]:
     return out
 
 
-def build_report(eval_root: Path, params: Params, out_dir: Path) -> dict[str, Any]:
+def build_report(eval_root: Path, params: Params, out_dir: Path,
+                 meshes_root: Path | None = None) -> dict[str, Any]:
     """Read every fold's evaluation under ``eval_root``, write ``out_dir`` (a temporary dir the
     caller publishes): ``details.json`` (the whole summary), ``metrics.json`` (its headline
-    subset, :func:`compact`), ``report.md``, ``figures/``. Returns the summary."""
+    subset, :func:`compact`), ``report.md``, ``figures/``. Returns the summary. With
+    ``meshes_root`` (data/corrected), the mesh scores of every fold (meshedup.mesh_report) go into
+    the summary's ``meshes`` and a section of report.md."""
     eval_root, out_dir = Path(eval_root), Path(out_dir)
     folds, reduced, timing = {}, {}, {}
     for f in params.folds:
@@ -494,7 +497,21 @@ def build_report(eval_root: Path, params: Params, out_dir: Path) -> dict[str, An
         figures["folds"][f] = {k: [f"figures/{f}/{n}" for n in pngs if n.startswith(k)]
                                for k in ("correction", "errors", "features", "per_range")}
         figures["folds"][f]["features"] = figures["folds"][f]["features"][:1]
+    text = markdown(summary, params, figures)
+    if meshes_root is not None:
+        from meshedup import mesh_report
+
+        meshes = mesh_report.load(meshes_root, list(folds))
+        pics = {}
+        for f in folds:
+            src = Path(meshes_root) / f / "errors.png"
+            if src.is_file():
+                (fig_dir / f).mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(src, fig_dir / f / "mesh_errors.png")
+                pics[f] = f"figures/{f}/mesh_errors.png"
+        summary = {**summary, "meshes": {f: {**m, "goal": mesh_report.goal(m)} for f, m in meshes.items()}}
+        text += "\n".join([""] + mesh_report.markdown(meshes, pics)) + "\n"
     store.write_json(out_dir / "details.json", summary)
     store.write_json(out_dir / "metrics.json", compact(summary))
-    (out_dir / "report.md").write_text(markdown(summary, params, figures))
+    (out_dir / "report.md").write_text(text)
     return summary

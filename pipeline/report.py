@@ -20,6 +20,8 @@ def _paths(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("report_dir", type=Path, help="output folder data/report")
     ap.add_argument("--metrics", type=Path, default=None,
                     help="write the mean headline metrics here (data/metrics/mean.json, git-tracked)")
+    ap.add_argument("--meshes", type=Path, default=None,
+                    help="mesh scores of the remesh stage (data/corrected: <fold>/metrics.json)")
 
 
 def main(args: argparse.Namespace, params: Params) -> str:
@@ -27,7 +29,7 @@ def main(args: argparse.Namespace, params: Params) -> str:
     from meshedup.report import build_report, mean_headline
 
     with store.atomic_dir(args.report_dir) as tmp:
-        s = build_report(args.eval_root, params, tmp)
+        s = build_report(args.eval_root, params, tmp, args.meshes)
     c = s["checks"]
     m = s["mean"][c["scale"]]
     if args.metrics is not None:

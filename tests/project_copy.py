@@ -51,8 +51,10 @@ def env() -> dict[str, str]:
     return e
 
 
-def run(cmd: Sequence[str], cwd: Path, check: bool = True, timeout: float = 1200) -> subprocess.CompletedProcess:
-    res = subprocess.run(list(cmd), cwd=cwd, env=env(), capture_output=True, text=True, timeout=timeout)
+def run(cmd: Sequence[str], cwd: Path, check: bool = True, timeout: float = 1200,
+        env_extra: Mapping[str, str] | None = None) -> subprocess.CompletedProcess:
+    res = subprocess.run(list(cmd), cwd=cwd, env={**env(), **(env_extra or {})}, capture_output=True,
+                         text=True, timeout=timeout)
     if check and res.returncode:
         raise AssertionError(f"{' '.join(cmd)} failed ({res.returncode}):\n{res.stdout[-4000:]}\n{res.stderr[-4000:]}")
     return res

@@ -54,7 +54,7 @@ def copy_raw(raw: Path, dest: Path) -> kitti.KittiSequence:
 
 def test_unknown_sequence(tmp_path):
     out = tmp_path / "raw"
-    assert_fails(stage("synthesize", "42", out), "42")
+    assert_fails(stage("synthesize", "x1", out), "x1")  # not in synth.seeds and not a number
     assert_no_output(out)
 
 

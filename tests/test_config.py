@@ -1,5 +1,6 @@
 """params.yaml composes, validates and rejects bad keys with a message naming them."""
 
+import shutil
 from pathlib import Path
 
 import pytest
@@ -188,3 +189,20 @@ def test_sections_cannot_be_built_from_code_defaults():
     for cls in (ReferencesConfig, SynthLidarConfig, Params):
         with pytest.raises(TypeError, match="missing"):
             cls()
+
+
+def test_params_file_round_trips_through_dvc_set(tmp_path: Path) -> None:
+    """``dvc exp run -S key=value`` rewrites params.yaml; the file is kept in the form DVC
+    writes, so setting a value changes that line only (no reformatting, no drifting comment)."""
+    from dvc.utils.hydra import apply_overrides
+
+    src = Path(__file__).resolve().parents[1] / "params.yaml"
+    same, changed = tmp_path / "same.yaml", tmp_path / "changed.yaml"
+    shutil.copy(src, same)
+    shutil.copy(src, changed)
+    apply_overrides(str(same), [f"train.epochs={load_params(src).train.epochs}"])
+    assert same.read_text() == src.read_text()
+    apply_overrides(str(changed), ["train.epochs=2"])
+    diff = [(a, b) for a, b in zip(src.read_text().splitlines(), changed.read_text().splitlines()) if a != b]
+    assert len(diff) == 1 and diff[0][1].startswith("  epochs: 2") and "#" in diff[0][1]
+    assert len(src.read_text().splitlines()) == len(changed.read_text().splitlines())

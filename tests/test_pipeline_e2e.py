@@ -47,7 +47,11 @@ def test_outputs_exist_and_metrics_are_finite(project: Path):
     for fold in ("06", "05", "00"):
         assert (project / f"data/models/{fold}/model.pt").is_file()
         assert (project / f"data/eval/{fold}/metrics.json").is_file()
+        for mesh in ("corrected", "control", "reference"):
+            assert (project / f"data/corrected/{fold}/{mesh}.ply").is_file()
+        assert json.loads((project / f"data/corrected/{fold}/metrics.json").read_text())["meshes"]
     assert (project / "data/report/report.md").read_text().strip()
+    assert "## Meshes: re-fusion" in (project / "data/report/report.md").read_text()
     metrics = json.loads((project / "data/report/metrics.json").read_text())
     numbers = [v for v in _leaves(metrics) if isinstance(v, float)]
     assert numbers and all(math.isfinite(v) for v in numbers)
@@ -72,7 +76,7 @@ def test_second_repro_runs_nothing(project: Path):
 
 def test_dvc_shows_metrics_and_plots(project: Path):
     shown = json.loads(run(["dvc", "metrics", "show", "--json"], project).stdout)
-    files = shown["workspace"]["data"]
+    files = next(iter(shown.values()))["data"]           # the workspace (DVC names it "" or "workspace")
     assert set(files) == {"data/metrics/mean.json", "data/metrics/06.json", "data/metrics/05.json",
                           "data/metrics/00.json"}
     for f in files.values():
@@ -114,13 +118,18 @@ def test_exp_run_with_train_param_reruns_only_downstream(project: Path):
     res = run(["dvc", "exp", "run", "-S", "train.lr=3e-4", "-n", "lr3e-4"], project)
     kinds = {s.split("@")[0] for s in _stages_run(res.stdout)}
     assert "train" in kinds
-    assert kinds <= {"train", "evaluate", "finetune", "report"}, kinds
+    assert kinds <= {"train", "evaluate", "finetune", "remesh", "report"}, kinds
     rows = json.loads(run(["dvc", "exp", "show", "--json"], project).stdout)
 
     def corrected(row: dict) -> float:
         return row["data"]["metrics"]["data/metrics/mean.json"]["data"]["corrected"]["rmse"]
 
-    base = rows[0]                                       # the commit the experiment started from
-    exp = next(e for r in rows for e in (r.get("experiments") or []) if e.get("name") == "lr3e-4")
-    exp_row = exp["revs"][0]
-    assert corrected(base) != corrected(exp_row)         # both carry metrics, and they differ
+    # rows: the workspace, then the commit the experiment started from, holding the experiment
+    base = next(r for r in rows if any(e.get("name") == "lr3e-4" for e in (r.get("experiments") or [])))
+    exp = next(e for e in base["experiments"] if e.get("name") == "lr3e-4")["revs"][0]
+    assert corrected(base) != corrected(exp)             # both carry metrics, and they differ
+    # the README's comparison command fits a 200-column terminal
+    shown = run(["dvc", "exp", "show", "--only-changed", "--no-pager", "--drop", "data/(?!metrics/mean)"],
+                project, env_extra={"COLUMNS": "200"}).stdout
+    assert "corrected.rmse" in shown and "train.lr" in shown and "…" not in shown, shown
+    assert max(map(len, shown.splitlines())) <= 200, shown

@@ -284,3 +284,34 @@ def test_prior_network_with_zero_output_is_the_filler(stores: tuple[Path, Path],
     with pytest.raises(DataError, match="invdepth"):
         keep = [j for j, c in enumerate(channels) if c != "invdepth"]
         pred.predict(frames[:, keep], [channels[j] for j in keep])
+
+
+def test_pieces_alone(stores: tuple[Path, Path]) -> None:
+    """The trainer's pieces without the loop: data set-up uses training frames only, the run
+    fingerprint follows what changes results and ignores what does not, one epoch trains."""
+    from meshedup.prior import Prior, input_channels
+    from meshedup.train import _Dist, prepare_data, run_fingerprint, train_epoch
+
+    fdir, gdir = stores
+    p = params()
+    feats, gts = [fdir / "00.zarr", fdir / "05.zarr"], [gdir / "00.zarr", gdir / "05.zarr"]
+    channels = input_channels(expand_features(FEATURES), Prior.from_params(p))
+    data = prepare_data(p, feats, gts, channels, Prior.from_params(p))
+    n = data.sources[0].n_frames
+    for tr, va in zip(data.train_frames, data.val_frames):
+        assert sorted(tr + va) == list(range(n)) and not set(tr) & set(va) and va == sorted(va)[-len(va):]
+    assert len(data.crops) == sum(map(len, data.train_frames)) * p.train.crops_per_frame
+
+    def fp(q):
+        return run_fingerprint(q, FEATURES, (2, 1, 1e-3), feats, gts, None, 1)
+
+    assert fp(p) == fp(params("train.cache_mb=1.0"))      # a resource setting: same run
+    assert fp(p) != fp(params("train.lr_low=5e-5"))       # a schedule setting: another run
+    assert fp(p) != fp(params("model.width=0.125"))
+    torch.manual_seed(0)
+    model = model_from_config(p.model, len(channels))
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    optim = torch.optim.Adam(model.parameters(), lr=1e-3)
+    loss = train_epoch(model, data.crops, 0, p, _Dist(), optim, torch.device("cpu"))
+    assert np.isfinite(loss) and loss > 0
+    assert not state_equal(before, model.state_dict())
