@@ -452,7 +452,7 @@ remesh:   # re-fusion of corrected inverse depth, mesh scores (meshedup/remesh.p
   - 0.1
   - 0.2
   - 0.5
-  sample_spacing: 0.05   # half the smallest tau (Tanks and Temples samples at tau/2)
+  sample_spacing: 0.1   # tau/2 of the headline tau 0.2 (0.05 = half the smallest: ~1 min per fold, over budget)
   seed: 0
   error_cap: 1.0
   figure_points: 200000

@@ -142,7 +142,7 @@ def main() -> None:
         depth = fusion.open_depth(store, n, seq.image_size)
         cam_inputs = lambda: fusion.camera_inputs(seq, depth, store, cfg)  # noqa: E731
         las_inputs = lambda: itertools.islice(fusion.laser_inputs(seq, cfg), n)  # noqa: E731
-        cam_vol = lambda: fusion.new_volume(cfg, True, cfg.camera_stride)  # noqa: E731
+        cam_vol = lambda: fusion.new_volume(cfg, True, cfg.camera_stride, cfg.camera_sdf_trunc)  # noqa: E731
         las_vol = lambda: fusion.new_volume(cfg, False, cfg.laser_stride)  # noqa: E731
         bench_volume("camera", cam_inputs, cam_vol, n, cfg.prefetch)
         bench_volume("laser", las_inputs, las_vol, n, cfg.prefetch)

@@ -604,7 +604,8 @@ class RemeshConfig:
     """F-score thresholds, metres (Tanks and Temples)."""
     sample_spacing: float
     """Surface sampling spacing for the metrics, metres: meshes get one sample per spacing² of
-    area, the reference's seen part one point per spacing voxel (half the smallest tau)."""
+    area, the reference's seen part one point per spacing voxel (Tanks and Temples uses tau/2;
+    one spacing serves every tau, see meshedup.mesh_metrics)."""
     seed: int
     """Seed of the surface sampling and of the picture's point subsampling."""
     error_cap: float

@@ -1,7 +1,8 @@
 """TSDF fusion of the stereo depth maps (camera mesh) and the velodyne scans (laser mesh).
 
 Both use open3d's legacy ``ScalableTSDFVolume`` (voxel ``fusion.voxel_length``, truncation
-``fusion.camera_sdf_trunc`` for the camera, ``fusion.sdf_trunc`` for the laser) and marching cubes. Transforms (world = cam0 of the first pose):
+``fusion.camera_sdf_trunc`` for the camera, ``fusion.sdf_trunc`` for the laser) and marching
+cubes. Transforms (world = cam0 of the first pose):
 
 - camera: frame i's depth (metres along cam2's optical axis) and image_2 colour are integrated at
   ``T_world_cam2 = seq.poses_cam(2)[i]``; open3d wants world -> camera, so the extrinsic is
@@ -26,6 +27,9 @@ Known TSDF behaviour worth knowing when reading the meshes: with truncation ``sd
 projective TSDF bulges convex edges outwards by up to about the truncation (voxels just beyond
 an edge lie behind the other face for cameras that see that face), and marching cubes chamfers
 edges by up to a voxel; faces themselves are exact to a fraction of a voxel (tests/test_fusion).
+Behind a surface a voxel is updated only within the truncation along the ray, so a surface seen
+at a grazing angle θ (the road) gets a band ``trunc * sin θ`` thick: below a voxel, no zero
+crossing, a hole. Hence the camera's own ``camera_sdf_trunc`` (README, "Camera-mesh completeness").
 
 Every function that can be handed bad data raises :class:`FusionError` naming the input.
 """

@@ -18,7 +18,9 @@ reference point to the mesh surface (exact point-to-triangle distances, open3d r
 - at each threshold τ: precision = fraction of ``d_m`` <= τ, recall = fraction of ``d_r`` <= τ,
   F = 2PR / (P + R) (Knapitsch et al., Tanks and Temples, 2017). Tanks and Temples samples at
   τ/2; one sampling at ``spacing`` = (smallest τ)/2 serves every τ (precision and recall are
-  area fractions, which a denser sampling estimates with less noise, not differently).
+  area fractions, which a denser sampling estimates with less noise, not differently). The
+  default run samples every 0.1 m (τ/2 of the headline τ = 0.2 m; 0.05 m took about a minute per
+  fold on 2 cores), so the 0.1 m F-score is estimated from a sampling at τ, not τ/2.
 """
 
 from __future__ import annotations
@@ -69,7 +71,8 @@ def sample_surface(mesh: Any, spacing: float, seed: int, what: str = "mesh") -> 
         raise MeshMetricsError(f"{what}: mesh has zero surface area")
     n = int(np.ceil(total / spacing ** 2))
     rng = np.random.default_rng(seed)
-    tri = rng.choice(len(t), size=n, p=areas / total)
+    cdf = np.cumsum(areas)
+    tri = np.minimum(np.searchsorted(cdf, rng.random(n) * cdf[-1], side="right"), len(t) - 1)
     r1, r2 = rng.random(n), rng.random(n)
     s = np.sqrt(r1)
     w0, w1, w2 = 1.0 - s, s * (1.0 - r2), s * r2

@@ -14,6 +14,7 @@ from meshedup.store import StoreError
 LABELS = {"camera": "Camera mesh (stereo TSDF)", "control": "Control: camera depth re-fused, uncorrected",
           "reference": "Reference filler re-fused", "corrected": "**CNN corrected, re-fused**",
           "laser": "Laser mesh"}
+"""Row labels, in table order."""
 
 
 def load(root: Path, folds: Sequence[str]) -> dict[str, dict[str, Any]]:
@@ -74,7 +75,8 @@ def markdown(meshes: Mapping[str, Mapping[str, Any]], figures: Mapping[str, str]
             + [f"F@{t} m" for t in taus] + ["holes integrated", "of them no true surface"])
     L += ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for fold, m in meshes.items():
-        for k, r in m["meshes"].items():
+        for k in [k for k in LABELS if k in m["meshes"]] + [k for k in m["meshes"] if k not in LABELS]:
+            r = m["meshes"][k]
             cells = [fold, m["reference_surface"], LABELS.get(k, k),
                      f"{r['accuracy_median']:.3f} / {r['accuracy_p90']:.2f}", f"{r['completeness']:.3f}",
                      f"{r['chamfer']:.3f}"] + [f"{r['fscore'][t]['f']:.3f}" for t in taus]

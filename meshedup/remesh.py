@@ -4,7 +4,7 @@
 The held-out sequence's inverse-depth images at the training scale (``train.scale``) are
 integrated at the virtual cameras of the features store (its scale group's ``K``, ``width``,
 ``height`` and root ``poses``, cam2 -> world) into a ScalableTSDFVolume with the camera mesh's
-settings (``fusion.voxel_length``, ``sdf_trunc``, ``depth_max``). Three re-fusions, one path:
+settings (``fusion.voxel_length``, ``camera_sdf_trunc``, ``depth_max``). Three re-fusions, one path:
 
 - ``control``: the camera mesh's own rendered inverse depth (features channel ``invdepth``),
   uncorrected: what re-fusion alone does to the camera mesh;
@@ -52,8 +52,12 @@ MESHES = ("camera", "control", "reference", "corrected", "laser")
 """Rows of the mesh table, in report order."""
 REFUSED = ("control", "reference", "corrected")
 """The meshes this stage builds."""
-FIG_WIDTH_IN, FIG_ROW_IN, FIG_DPI, POINT_SIZE = 12.0, 2.2, 100, 0.5
-"""errors.png layout: width and height per mesh row (inches), resolution, scatter marker size."""
+FIG_WIDTH_IN, FIG_ROW_IN, FIG_TITLE_IN, FIG_DPI, POINT_SIZE = 12.0, 4.0, 0.4, 100, 0.5
+"""errors.png layout: width, at most this height per mesh row plus a title's (inches),
+resolution, scatter marker size."""
+FIG_EXTENT_PCT, FIG_BAR_SHRINK = 0.5, 0.6
+"""errors.png: axes span the 0.5th..99.5th percentile of all samples (far outliers off the page);
+colour bar length as a fraction of the figure height."""
 
 
 @dataclass(frozen=True)
@@ -121,7 +125,7 @@ def fuse_depths(views: Views, depths: Iterable[np.ndarray], params: Params, what
     """TSDF mesh (camera-mesh settings, depth stride ``remesh.depth_stride``) of depth images
     (metres, 0 = none) at ``views``' cameras, in frame order."""
     cfg = params.fusion
-    volume = new_volume(cfg, color=False, stride=params.remesh.depth_stride)
+    volume = new_volume(cfg, color=False, stride=params.remesh.depth_stride, sdf_trunc=cfg.camera_sdf_trunc)
     stats = integrate_all(volume, _frames(views, depths, cfg.depth_max),
                           VolumeStats(frames=len(views.poses)), f"remesh {what}")
     return extract_mesh(volume, what, stats), stats
@@ -187,11 +191,11 @@ def refuse(inp: Inputs, params: Params) -> tuple[dict[str, Any], dict[str, Any],
     if feats.shape[0] != n or tuple(pred.shape) != (n, views.height, views.width):
         raise RemeshError(f"{inp.pred}/{grp}/invdepth: shape {tuple(pred.shape)} does not match "
                           f"{inp.features}/{grp} ({n} frames of {views.width}x{views.height})")
-    truth = None
-    if inp.truth_store is not None and Path(inp.truth_store).exists():
-        root = store.open_group(inp.truth_store)
-        if root.attrs.get("available", True) and grp in root.group_keys():
-            truth = _array(inp.truth_store, grp, "invdepth")
+    ta = _truth_arrays(inp.truth_store, params)
+    truth = None if ta is None else ta[0]
+    if truth is not None and tuple(truth.shape) != (n, views.height, views.width):
+        raise RemeshError(f"{inp.truth_store}/{grp}/invdepth: shape {tuple(truth.shape)} does not match "
+                          f"{inp.features}/{grp} ({n} frames of {views.width}x{views.height})")
     ref_name = strongest_reference(inp.details, scale)
     max_px = float(params.remesh.fill_max_px)
     counts = {k: {"surface_pixels": 0, "hole_pixels_integrated": 0, "hole_pixels": 0,
@@ -234,10 +238,33 @@ def reference_surface(inp: Inputs, params: Params, views: Views) -> tuple[str, A
     mesh = q.load_truth(path) if label == "truth" else load_mesh(path)
     scene = q.scene_of(mesh)
     cams = q.CameraGeometry(K=views.K, width=views.width, height=views.height, poses=views.poses)
-    depths = q.true_depths(scene, cams, 1)
+    truth = _truth_arrays(inp.truth_store, params) if label == "truth" else None
+    if truth is None:  # ray-cast the reference at the views
+        depths = q.true_depths(scene, cams, 1)
+    else:  # the truth stage's rasters at the same views, without the moving cars the truth lacks
+        inv, dyn = truth
+        A = float(params.data.A)
+        t_all = store.read_frames(inv, slice(None), inp.truth_store).astype(np.float64)
+        d_all = store.read_frames(dyn, slice(None), inp.truth_store).astype(bool)
+        if t_all.shape != (len(views.poses), views.height, views.width):
+            raise RemeshError(f"{inp.truth_store}: truth {t_all.shape} does not match the views "
+                              f"({len(views.poses)} frames of {views.width}x{views.height})")
+        ok = (t_all > 0) & ~d_all
+        depths = list(np.where(ok, A / np.where(ok, t_all, 1.0), 0.0))
     pts = q.visible_truth(depths, cams, params.stereo.min_depth, params.fusion.depth_max, 1,
                           params.remesh.sample_spacing)
     return label, scene, pts
+
+
+def _truth_arrays(truth_store: Path | None, params: Params) -> tuple[Any, Any] | None:
+    """``(invdepth, dynamic)`` of the truth store at ``train.scale``, or None when there is none."""
+    if truth_store is None or not Path(truth_store).exists():
+        return None
+    grp = store.scale_group(float(params.train.scale))
+    root = store.open_group(truth_store)
+    if not root.attrs.get("available", True) or grp not in root.group_keys():
+        return None
+    return _array(truth_store, grp, "invdepth"), _array(truth_store, grp, "dynamic")
 
 
 def run(inp: Inputs, out: Path, params: Params, fold: str) -> dict[str, Any]:
@@ -290,8 +317,12 @@ def mesh_error_figure(shown: dict[str, tuple[np.ndarray, np.ndarray]], poses: np
 
     from meshedup.viz import META
 
-    fig = Figure(figsize=(FIG_WIDTH_IN, FIG_ROW_IN * len(shown)), layout="constrained")
-    axes = fig.subplots(len(shown), 1, squeeze=False)[:, 0]
+    allp = np.concatenate([p for p, _ in shown.values()])
+    lo, hi = np.percentile(allp, [FIG_EXTENT_PCT, 100 - FIG_EXTENT_PCT], axis=0)
+    aspect = max(hi[0] - lo[0], 1.0) / max(hi[2] - lo[2], 1.0)  # x extent over z extent
+    row = min(FIG_ROW_IN, FIG_WIDTH_IN * aspect) + FIG_TITLE_IN
+    fig = Figure(figsize=(FIG_WIDTH_IN, row * len(shown)), layout="constrained")
+    axes = fig.subplots(len(shown), 1, squeeze=False, sharex=True, sharey=True)[:, 0]
     rng = np.random.default_rng(seed)
     norm = Normalize(0.0, cap)
     im = None
@@ -302,12 +333,14 @@ def mesh_error_figure(shown: dict[str, tuple[np.ndarray, np.ndarray]], poses: np
                         norm=norm, linewidths=0)
         ax.plot(poses[:, 2, 3], poses[:, 0, 3], color="white", linewidth=1)
         ax.set_facecolor("0.35")
-        ax.set_aspect("equal")
+        ax.set_xlim(lo[2], hi[2])
+        ax.set_ylim(lo[0], hi[0])
+        ax.set_aspect("equal", adjustable="box")
         ax.set_title(f"{name}: median {np.median(d):.3f} m", fontsize="small")
         ax.set_ylabel("x (m)")
     axes[-1].set_xlabel("z (m)")
     if im is not None:
-        fig.colorbar(im, ax=list(axes), label=f"distance (m), capped at {cap:g}")
+        fig.colorbar(im, ax=list(axes), label=f"distance (m), capped at {cap:g}", shrink=FIG_BAR_SHRINK)
     fig.suptitle(title, fontsize="medium")
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=FIG_DPI, metadata=META)

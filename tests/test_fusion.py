@@ -73,6 +73,37 @@ def test_box_mesh_lies_on_the_box_faces() -> None:
     np.testing.assert_allclose(v.max(0), ctr + size / 2, atol=VOXEL)
 
 
+def _road_cover(cfg, trunc: float) -> float:  # noqa: ANN001
+    """Share of 0.5 m cells of a flat road 10-30 m ahead (|x| < 2 m) that hold a vertex of the
+    mesh fused from one exact depth image, camera 1.65 m above the road (KITTI's height)."""
+    w, h, f = 320, 120, 300.0
+    K = np.array([[f, 0, w / 2], [0, f, 20.0], [0, 0, 1]])
+    ray_y = (np.arange(h)[:, None] + 0.5 - K[1, 2]) / f * np.ones((1, w))
+    d = np.where(ray_y > 1e-6, 1.65 / np.maximum(ray_y, 1e-6), 0.0).astype(np.float32)
+    d[d > 40] = 0
+    vol = fusion.new_volume(cfg, color=False, stride=1, sdf_trunc=trunc)
+    assert vol.sdf_trunc == pytest.approx(trunc)
+    vol.integrate(fusion.rgbd(d, None, 50.0), fusion.intrinsic(K, w, h), fusion.extrinsic(np.eye(4)))
+    stats = fusion.VolumeStats(frames=1, frames_integrated=1)
+    v = np.asarray(fusion.extract_mesh(vol, "road", stats).vertices)
+    v = v[(v[:, 2] > 10) & (v[:, 2] < 30) & (np.abs(v[:, 0]) < 2)]
+    return len({(int(np.floor(x / 0.5)), int(np.floor(z / 0.5))) for x, _, z in v}) / (8 * 40)
+
+
+def test_camera_truncation_covers_a_grazing_road() -> None:
+    """The camera volume's own truncation (fusion.camera_sdf_trunc): a road seen at a grazing
+    angle is updated behind its surface only in a band trunc * sin(angle) thick (0.6 m at 20 m:
+    5 cm, a quarter voxel), so with the laser's 0.6 m most of it has no zero crossing even from
+    exact depth; 1.5 m (the real-data setting, README "Camera-mesh completeness") covers it.
+    The laser volume keeps fusion.sdf_trunc."""
+    cfg = params("fusion.camera_sdf_trunc=1.5").fusion
+    assert fusion.new_volume(cfg, color=False, stride=1).sdf_trunc == pytest.approx(cfg.sdf_trunc)
+    assert _road_cover(cfg, 0.6) < 0.3
+    assert _road_cover(cfg, cfg.camera_sdf_trunc) > 0.9
+    with pytest.raises(fusion.FusionError, match="camera_sdf_trunc"):
+        fusion.new_volume(cfg, color=True, stride=1, sdf_trunc=0.0)
+
+
 def test_extrinsic_is_world_to_camera() -> None:
     T = look_at(np.array([1.0, -2.0, 3.0]), np.zeros(3))
     E = fusion.extrinsic(T)
@@ -254,6 +285,26 @@ def test_bad_camera_depth_is_a_clear_error(street: dict[str, Path], tmp_path: Pa
     with pytest.raises(SystemExit) as e:
         run(street["raw"], bad, out)
     assert e.value.code == 2 and match in caplog.text and no_output(out)
+
+
+def test_camera_and_laser_truncations_are_separate(street: dict[str, Path],
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    """The camera volume is built with fusion.camera_sdf_trunc, the laser's with sdf_trunc."""
+    from meshedup.kitti import open_raw
+
+    seen, real = [], fusion.new_volume
+
+    def spy(cfg, color, stride, sdf_trunc=None):  # noqa: ANN001, ANN202
+        vol = real(cfg, color, stride, sdf_trunc)
+        seen.append((color, round(vol.sdf_trunc, 6)))
+        return vol
+
+    monkeypatch.setattr(fusion, "new_volume", spy)
+    cfg = params("fusion.camera_sdf_trunc=1.1", "fusion.sdf_trunc=0.5").fusion
+    seq = open_raw(street["raw"])
+    fusion.fuse_camera(seq, street["stereo"], cfg)
+    fusion.fuse_laser(seq, cfg)
+    assert seen == [(True, 1.1), (False, 0.5)]
 
 
 def test_laser_out_of_range_is_a_clear_error(street: dict[str, Path]) -> None:

@@ -37,6 +37,7 @@ def test_markdown_rows_and_shares() -> None:
     text = "\n".join(L)
     rows = [l for l in L if l.startswith("| 06 |")]
     assert len(rows) == 5
+    assert [r.split(" | ")[2].removesuffix(" (ipbasic)") for r in rows] == list(mesh_report.LABELS.values())  # order
     corr = next(r for r in rows if "CNN corrected" in r)
     assert "| 25.0 % | 10.0 % |" in corr  # 50 of 200 holes integrated; 5 of those 50 without truth
     assert "Reference filler re-fused (ipbasic)" in text

@@ -126,9 +126,15 @@ def _plane_mesh(x0: float, x1: float, y0: float, y1: float, z: float):
                                      o3d.utility.Vector3iVector(np.array([[0, 1, 2], [0, 2, 3]])))
 
 
-def _fold_inputs(root: Path, params, n: int = 3) -> remesh.Inputs:
+SKY_ROWS = 30
+"""Rows at the top of each view without a true surface (sky) in :func:`_fold_inputs` with ``sky``."""
+
+
+def _fold_inputs(root: Path, params, n: int = 3, sky: bool = False) -> remesh.Inputs:
     """A wall at z = WALL seen by ``n`` views at the training scale. The camera sees it with a
-    hole (a 20 x 20 pixel block) and no sky; the corrector fills the hole exactly."""
+    hole (a 20 x 20 pixel block); the corrector fills the hole exactly. With ``sky``: the top
+    SKY_ROWS rows have no camera surface and no true surface (a truth store says so), and the
+    corrector fills them with the wall's inverse depth, as a nearest filler does."""
     import open3d as o3d
 
     from meshedup import store
@@ -138,6 +144,8 @@ def _fold_inputs(root: Path, params, n: int = 3) -> remesh.Inputs:
     inv = np.full((H, W), 1.0 / WALL, np.float32)
     inv_c = inv.copy()
     inv_c[50:70, 70:90] = 0.0
+    if sky:
+        inv_c[:SKY_ROWS] = 0.0
     feats = root / "features.zarr"
     store.create_group(feats, {"poses": v.poses})
     g = store.create_group(feats, {"K": v.K, "width": W, "height": H, "scale": scale},
@@ -158,8 +166,22 @@ def _fold_inputs(root: Path, params, n: int = 3) -> remesh.Inputs:
     wall = _plane_mesh(-30, 30, -30, 30, WALL)
     for p in (root / "fused" / "camera.ply", root / "fused" / "laser.ply", root / "raw" / "truth.ply"):
         o3d.io.write_triangle_mesh(str(p), wall)
+    truth = None
+    if sky:
+        truth = root / "truth.zarr"
+        store.create_group(truth, {"available": True})
+        g = store.create_group(truth, {}, group=store.scale_group(scale))
+        t = inv.copy()
+        t[:SKY_ROWS] = 0.0
+        wi = store.FrameWriter(g, "invdepth", n, (H, W), 4)
+        wd = store.FrameWriter(g, "dynamic", n, (H, W), 4, dtype="uint8")
+        for _ in range(n):
+            wi.append(t)
+            wd.append(np.zeros((H, W), np.uint8))
+        wi.close()
+        wd.close()
     return remesh.Inputs(features=feats, pred=pred, details=root / "eval" / "details.json",
-                         fused=root / "fused", raw=root / "raw", truth_store=None)
+                         fused=root / "fused", raw=root / "raw", truth_store=truth)
 
 
 def test_run_writes_meshes_and_scores_a_filled_hole(tmp_path: Path, params) -> None:
@@ -193,3 +215,52 @@ def test_run_errors_name_the_input(tmp_path: Path, params) -> None:
     bad = remesh.Inputs(**{**inp.__dict__, "pred": tmp_path / "nope.zarr"})
     with pytest.raises(Exception, match="nope.zarr"):
         remesh.run(bad, tmp_path, params, "06")
+
+
+def test_sky_fills_are_bounded_and_counted(tmp_path: Path, params) -> None:
+    """Sky filled by the corrector is integrated only within fill_max_px = 8 rows of the wall:
+    rows 22..29 of the 30 sky rows, 8 x W pixels per frame, all without a true surface."""
+    inp = _fold_inputs(tmp_path, params, sky=True)
+    out = tmp_path / "out"
+    out.mkdir()
+    rows = remesh.run(inp, out, params, "06")["meshes"]
+    n, band = 3, int(params.remesh.fill_max_px)
+    c = rows["corrected"]
+    assert c["hole_pixels"] == n * (400 + SKY_ROWS * W)
+    assert c["hole_pixels_integrated"] == n * (400 - 16 + band * W)
+    assert c["hole_pixels_integrated_no_true_surface"] == n * band * W
+    assert rows["control"]["hole_pixels_integrated_no_true_surface"] == 0
+    # the corrected mesh grows 8 rows (0.8 m at 10 m) up into the sky, and no farther
+    import open3d as o3d
+
+    top = {k: np.asarray(o3d.io.read_triangle_mesh(str(out / f"{k}.ply")).vertices)[:, 1].min()
+           for k in ("control", "corrected")}
+    cy, voxel = (H - 1) / 2, params.fusion.voxel_length
+    assert top["control"] == pytest.approx((SKY_ROWS - cy) * WALL / F, abs=voxel)
+    assert top["corrected"] == pytest.approx((SKY_ROWS - band - cy) * WALL / F, abs=voxel)
+
+
+def test_stage_exits_2_naming_a_missing_input(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    missing = tmp_path / "features" / "06.zarr"
+    res = subprocess.run([sys.executable, "-m", "pipeline.remesh", "06", str(missing), str(tmp_path / "eval"),
+                          str(tmp_path / "fused"), str(tmp_path / "raw"), str(tmp_path / "out")],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2, res.stderr
+    assert str(missing) in res.stderr.strip().splitlines()[-1]
+    assert not (tmp_path / "out").exists()  # nothing published
+
+
+def test_without_truth_scores_against_the_laser_mesh(tmp_path: Path, params) -> None:
+    """Real data: no truth.ply; the reference surface is the laser mesh, labelled so, and the
+    laser's own row is left out."""
+    inp = _fold_inputs(tmp_path, params)
+    (inp.raw / "truth.ply").unlink()
+    out = tmp_path / "out"
+    out.mkdir()
+    m = remesh.run(inp, out, params, "13b")
+    assert m["reference_surface"] == "laser"
+    assert set(m["meshes"]) == set(remesh.MESHES) - {"laser"}
+    assert not (out / "errors" / "laser.ply").exists()
