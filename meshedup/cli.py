@@ -13,6 +13,14 @@ Subcommands (argparse; add one with a ``_add_<name>`` function registered in :da
   write frames N..M of a KITTI raw synced drive as odometry sequence NAME under the odometry
   root OUT (``OUT/sequences/NAME``, ``OUT/poses/NAME.txt``; meshedup.kitti_raw): calib, times and
   poses computed, images and scans hard-linked (copied where linking is impossible).
+- ``meshedup correct MODEL.pt --mesh M.ply --calib calib.txt --poses poses.txt --images DIR
+  --out DIR [--scale S] [--params params.yaml] [-S key=value ...] [--warn-sigma K]``: correct a
+  camera reconstruction of one's own with a trained model (meshedup.correct): the mesh's
+  features rendered along the cam2 trajectory, Δ* predicted, corrected inverse depth written
+  (``pred.zarr``, ``exr/``) and re-fused into ``corrected.ply``; no laser, no truth.
+
+Errors the user can fix (a missing or inconsistent input, named in the message) print one line
+and exit with status 2; a machine that lacks something (no OpenGL for the renderer) exits 3.
 """
 
 from __future__ import annotations
@@ -24,6 +32,7 @@ from typing import Any, Callable, Iterator, Optional, Sequence
 
 import numpy as np
 
+from meshedup.errors import EnvironmentUnavailable
 from meshedup.store import StoreError, open_group, read_frames
 
 
@@ -232,7 +241,54 @@ def _kitti_raw_to_odometry(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS: list[Callable[[Any], None]] = [_add_inspect, _add_kitti_raw]
+def _add_correct(sub: Any) -> None:
+    from meshedup.correct import WARN_SIGMA
+
+    p = sub.add_parser(
+        "correct", help="correct a camera reconstruction of your own with a trained model",
+        description="Render the mesh's features along the cam2 trajectory, predict the "
+        "inverse-depth error with MODEL, and write the corrected inverse depth (OUT/pred.zarr, "
+        "OUT/exr/s<scale>/NNNNNN.exr), the re-fused corrected mesh (OUT/corrected.ply) and "
+        "OUT/correct.json. Needs no laser and no truth. Settings (render backend, zfar, "
+        "fusion voxel size, remesh.fill_max_px, device) come from --params; A from the model.")
+    p.add_argument("model", type=Path, help="model.pt of the train stage (data/models/<fold>/model.pt)")
+    p.add_argument("--mesh", type=Path, required=True, help="the camera mesh to correct (PLY)")
+    p.add_argument("--calib", type=Path, required=True,
+                   help="KITTI odometry calib.txt (P0..P3, Tr; cam2 is the colour camera)")
+    p.add_argument("--poses", type=Path, required=True,
+                   help="KITTI poses file: one cam0 -> world row of 12 numbers per frame")
+    p.add_argument("--images", type=Path, required=True,
+                   help="folder of the cam2 colour images 000000.png.. (image_2), one per pose")
+    p.add_argument("--out", type=Path, required=True, help="output folder (must not exist)")
+    p.add_argument("--scale", type=float, default=None,
+                   help="image scale of the virtual views (default: the model's training scale)")
+    p.add_argument("--params", type=Path, default=Path("params.yaml"), help="params file (default params.yaml)")
+    p.add_argument("-S", "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a params value, e.g. -S render.backend=raycast (repeatable)")
+    p.add_argument("--warn-sigma", type=float, default=WARN_SIGMA, metavar="K",
+                   help="warn when a feature channel's mean over the mesh's surface pixels lies "
+                   f"more than K training standard deviations from the model's training mean "
+                   f"(default {WARN_SIGMA:g})")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out folder")
+    p.set_defaults(func=_correct)
+
+
+def _correct(args: argparse.Namespace) -> int:
+    from meshedup.config import load_params
+    from meshedup.correct import describe, main as correct_main
+
+    params = load_params(args.params, args.overrides)
+
+    def warn(text: str) -> None:
+        print(f"meshedup correct: warning: {text}", file=sys.stderr)
+
+    summary = correct_main(args.model, args.mesh, args.calib, args.poses, args.images, args.out,
+                           params, args.scale, args.warn_sigma, args.overwrite, warn)
+    print(describe(summary, args.out))
+    return 0
+
+
+COMMANDS: list[Callable[[Any], None]] = [_add_inspect, _add_kitti_raw, _add_correct]
 """Subcommand registrars: each adds a parser with ``set_defaults(func=...)``."""
 
 
@@ -247,6 +303,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     except (StoreError, FileNotFoundError, ValueError) as exc:
         print(f"meshedup {args.command}: {exc}", file=sys.stderr)
         return 2
+    except EnvironmentUnavailable as exc:
+        print(f"meshedup {args.command}: {exc}", file=sys.stderr)
+        return 3
 
 
 if __name__ == "__main__":

@@ -1,0 +1,192 @@
+"""``meshedup correct`` (meshedup.correct) on a tiny synthetic sequence the model never saw: the
+outputs, corrected = camera inverse depth - Δ* (clamped), the corrected mesh, the normalisation
+warning, and the input errors (one line naming the file, exit 2, no output left)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fixtures_learning import TINY_OVERRIDES
+from meshedup import kitti, store
+from meshedup.cli import main
+from meshedup.config import load_params
+from meshedup.render.fixtures import fused_like_mesh, write_mesh, write_sequence
+
+ROOT = Path(__file__).resolve().parents[1]
+W, H, FOCAL = 192, 144, 140.0
+"""Full-size cam2 images; the model's scale 0.25 gives 48 x 36 views."""
+K = np.array([[FOCAL, 0, (W - 1) / 2], [0, FOCAL, (H - 1) / 2], [0, 0, 1]])
+N = 5
+OVERRIDES = ["render.backend=raycast", "render.scales=[0.25]", "render.workers=1",
+             "render.write_exr=false", *TINY_OVERRIDES]
+CLI_SET = [a for o in ("render.backend=raycast", "train.device=cpu", "train.threads=1") for a in ("-S", o)]
+
+
+def _poses(n: int, x0: float, z0: float) -> np.ndarray:
+    """cam2 -> world: sideways from x0 at depth offset z0, looking along +z at the scene."""
+    T = np.repeat(np.eye(4)[None], n, 0)
+    T[:, 0, 3] = x0 + np.linspace(0.0, 0.6, n)
+    T[:, 2, 3] = z0
+    return T
+
+
+def _sequence(root: Path, seq: str, seed: int, poses: np.ndarray, scale: float = 1.0) -> dict[str, Path]:
+    """Raw KITTI-layout folder and a camera (noisy) + laser (clean) TSDF mesh of the scene."""
+    raw = write_sequence(root / "raw" / seq, poses, K, W, H, seq=seq, seed=seed)
+    v, f, c = fused_like_mesh(seed=seed, noise=0.03)
+    cam = write_mesh(root / "fused" / seq / "camera.ply", v * scale, f, c)
+    v, f, c = fused_like_mesh(seed=seed + 100, noise=0.0)
+    write_mesh(root / "fused" / seq / "laser.ply", v, f, c)
+    sd = raw / "dataset" / "sequences" / seq
+    return {"mesh": cam, "calib": sd / "calib.txt", "poses": raw / "dataset" / "poses" / f"{seq}.txt",
+            "images": sd / "image_2"}
+
+
+@pytest.fixture(scope="module")
+def project(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """A model trained (tiny) on rendered sequences 00 and 05; sequence 06 is held out."""
+    from meshedup.groundtruth import build_groundtruth
+    from meshedup.render.sequence import open_inputs, render_sequence
+    from meshedup.train import train_model
+
+    root = tmp_path_factory.mktemp("correct")
+    params = load_params(ROOT / "params.yaml", OVERRIDES)
+    feats, gts = [], []
+    for k, seq in enumerate(("00", "05")):
+        _sequence(root, seq, k, _poses(N + 1, -0.5 + 0.2 * k, -0.5 * k))
+        f, g = root / "features" / f"{seq}.zarr", root / "gt" / f"{seq}.zarr"
+        render_sequence(open_inputs(root / "raw" / seq, root / "fused" / seq), params, f)
+        build_groundtruth(f, g, params.data.A)
+        feats.append(f)
+        gts.append(g)
+    train_model(params, feats, gts, root / "models" / "06")
+    test = _sequence(root, "06", 7, _poses(N, -0.3, -0.8))
+    return {"root": root, "model": root / "models" / "06" / "model.pt", "params": params, **test}
+
+
+def _argv(p: dict, out: Path, **changed: Path) -> list[str]:
+    a = {**{k: p[k] for k in ("mesh", "calib", "poses", "images")}, **changed}
+    return ["correct", str(changed.get("model", p["model"])), "--mesh", str(a["mesh"]),
+            "--calib", str(a["calib"]), "--poses", str(a["poses"]), "--images", str(a["images"]),
+            "--out", str(out), "--params", str(ROOT / "params.yaml"), *CLI_SET]
+
+
+def test_correct_writes_corrected_depth_and_mesh(project: dict, tmp_path: Path, capsys) -> None:
+    import open3d as o3d
+
+    from meshedup.exr import frame_path, read_frame
+    from meshedup.metrics import correct
+    from meshedup.predict import Predictor
+    from meshedup.render.camera import Camera, pixel_rays, scale_intrinsics
+    from meshedup.render.backends import open_backend
+    from meshedup.render.features import CHANNELS
+    from meshedup.render.sequence import render_frame
+    from meshedup.render.triangles import load_mesh
+
+    out = tmp_path / "out"
+    assert main(_argv(project, out)) == 0
+    err = capsys.readouterr().err
+    assert "warning" not in err  # an unseen sequence of the same kind of scene
+    p = Predictor.load(project["model"])
+    assert "06" not in [Path(str(s)).stem for s in p.meta["train_sequences"]]
+    g = store.open_group(out / "pred.zarr", "s0.25")
+    arrays = {k: np.asarray(g[k]) for k in ("invdepth", "delta", "camera_invdepth")}
+    for a in arrays.values():
+        assert a.shape == (N, 36, 48) and a.dtype == np.float32
+    assert (arrays["camera_invdepth"] > 0).mean() > 0.15
+    # the mesh's own inverse depth and Δ* as the render stage's renderer and the predictor give them
+    params = project["params"]
+    A, min_inv = float(p.meta["A"]), float(p.meta["A"]) / params.render.zfar
+    Ks, w, h = scale_intrinsics(K, W, H, 0.25)
+    np.testing.assert_allclose(g.attrs["K"], Ks)
+    mesh = load_mesh(project["mesh"])
+    be = open_backend("raycast", {"camera": mesh, "laser": mesh}, params.render.znear, params.render.zfar)
+    poses = kitti.read_poses(project["poses"]) @ np.linalg.inv(kitti.read_calib(project["calib"]).T_cam_cam0(2))
+    for i in (0, N - 1):
+        image = kitti.read_image(project["images"] / kitti.frame_name(i, "png"))
+        feats, _ = render_frame(be, {"camera": mesh, "laser": mesh}, Camera(Ks, w, h, poses[i]), image, A,
+                                pixel_rays(Ks, w, h), (params.render.znear, params.render.zfar))
+        feats[[CHANNELS.index("laser_invdepth"), CHANNELS.index("laser_valid")]] = 0.0  # no laser
+        inv_c = feats[CHANNELS.index("invdepth")]
+        np.testing.assert_allclose(arrays["camera_invdepth"][i], inv_c, atol=1e-6)
+        np.testing.assert_allclose(arrays["delta"][i], p.predict(feats[None], CHANNELS)[0], atol=1e-5)
+        corr, clamped = correct(inv_c, arrays["delta"][i], min_inv)
+        np.testing.assert_allclose(arrays["invdepth"][i], np.where(clamped, 0.0, corr), atol=1e-6)
+        ys, xs = np.nonzero(inv_c > 0)
+        for y, x in list(zip(ys, xs))[:: max(1, len(ys) // 5)]:  # a few surface pixels, by hand
+            expect = inv_c[y, x] - arrays["delta"][i][y, x]
+            assert arrays["invdepth"][i][y, x] == pytest.approx(expect if expect >= min_inv else 0.0, abs=1e-6)
+        chans, header = read_frame(frame_path(out / "exr", 0.25, i))
+        for k, a in arrays.items():
+            np.testing.assert_array_equal(chans[k], a[i])
+        np.testing.assert_allclose(header["pose"], poses[i])
+    assert len(list((out / "exr" / "s0.25").glob("*.exr"))) == N
+    m = o3d.io.read_triangle_mesh(str(out / "corrected.ply"))
+    assert len(m.triangles) > 100
+    import json
+
+    summary = json.loads((out / "correct.json").read_text())
+    assert summary["frames"] == N and summary["warning"] is None
+    assert summary["mesh"]["triangles"] == len(m.triangles)
+
+
+def test_warns_when_features_lie_outside_the_training_normalisation(project: dict, tmp_path: Path, capsys) -> None:
+    v, f, c = fused_like_mesh(seed=7, noise=0.03)
+    big = write_mesh(tmp_path / "big.ply", v * 3.0, f, c)  # in other units: triangle areas x 9
+    out = tmp_path / "out"
+    assert main(_argv(project, out, mesh=big)) == 0
+    err = capsys.readouterr().err
+    assert "meshedup correct: warning:" in err and "area" in err and "training normalisation" in err
+    assert (out / "corrected.ply").is_file()
+
+
+def _drop_line(src: Path, dst: Path, prefix: str) -> Path:
+    dst.write_text("".join(l + "\n" for l in src.read_text().splitlines() if not l.startswith(prefix)))
+    return dst
+
+
+@pytest.mark.parametrize("case", ["model", "mesh", "poses", "calib"])
+def test_input_errors_name_the_file_and_leave_nothing(project: dict, tmp_path: Path, capsys, case: str) -> None:
+    changed: dict[str, Path] = {}
+    if case == "model":
+        changed["model"] = named = tmp_path / "missing" / "model.pt"
+    elif case == "mesh":
+        changed["mesh"] = named = tmp_path / "nope.ply"
+    elif case == "poses":  # one pose fewer than images
+        rows = project["poses"].read_text().splitlines()
+        changed["poses"] = tmp_path / "poses.txt"
+        changed["poses"].write_text("\n".join(rows[:-1]) + "\n")
+        named = changed["poses"]
+    else:
+        changed["calib"] = named = _drop_line(project["calib"], tmp_path / "calib.txt", "P2:")
+    out = tmp_path / "out"
+    assert main(_argv(project, out, **changed)) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("meshedup correct: ") and str(named) in err[0]
+    if case == "calib":
+        assert "P2" in err[0]
+    if case == "poses":
+        assert f"{N} images but {N - 1} poses" in err[0]
+    assert not out.exists() and not list(tmp_path.glob(".out.tmp-*"))
+
+
+def test_existing_output_is_refused(project: dict, tmp_path: Path, capsys) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "keep.txt").write_text("x")
+    assert main(_argv(project, out)) == 2
+    assert "already exists" in capsys.readouterr().err and (out / "keep.txt").is_file()
+
+
+def test_a_mesh_out_of_view_is_an_error(project: dict, tmp_path: Path, capsys) -> None:
+    poses = kitti.read_poses(project["poses"])
+    poses[:, 0, 3] += 1000.0  # the trajectory moved far away from the mesh
+    kitti.write_poses(tmp_path / "poses.txt", poses)
+    out = tmp_path / "out"
+    assert main(_argv(project, out, poses=tmp_path / "poses.txt")) == 2
+    err = capsys.readouterr().err
+    assert f"{project['mesh']}: no surface in view in any of the {N} frames" in err
+    assert not out.exists() and not list(tmp_path.glob(".out.tmp-*"))
