@@ -331,6 +331,10 @@ stages:
         - meshedup/store.py
         - meshedup/remesh.py
         - meshedup/mesh_metrics.py
+        - meshedup/evaluate.py
+        - meshedup/metrics.py
+        - meshedup/scoring.py
+        - meshedup/render/features.py
         - meshedup/quality.py
         - meshedup/fusion.py
         - meshedup/kitti.py

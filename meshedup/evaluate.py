@@ -255,9 +255,8 @@ def corrector_functions(params: Params, min_inv: float) -> list[tuple[str, Corre
     return fns
 
 
-def ablation_functions(predictor: PredictorLike, params: Params, min_inv: float,
-                       shape_check: Callable[[np.ndarray, Batch, str], np.ndarray]
-                       ) -> list[tuple[str, list[str], Corrector]]:
+def ablation_functions(predictor: PredictorLike, params: Params,
+                       min_inv: float) -> list[tuple[str, list[str], Corrector]]:
     """The feature ablation (the paper's Fig. 4) as named correctors: each group of
     ``evaluate.ablation`` that the model uses disabled in turn, then every group outside
     ``evaluate.reduced_features`` at once (``reduced_without_finetune``). (name, groups, fn)."""
@@ -268,8 +267,8 @@ def ablation_functions(predictor: PredictorLike, params: Params, min_inv: float,
         sets.append(("reduced_without_finetune", reduced_off))
 
     def fn(off: list[str], key: str) -> Corrector:
-        return lambda b: correct(b.inv_c, shape_check(predictor.predict(b.features, b.channels, disabled=off), b,
-                                                      f"ablation {key}"), min_inv)
+        return lambda b: correct(b.inv_c, _check_delta(predictor.predict(b.features, b.channels, disabled=off),
+                                                       b.inv_c.shape, f"ablation {key}"), min_inv)
 
     return [(key, off, fn(off, key)) for key, off in sets]
 
@@ -491,16 +490,13 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
     for o in outputs:
         o.begin(ctx)
 
-    def checked(d: np.ndarray, b: Batch, what: str) -> np.ndarray:
-        return _check_delta(d, b.inv_c.shape, what)
-
     names = correctors(params)
     fns = corrector_functions(params, min_inv)
     for scale in scales:
         inp = open_scale(features_store, gt_store, scale)
         truth = open_truth(truth_store, scale, (inp.n, inp.h, inp.w))
         board = Scoreboard(names, A, ev.thresholds, ev.depth_cap, ev.range_edges, truth=truth is not None)
-        abl = ablation_functions(predictor, params, min_inv, checked) if ablation and scale == train_scale else []
+        abl = ablation_functions(predictor, params, min_inv) if ablation and scale == train_scale else []
         abl_acc = {key: MetricAccumulator(A, ev.thresholds, ev.depth_cap) for key, _, _ in abl}
         for o in outputs:
             o.begin_scale(scale, inp)
@@ -509,7 +505,8 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
                               total=-(-inp.n // ev.batch_frames), unit="batch"):
             b = read_batch(inp, slice(start, min(start + ev.batch_frames, inp.n)), features_store, gt_store,
                            truth, truth_store)
-            b.delta_pred = checked(predictor.predict(b.features, inp.channels), b, f"fold {fold} s{scale:g}")
+            b.delta_pred = _check_delta(predictor.predict(b.features, inp.channels), b.inv_c.shape,
+                                        f"fold {fold} s{scale:g}")
             preds = {name: fn(b) for name, fn in fns}
             clamped_total += int(preds["corrected"][1].sum())
             abl_pred = {key: fn(b) for key, _, fn in abl}

@@ -39,6 +39,7 @@ import numpy as np
 from meshedup import store
 from meshedup.config import Params
 from meshedup.errors import InputError
+from meshedup.evaluate import open_truth
 from meshedup.fusion import (FusionError, VolumeStats, extract_mesh, extrinsic, integrate_all,
                              intrinsic, new_volume, rgbd, write_mesh)
 from meshedup.fusion import Integration
@@ -191,11 +192,8 @@ def refuse(inp: Inputs, params: Params) -> tuple[dict[str, Any], dict[str, Any],
     if feats.shape[0] != n or tuple(pred.shape) != (n, views.height, views.width):
         raise RemeshError(f"{inp.pred}/{grp}/invdepth: shape {tuple(pred.shape)} does not match "
                           f"{inp.features}/{grp} ({n} frames of {views.width}x{views.height})")
-    ta = _truth_arrays(inp.truth_store, params)
+    ta = open_truth(inp.truth_store, scale, (n, views.height, views.width))
     truth = None if ta is None else ta[0]
-    if truth is not None and tuple(truth.shape) != (n, views.height, views.width):
-        raise RemeshError(f"{inp.truth_store}/{grp}/invdepth: shape {tuple(truth.shape)} does not match "
-                          f"{inp.features}/{grp} ({n} frames of {views.width}x{views.height})")
     ref_name = strongest_reference(inp.details, scale)
     max_px = float(params.remesh.fill_max_px)
     counts = {k: {"surface_pixels": 0, "hole_pixels_integrated": 0, "hole_pixels": 0,
@@ -238,7 +236,8 @@ def reference_surface(inp: Inputs, params: Params, views: Views) -> tuple[str, A
     mesh = q.load_truth(path) if label == "truth" else load_mesh(path)
     scene = q.scene_of(mesh)
     cams = q.CameraGeometry(K=views.K, width=views.width, height=views.height, poses=views.poses)
-    truth = _truth_arrays(inp.truth_store, params) if label == "truth" else None
+    shape = (len(views.poses), views.height, views.width)
+    truth = open_truth(inp.truth_store, float(params.train.scale), shape) if label == "truth" else None
     if truth is None:  # ray-cast the reference at the views
         depths = q.true_depths(scene, cams, 1)
     else:  # the truth stage's rasters at the same views, without the moving cars the truth lacks
@@ -246,25 +245,11 @@ def reference_surface(inp: Inputs, params: Params, views: Views) -> tuple[str, A
         A = float(params.data.A)
         t_all = store.read_frames(inv, slice(None), inp.truth_store).astype(np.float64)
         d_all = store.read_frames(dyn, slice(None), inp.truth_store).astype(bool)
-        if t_all.shape != (len(views.poses), views.height, views.width):
-            raise RemeshError(f"{inp.truth_store}: truth {t_all.shape} does not match the views "
-                              f"({len(views.poses)} frames of {views.width}x{views.height})")
         ok = (t_all > 0) & ~d_all
         depths = list(np.where(ok, A / np.where(ok, t_all, 1.0), 0.0))
     pts = q.visible_truth(depths, cams, params.stereo.min_depth, params.fusion.depth_max, 1,
                           params.remesh.sample_spacing)
     return label, scene, pts
-
-
-def _truth_arrays(truth_store: Path | None, params: Params) -> tuple[Any, Any] | None:
-    """``(invdepth, dynamic)`` of the truth store at ``train.scale``, or None when there is none."""
-    if truth_store is None or not Path(truth_store).exists():
-        return None
-    grp = store.scale_group(float(params.train.scale))
-    root = store.open_group(truth_store)
-    if not root.attrs.get("available", True) or grp not in root.group_keys():
-        return None
-    return _array(truth_store, grp, "invdepth"), _array(truth_store, grp, "dynamic")
 
 
 def run(inp: Inputs, out: Path, params: Params, fold: str) -> dict[str, Any]:

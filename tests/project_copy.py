@@ -83,3 +83,12 @@ def make_copy(dest: Path, values: Mapping[str, object] = TINY) -> Path:
                 ["git", "commit", "-qm", "copy"]):
         run(cmd, dest)
     return dest
+
+
+def json_floats(d: object) -> list[float]:
+    """Every float in a parsed JSON document (nested dicts and lists), depth first."""
+    if isinstance(d, dict):
+        return [x for v in d.values() for x in json_floats(v)]
+    if isinstance(d, list):
+        return [x for v in d for x in json_floats(v)]
+    return [d] if isinstance(d, float) else []

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from meshedup import kitti, store
-from project_copy import ROOT, TINY, make_copy, run
+from project_copy import ROOT, TINY, json_floats, make_copy, run
 
 pytestmark = pytest.mark.slow
 
@@ -71,7 +71,7 @@ def test_real_snippet_runs_through_the_whole_pipeline(tmp_path):
         assert truth.attrs["available"] is False
 
     metrics = json.loads((proj / "data/eval/13b/metrics.json").read_text())
-    numbers = [v for v in _leaves(metrics) if isinstance(v, float)]
+    numbers = json_floats(metrics)
     assert numbers and all(math.isfinite(v) for v in numbers)
     for scale in (0.25, 0.5):
         m = metrics[store.scale_group(scale)]
@@ -81,14 +81,3 @@ def test_real_snippet_runs_through_the_whole_pipeline(tmp_path):
         # the camera mesh has holes under the laser surface (the network's job), so holes exist
         assert m["baseline"]["holes"]["delta1"] == 0 and m["corrected"]["holes"]["delta1"] > 0
     assert "Data: `kitti_raw`" in (proj / "data/report/report.md").read_text()
-
-
-def _leaves(d):
-    if isinstance(d, dict):
-        for v in d.values():
-            yield from _leaves(v)
-    elif isinstance(d, list):
-        for v in d:
-            yield from _leaves(v)
-    else:
-        yield d

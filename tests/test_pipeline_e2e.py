@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from project_copy import make_copy, run
+from project_copy import json_floats, make_copy, run
 
 pytestmark = pytest.mark.slow
 
@@ -53,19 +53,8 @@ def test_outputs_exist_and_metrics_are_finite(project: Path):
     assert (project / "data/report/report.md").read_text().strip()
     assert "## Meshes: re-fusion" in (project / "data/report/report.md").read_text()
     metrics = json.loads((project / "data/report/metrics.json").read_text())
-    numbers = [v for v in _leaves(metrics) if isinstance(v, float)]
+    numbers = json_floats(metrics)
     assert numbers and all(math.isfinite(v) for v in numbers)
-
-
-def _leaves(d):
-    if isinstance(d, dict):
-        for v in d.values():
-            yield from _leaves(v)
-    elif isinstance(d, list):
-        for v in d:
-            yield from _leaves(v)
-    else:
-        yield d
 
 
 def test_second_repro_runs_nothing(project: Path):
