@@ -455,14 +455,16 @@ def run(raw_dir: Path, stereo_path: Path, out: Path, params: Params) -> tuple[di
     pose = preview_pose(seq.poses_cam(2), cfg)
     write_preview(out / "camera.png", camera, pose, cfg, params.render.platform)
     write_preview(out / "laser.png", laser, pose, cfg, params.render.platform)
+    tq = time.perf_counter()
+    quality = truth_quality(raw_dir, seq, stereo_path, camera, laser, params)
+    quality_seconds = time.perf_counter() - tq
     report: dict[str, Any] = {
         "sequence": seq.seq, "source": seq.meta, "params": to_dict(params)["fusion"],
         "camera": {**mesh_summary(camera), **cam_stats.report()},
         "laser": {**mesh_summary(laser), **las_stats.report()},
         "laser_view": _view_summary(laser_views(cfg), cfg),
-        "quality": truth_quality(raw_dir, seq, stereo_path, camera, laser, params),
+        "quality": quality,
     }
-    quality_seconds = report["quality"].pop("seconds", None)
     write_json(out / "report.json", report)
     timing = {"camera": cam_stats.timing(), "laser": las_stats.timing(), "quality_seconds": quality_seconds}
     return report, timing
@@ -486,7 +488,6 @@ def truth_quality(raw_dir: Path, seq: KittiSequence, stereo_path: Path, camera: 
     truth = q.scene_of(q.load_truth(truth_path))
     w, h = seq.image_size
     cams = q.CameraGeometry(K=seq.calib.K(2), width=w, height=h, poses=seq.poses_cam(2))
-    t0 = time.perf_counter()
     stride = cfg.quality_pixel_stride
     true = q.true_depths(truth, cams, stride)
     visible = q.visible_truth(true, cams, params.stereo.min_depth, cfg.depth_max, stride,
@@ -497,12 +498,10 @@ def truth_quality(raw_dir: Path, seq: KittiSequence, stereo_path: Path, camera: 
                               cfg.ratio_threshold)
     seen = q.in_sensor_fov(visible, seq.poses_velo(), cfg.laser_fov_down_deg, cfg.laser_fov_up_deg,
                            cfg.laser_min_depth, cfg.laser_depth_max)
-    out = {
+    return {
         "truth": str(truth_path),
         "visible_range": [params.stereo.min_depth, cfg.depth_max],
         "camera": q.mesh_quality(camera, truth, visible, cfg.completeness_tol, seen),
         "laser": q.mesh_quality(laser, truth, visible, cfg.completeness_tol, seen),
         "stereo": stereo,
     }
-    out["seconds"] = time.perf_counter() - t0
-    return out
