@@ -358,8 +358,67 @@ stages:
       outs:
         - data/corrected/${item}
 
+  realism:
+    # the real drive (params realism.drive) is read where it is; like data.source kitti, DVC
+    # does not watch it: `dvc repro -f realism` after it changes
+    cmd: python -m pipeline.realism data/features data/gt data/models data/realism
+    deps:
+      - pipeline/realism.py
+      - pipeline/__init__.py
+      - pipeline/_stage.py
+      - meshedup/__init__.py
+      - meshedup/config.py
+      - meshedup/errors.py
+      - meshedup/references.py
+      - meshedup/progress.py
+      - meshedup/store.py
+      - meshedup/realism.py
+      - meshedup/exr.py
+      - meshedup/kitti.py
+      - meshedup/kitti_raw.py
+      - meshedup/stereo.py
+      - meshedup/workers.py
+      - meshedup/fusion.py
+      - meshedup/quality.py
+      - meshedup/preview.py
+      - meshedup/groundtruth.py
+      - meshedup/render
+      - meshedup/evaluate.py
+      - meshedup/metrics.py
+      - meshedup/scoring.py
+      - meshedup/prior.py
+      - meshedup/viz.py
+      - meshedup/predict.py
+      - meshedup/device.py
+      - meshedup/model.py
+      - meshedup/data.py
+      - data/features
+      - data/gt
+      - data/models
+    params:
+      - realism
+      - data
+      - stereo
+      - fusion
+      - render
+      - evaluate
+      - references
+      - folds
+      - train.scale
+      - train.threads
+      - train.device
+      - profile
+      - profiles
+    outs:
+      - data/realism/real
+      - data/realism/transfer
+      - data/realism/realism.json:
+          cache: false
+      - data/realism/realism.md:
+          cache: false
+
   report:
-    cmd: python -m pipeline.report data/eval data/report --metrics data/metrics/mean.json --meshes data/corrected
+    cmd: python -m pipeline.report data/eval data/report --metrics data/metrics/mean.json --meshes data/corrected --realism data/realism/realism.json
     deps:
       - pipeline/report.py
       - pipeline/__init__.py
@@ -372,6 +431,7 @@ stages:
       - meshedup/store.py
       - meshedup/report.py
       - meshedup/mesh_report.py
+      - meshedup/realism.py
       - meshedup/viz.py
       - meshedup/evaluate.py
       - meshedup/metrics.py
@@ -380,6 +440,7 @@ stages:
       - meshedup/render/features.py
       - data/eval
       - data/corrected
+      - data/realism/realism.json
     params:
       - folds
       - evaluate

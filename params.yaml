@@ -74,6 +74,7 @@ synth:
   texture_strength: 1.0
   moving_cars: 1
   calib_error_deg: 0.1
+  stereo_yaw_deg: 0.04   # calibrated to real KITTI (README "Realism"): the real camera mesh lies ~0.002 1/m behind the laser
   png_compression: 1
   lidar:
     rings: 128
@@ -456,3 +457,27 @@ remesh:   # re-fusion of corrected inverse depth, mesh scores (meshedup/remesh.p
   seed: 0
   error_cap: 1.0
   figure_points: 200000
+
+realism:   # training data against a real drive, and transfer to it (meshedup/realism.py, stage realism)
+  drive: tests/data/kitti_raw/2011_09_26/2011_09_26_drive_0013_sync   # 3 real frames in the repository
+  calib_dir:
+  first: 0
+  last:
+  camera_sdf_trunc: 1.5   # real data's camera truncation (README "Camera-mesh completeness")
+  spread:
+  - 0.1
+  - 0.9
+  edge_ratio: 1.1
+  edge_px: 2
+  delta_edges:
+  - -0.1
+  - -0.05
+  - -0.02
+  - -0.01
+  - -0.005
+  - 0.0
+  - 0.005
+  - 0.01
+  - 0.02
+  - 0.05
+  - 0.1

@@ -6,9 +6,10 @@
    handling holes correctly.
 2. Metric accumulation (``MetricAccumulator.add``) per half-size frame, beside one plain numpy
    RMSE over the same pixels.
-3. Inference per half-size frame (``Predictor.predict``, random weights) of the network of the
-   ``cpu`` profile and of the ``paper`` profile (full ResNet-50 FCRN) on this machine, beside the
-   paper's 72 ms.
+3. Inference per half-size frame (``Predictor.predict`` with the profile's prior, random
+   weights) of the network of the ``cpu`` profile and of the ``paper`` profile (full ResNet-50
+   FCRN) as :meth:`Predictor.load` serves it (BatchNorm folded into the convolutions), beside the
+   eager network it was trained as (same weights, same run) and the paper's 72 ms.
 
 Usage::
 
@@ -50,21 +51,33 @@ def _frame(h: int, w: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     return inv_c, inv_l
 
 
-def _predictor(profile: str, threads: int):
+def _predictors(profile: str, threads: int):
+    """The profile's network (random weights, random BN statistics) with its prior, twice: as
+    trained (eager, BatchNorm layers) and as :meth:`Predictor.load` serves it (BN folded)."""
     import torch
 
     from meshedup.data import NormStats
-    from meshedup.model import model_from_config
+    from meshedup.model import fold_batchnorm, model_from_config
     from meshedup.predict import Predictor
+    from meshedup.prior import Prior, input_channels
     from meshedup.render.features import channels_of
 
     p = load_params("params.yaml", [f"profile={profile}"])
-    chans = channels_of(p.data.features)
+    prior = Prior.from_params(p)
+    chans = input_channels(channels_of(p.data.features), prior)
     torch.manual_seed(0)
-    model = model_from_config(p.model, len(chans)).eval()
+    model = model_from_config(p.model, len(chans))
+    for m in model.modules():  # BN statistics as after training, so folding changes the weights
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.5, 0.5)
+            m.running_var.uniform_(0.5, 2.0)
+    model.eval()
     torch.set_num_threads(threads)
     stats = NormStats(chans, np.zeros(len(chans)), np.ones(len(chans)))
-    return Predictor(model, list(p.data.features), chans, p.train.scale, stats, batch=1), p
+    feats = list(p.data.features)
+    eager = Predictor(model, feats, chans, p.train.scale, stats, batch=1, prior=prior)
+    folded = Predictor(fold_batchnorm(model), feats, chans, p.train.scale, stats, batch=1, prior=prior)
+    return eager, folded, p
 
 
 def main() -> None:
@@ -97,10 +110,16 @@ def main() -> None:
     feats[0, CHANNELS.index("invdepth")] = inv_c
     res = {}
     for profile in ("cpu", "paper"):
-        pred, p = _predictor(profile, params.train.threads)
-        res[profile] = _time(lambda: pred.predict(feats, CHANNELS), args.repeats)
-        print(f"3. inference, {profile} profile (width {p.model.width:g}, blocks {list(p.model.blocks)}): "
-              f"{res[profile]:.1f} ms/frame on {params.train.threads} CPU threads")
+        eager, folded, p = _predictors(profile, params.train.threads)
+        t_eager = _time(lambda: eager.predict(feats, CHANNELS), args.repeats)
+        res[profile] = _time(lambda: folded.predict(feats, CHANNELS), args.repeats)
+        diff = float(np.max(np.abs(eager.predict(feats, CHANNELS) - folded.predict(feats, CHANNELS))))
+        print(f"3. inference, {profile} profile (width {p.model.width:g}, blocks {list(p.model.blocks)}, "
+              f"prior {p.model.prior}): {res[profile]:.1f} ms/frame as served (BN folded), eager "
+              f"{t_eager:.1f} ms/frame, ratio {res[profile] / t_eager:.2f}x; max |Δ* difference| "
+              f"{diff:.1e} 1/m; {params.train.threads} CPU threads")
+        if profile == "cpu":
+            print(f"   target <= 50 ms/frame: {'met' if res[profile] <= 50 else 'not met'}")
     print(f"   paper/cpu network ratio {res['paper'] / res['cpu']:.1f}x; the paper reports 72 ms per half-size "
           f"frame (TensorFlow, its GPU); the full network here takes {res['paper'] / 72.0:.1f}x that")
 

@@ -340,6 +340,10 @@ class SynthConfig:
     """Number of cars that move during the sequence (break the static-world assumption)."""
     calib_error_deg: float
     """Rotation error, degrees, between the Tr written to calib.txt and the true lidar mount."""
+    stereo_yaw_deg: float
+    """Rectification error: a yaw of the right colour camera, degrees, that calib.txt does not
+    record; positive makes every disparity smaller by about ``focal * tan(yaw)`` pixels
+    (surfaces appear farther; meshedup.synth.generate.rectification_error)."""
     png_compression: int
     """zlib level (0-9) of the written PNGs: 1 encodes ~3x faster than 6, files ~15% larger."""
     lidar: SynthLidarConfig
@@ -641,6 +645,39 @@ class ReferencesConfig:
 
 
 @dataclass
+class RealismConfig:
+    """Synthetic against real statistics and transfer to real data (meshedup.realism, stage
+    ``realism``): a KITTI raw drive goes through the same stages as the training data (at
+    ``train.scale``), its camera-mesh error statistics are compared with the training
+    sequences', and every fold's model is scored on it."""
+
+    drive: str
+    """KITTI raw synced drive folder (``<date>/<date>_drive_XXXX_sync``), relative to the project
+    root or absolute; the default is the 3-frame real snippet kept in ``tests/data/kitti_raw``."""
+    calib_dir: Optional[str]
+    """Folder of the drive's three calibration files (None: the drive folder's parent)."""
+    first: int
+    """First frame, raw numbering."""
+    last: Optional[int]
+    """Last frame, inclusive (None: the drive's last)."""
+    camera_sdf_trunc: float
+    """``fusion.camera_sdf_trunc`` for the real drive, metres (its grazing road needs a wider
+    camera truncation than the synthetic default, README "Camera-mesh completeness"); every
+    other setting is the training data's."""
+    spread: list[float]
+    """Lower and upper quantile of the real drive's per-frame values: a training-data statistic
+    (the median of its per-frame values) is "within" when it lies between them."""
+    edge_ratio: float
+    """A depth edge: a laser-surface pixel whose 4-neighbour's laser depth differs by more than
+    this ratio."""
+    edge_px: int
+    """Pixels within this many pixels (dilation steps) of a depth edge count as "near an edge"."""
+    delta_edges: list[float]
+    """Bin edges of the Δgt histogram on camera-surface pixels, 1/m (A divided out; values
+    outside fall in the first or last bin)."""
+
+
+@dataclass
 class Params:
     """The whole ``params.yaml``."""
 
@@ -660,6 +697,7 @@ class Params:
     evaluate: EvaluateConfig
     references: ReferencesConfig
     remesh: RemeshConfig
+    realism: RealismConfig
 
 
 def _compose(path: Path, overrides: Sequence[str]) -> Any:
@@ -742,6 +780,15 @@ def _check(p: Params, path: Path) -> None:
                           "sample_spacing > 0")
     if not p.remesh.taus or min(p.remesh.taus) <= 0:
         raise ConfigError(f"{path}: remesh.taus must be a non-empty list of thresholds > 0")
+    r = p.realism
+    if r.first < 0 or (r.last is not None and r.last < r.first):
+        raise ConfigError(f"{path}: realism: frame range {r.first}..{r.last} is empty or negative")
+    if len(r.spread) != 2 or not 0.0 <= r.spread[0] < r.spread[1] <= 1.0:
+        raise ConfigError(f"{path}: realism.spread must be two quantiles 0 <= lo < hi <= 1, got {r.spread}")
+    if r.edge_ratio <= 1.0 or r.edge_px < 0 or r.camera_sdf_trunc <= 0:
+        raise ConfigError(f"{path}: realism.edge_ratio must be > 1, edge_px >= 0, camera_sdf_trunc > 0")
+    if len(r.delta_edges) < 2 or any(b <= a for a, b in zip(r.delta_edges, r.delta_edges[1:])):
+        raise ConfigError(f"{path}: realism.delta_edges must be at least two increasing bin edges")
     from meshedup.references import FILLERS
 
     if p.model.relative and p.model.prior == "none":

@@ -483,7 +483,7 @@ def truth_quality(raw_dir: Path, seq: KittiSequence, stereo_path: Path, camera: 
 
     truth_path = Path(raw_dir) / "truth.ply"
     if not truth_path.is_file():
-        return {"skipped": f"no {truth_path} (real data has no true mesh)"}
+        return {"skipped": "no truth.ply in the raw folder (real data has no true mesh)"}
     cfg = params.fusion
     truth = q.scene_of(q.load_truth(truth_path))
     w, h = seq.image_size

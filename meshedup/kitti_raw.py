@@ -335,6 +335,19 @@ def write_odometry(drive: RawDrive, root: Path, seq: str) -> kitti.KittiSequence
     return kitti.KittiSequence(root=root, seq=seq).validate(cameras=tuple(RAW_CAMERAS))
 
 
+def write_raw_dir(drive: RawDrive, out: Path, seq: str) -> None:
+    """Write ``drive`` as the pipeline's raw folder of sequence ``seq``: the odometry layout
+    under ``out/dataset`` and ``out/meta.json`` naming the drive and range. ``out`` should be a
+    fresh (temporary) folder; the caller publishes it."""
+    from meshedup.store import write_json
+
+    write_odometry(drive, Path(out) / "dataset", seq)
+    write_json(Path(out) / kitti.META_FILE, {
+        "source": "kitti_raw", "seq": seq, "drive": str(drive.drive_dir),
+        "calib_dir": str(drive.calib_dir), "first": drive.first, "last": drive.last,
+        "frames": len(drive)})
+
+
 def convert(drive_dir: Path, out_root: Path, seq: str, calib_dir: Optional[Path] = None,
             first: int = 0, last: Optional[int] = None, overwrite: bool = False) -> kitti.KittiSequence:
     """``meshedup kitti-raw-to-odometry``: write a drive's range into the odometry tree

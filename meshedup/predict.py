@@ -23,6 +23,7 @@ Example::
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Sequence
@@ -33,7 +34,7 @@ import torch
 from meshedup.data import DataError, NormStats, expand_features
 from meshedup.errors import InputError
 from meshedup.prior import PRIOR_CHANNELS, Prior, input_channels
-from meshedup.model import FCRN, FCRNSpec, pad_to_stride
+from meshedup.model import FCRN, FCRNSpec, fold_batchnorm, pad_to_stride
 from meshedup.render.features import FEATURES
 
 if TYPE_CHECKING:
@@ -60,6 +61,11 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
 class Predictor:
     """A trained FCRN with its normalisation, in eval mode.
 
+    :meth:`load` folds every BatchNorm into its convolution (:func:`meshedup.model.fold_batchnorm`:
+    the same function up to float rounding, about half the CPU time). The prior's channels of
+    the last batch are kept, so the feature ablation's passes over the same frames compute the
+    filler once.
+
     Attributes:
         features: feature groups, in order. channels: their channel names (network input).
         scale: feature scale the model was trained on. stats: normalisation.
@@ -75,6 +81,7 @@ class Predictor:
     batch: int = 4
     meta: dict[str, Any] = field(default_factory=dict)
     prior: Prior | None = None
+    _prior_memo: tuple[Any, Any] | None = field(default=None, repr=False, compare=False)
 
     @classmethod
     def load(cls, model_pt: Path, device: str | torch.device = "cpu", batch: int | None = None) -> "Predictor":
@@ -96,7 +103,7 @@ class Predictor:
         model = FCRN(spec)
         model.load_state_dict(ckpt["state_dict"])
         dev = torch.device(device)
-        model.to(dev).eval()
+        model = fold_batchnorm(model).to(dev).eval()
         meta = {k: ckpt.get(k) for k in ("train_sequences", "history", "params", "A")}
         return cls(model, features, channels, float(ckpt["scale"]), stats, dev,
                    int(batch or ckpt.get("infer_batch", 4)), meta, prior)
@@ -124,7 +131,7 @@ class Predictor:
         x = np.asarray(features[:, [channels.index(c) for c in own]], dtype=np.float32)
         offset = None
         if self.prior is not None:
-            pri, off, scale = self.prior.inputs(features[:, channels.index("invdepth")])
+            pri, off, scale = self._prior_inputs(features[:, channels.index("invdepth")])
             offset = (off, scale)
             x = np.concatenate([x, pri], axis=1)
         x = self.stats.apply(x)
@@ -135,6 +142,15 @@ class Predictor:
         if not np.isfinite(x).all():
             raise DataError("predict: non-finite feature values")
         return x, offset
+
+    def _prior_inputs(self, inv_c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`Prior.inputs`, computed once for the same frames (keyed by their bytes)."""
+        assert self.prior is not None
+        inv_c = np.ascontiguousarray(inv_c, dtype=np.float32)
+        key = (inv_c.shape, hashlib.blake2b(inv_c.tobytes(), digest_size=16).digest())
+        if self._prior_memo is None or self._prior_memo[0] != key:
+            self._prior_memo = (key, self.prior.inputs(inv_c))
+        return self._prior_memo[1]
 
     def predict(self, features: np.ndarray, channels: Sequence[str],
                 disabled: Sequence[str] = ()) -> np.ndarray:

@@ -51,7 +51,7 @@ PAPER_MS_PER_FRAME = 72.0
 
 def _load_json(path: Path) -> dict[str, Any]:
     if not path.is_file():
-        raise StoreError(f"{path}: not found (run stage evaluate for this fold first)")
+        raise StoreError(f"{path}: not found (run the stage that writes it first: evaluate, or realism)")
     try:
         return json.loads(path.read_text())
     except json.JSONDecodeError as exc:
@@ -456,12 +456,13 @@ def pooled_ranges(paths: Sequence[Path]) -> list[dict[str, Any]]:
 
 
 def build_report(eval_root: Path, params: Params, out_dir: Path,
-                 meshes_root: Path | None = None) -> dict[str, Any]:
+                 meshes_root: Path | None = None, realism_json: Path | None = None) -> dict[str, Any]:
     """Read every fold's evaluation under ``eval_root``, write ``out_dir`` (a temporary dir the
     caller publishes): ``details.json`` (the whole summary), ``metrics.json`` (its headline
     subset, :func:`compact`), ``report.md``, ``figures/``. Returns the summary. With
     ``meshes_root`` (data/corrected), the mesh scores of every fold (meshedup.mesh_report) go into
-    the summary's ``meshes`` and a section of report.md."""
+    the summary's ``meshes`` and a section of report.md; with ``realism_json`` (the realism
+    stage's realism.json) its comparison and the transfer rows go in likewise (``realism``)."""
     eval_root, out_dir = Path(eval_root), Path(out_dir)
     folds, reduced, timing = {}, {}, {}
     for f in params.folds:
@@ -511,6 +512,12 @@ def build_report(eval_root: Path, params: Params, out_dir: Path,
                 pics[f] = f"figures/{f}/mesh_errors.png"
         summary = {**summary, "meshes": {f: {**m, "goal": mesh_report.goal(m)} for f, m in meshes.items()}}
         text += "\n".join([""] + mesh_report.markdown(meshes, pics)) + "\n"
+    if realism_json is not None:
+        from meshedup import realism
+
+        real = _load_json(Path(realism_json))
+        summary = {**summary, "realism": {k: real[k] for k in ("drive", "comparison", "transfer")}}
+        text += "\n".join([""] + realism.markdown(real)) + "\n"
     store.write_json(out_dir / "details.json", summary)
     store.write_json(out_dir / "metrics.json", compact(summary))
     (out_dir / "report.md").write_text(text)

@@ -22,6 +22,8 @@ def _paths(ap: argparse.ArgumentParser) -> None:
                     help="write the mean headline metrics here (data/metrics/mean.json, git-tracked)")
     ap.add_argument("--meshes", type=Path, default=None,
                     help="mesh scores of the remesh stage (data/corrected: <fold>/metrics.json)")
+    ap.add_argument("--realism", type=Path, default=None,
+                    help="the realism stage's comparison and transfer (data/realism/realism.json)")
 
 
 def main(args: argparse.Namespace, params: Params) -> str:
@@ -29,7 +31,7 @@ def main(args: argparse.Namespace, params: Params) -> str:
     from meshedup.report import build_report, mean_headline
 
     with store.atomic_dir(args.report_dir) as tmp:
-        s = build_report(args.eval_root, params, tmp, args.meshes)
+        s = build_report(args.eval_root, params, tmp, args.meshes, args.realism)
     c = s["checks"]
     m = s["mean"][c["scale"]]
     if args.metrics is not None:

@@ -55,11 +55,7 @@ def _kitti_raw(seq: str, out: Path, params: Params) -> str:
     drive = kitti_raw.read_drive(Path(spec.drive), Path(spec.calib_dir) if spec.calib_dir else None,
                                  spec.first, spec.last)
     with atomic_dir(out) as tmp:
-        kitti_raw.write_odometry(drive, tmp / "dataset", seq)
-        write_json(tmp / kitti.META_FILE, {
-            "source": "kitti_raw", "seq": seq, "drive": str(drive.drive_dir),
-            "calib_dir": str(drive.calib_dir), "first": drive.first, "last": drive.last,
-            "frames": len(drive)})
+        kitti_raw.write_raw_dir(drive, tmp, seq)
     return (f"kitti_raw {seq}: frames {drive.first}..{drive.last} of {drive.drive_dir} "
             f"-> {out}/dataset ({len(drive)} frames)")
 

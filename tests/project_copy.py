@@ -41,6 +41,7 @@ TINY: dict[str, object] = {
     "model.width": 0.125,
     "evaluate.finetune_epochs": 1,
     "render.workers": 1,
+    "realism.last": 1,   # 2 of the 3 real frames in tests/data/kitti_raw
 }
 
 

@@ -40,7 +40,7 @@ def test_real_snippet_runs_through_the_whole_pipeline(tmp_path):
     res = run(["dvc", "repro"], proj)
     ran = {s.split("@")[0] for s in re.findall(r"Running stage '([^']+)'", res.stdout)}
     assert ran >= {"synthesize", "stereo", "fuse", "render", "groundtruth", "train", "evaluate",
-                   "finetune", "report"}, ran
+                   "finetune", "realism", "report"}, ran
 
     for seq, (first, last) in SEQS.items():
         n = last - first + 1

@@ -52,6 +52,12 @@ def test_outputs_exist_and_metrics_are_finite(project: Path):
         assert json.loads((project / f"data/corrected/{fold}/metrics.json").read_text())["meshes"]
     assert (project / "data/report/report.md").read_text().strip()
     assert "## Meshes: re-fusion" in (project / "data/report/report.md").read_text()
+    real = json.loads((project / "data/realism/realism.json").read_text())
+    assert real["real"]["frames"] == 2 and real["train"]["frames"] == 3 * 4
+    assert set(real["transfer"]) == {"06", "05", "00"}
+    assert {r["statistic"] for r in real["comparison"]} >= {"hole_share", "surface_delta1", "delta_p50"}
+    assert "## Realism" in (project / "data/report/report.md").read_text()
+    assert "### Transfer" in (project / "data/report/report.md").read_text()
     metrics = json.loads((project / "data/report/metrics.json").read_text())
     numbers = json_floats(metrics)
     assert numbers and all(math.isfinite(v) for v in numbers)

@@ -286,6 +286,39 @@ def test_prior_network_with_zero_output_is_the_filler(stores: tuple[Path, Path],
         pred.predict(frames[:, keep], [channels[j] for j in keep])
 
 
+def test_predictor_folds_batchnorm_and_fills_once_per_batch(stores: tuple[Path, Path], tmp_path: Path,
+                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    from meshedup.model import FCRN, FCRNSpec, pad_to_stride
+    from meshedup.predict import load_checkpoint
+    from meshedup.prior import Prior
+
+    fdir, gdir = stores
+    mdir = tmp_path / "m"
+    run_stage("train", stage._paths, stage.main,
+              ["--checkpoints", str(tmp_path / "ck"), "05", str(fdir), str(gdir), str(mdir),
+               *TINY_OVERRIDES, "model.prior=nearest", "model.skips=true", "model.refine=4"])
+    pred = Predictor.load(mdir / "model.pt")
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in pred.model.modules())
+    ckpt = load_checkpoint(mdir / "model.pt")
+    eager = FCRN(FCRNSpec.from_dict(ckpt["spec"]))
+    eager.load_state_dict(ckpt["state_dict"])
+    eager.eval()
+    arr = store.open_group(fdir / "05.zarr", "s0.25")["features"]
+    frames, channels = np.asarray(arr[:2]), list(arr.attrs["channels"])
+    calls = []
+    real_inputs = Prior.inputs
+    monkeypatch.setattr(Prior, "inputs", lambda self, inv: calls.append(1) or real_inputs(self, inv))
+    x, (off, scale) = pred.input_tensor(frames, channels)
+    xp, (h, w) = pad_to_stride(torch.from_numpy(x))
+    with torch.no_grad():
+        want = off + scale * eager(xp)[:, 0, :h, :w].numpy()
+    np.testing.assert_allclose(pred.predict(frames, channels), want, rtol=1e-4, atol=1e-5)
+    pred.predict(frames, channels, disabled=["area"])   # the ablation's passes: same frames
+    assert len(calls) == 1
+    pred.predict(frames[:1], channels)                  # other frames: filled again
+    assert len(calls) == 2
+
+
 def test_pieces_alone(stores: tuple[Path, Path]) -> None:
     """The trainer's pieces without the loop: data set-up uses training frames only, the run
     fingerprint follows what changes results and ignores what does not, one epoch trains."""

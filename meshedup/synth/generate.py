@@ -29,7 +29,7 @@ from meshedup.store import write_json
 from meshedup.synth.camera import CameraRig, add_noise, make_calib, to_grey
 from meshedup.synth.lidar import Lidar, true_T_cam0_velo, written_T_cam0_velo
 from meshedup.synth.scene import Scene, build_scene, truth_mesh
-from meshedup.synth.trajectory import Trajectory, make_centreline, make_trajectory, travel
+from meshedup.synth.trajectory import Trajectory, make_centreline, make_trajectory, rotation, travel
 
 # Random streams (independent generators per purpose, so one change does not shift the rest).
 STREAM_LINE, STREAM_TRAJ, STREAM_CALIB, STREAM_IMAGE, STREAM_LIDAR = 1, 2, 3, 4, 5
@@ -95,6 +95,16 @@ def plan_sequence(cfg: SynthConfig, seq: str) -> SynthPlan:
     T_true = true_T_cam0_velo(cfg)
     calib = make_calib(cfg, written_T_cam0_velo(cfg, np.random.default_rng([seed, STREAM_CALIB])))
     return SynthPlan(seq, seed, traj, scene, calib, T_true)
+
+
+def rectification_error(yaw_deg: float) -> np.ndarray:
+    """4x4 rotation of the right colour camera (cam3) about its vertical axis that calib.txt does
+    not record: cam3's image moves right by about ``focal * tan(yaw)`` pixels, so every stereo
+    disparity is that much smaller and surfaces appear farther (positive ``yaw_deg``), a constant
+    inverse-depth bias of ``-tan(yaw) / baseline`` 1/m."""
+    E = np.eye(4)
+    E[:3, :3] = rotation(np.array([0.0, 1.0, 0.0]), -yaw_deg)
+    return E
 
 
 def write_truth_ply(path: Path, seqd: SynthPlan) -> None:
@@ -165,6 +175,7 @@ def generate_sequence(params: Params, seq: str, out_dir: Path,
     lidar = Lidar(seqd.scene, cfg)
     timer = FrameTimer()
     T_cam0_cam = {cam: np.linalg.inv(seqd.calib.T_cam_cam0(cam)) for cam in range(4)}
+    T_cam0_cam[3] = T_cam0_cam[3] @ rectification_error(cfg.stereo_yaw_deg)
     try:
         gl = rig.gl_renderer()
         for i in wrap(range(cfg.frames)):
