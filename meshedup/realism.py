@@ -214,16 +214,17 @@ def markdown(result: dict[str, Any]) -> list[str]:
                   "camera-surface and camera-hole splits hold fewer pixels still (counts given).", "",
                   "| model (fold) | corrector | X RMSE | X δ1 | surface RMSE | surface δ1 | hole RMSE | hole δ1 |",
                   "| --- | --- | --- | --- | --- | --- | --- | --- |"]
-        for fold, row in result["transfer"].items():
-            for k, v in row.items():
-                if k == "strongest_reference" or (fold != next(iter(result["transfer"])) and k != "corrected"):
-                    continue  # the non-learnt rows are the same for every model: shown once
-                s, h = v.get("surface") or {}, v.get("holes") or {}
-                label = fold if k == "corrected" else "–"
-                lines.append(f"| {label} | {k} | {_f(v['all']['rmse'])} | {_f(v['all']['delta1'], 3)} | "
-                             f"{_f(s.get('rmse'))} | {_f(s.get('delta1'), 3)} | {_f(h.get('rmse'))} | "
-                             f"{_f(h.get('delta1'), 3)} |")
-        first = next(iter(result["transfer"].values()))
+        transfer = result["transfer"]
+        first = transfer[next(iter(transfer))]
+        fixed = [k for k in ("baseline", "median") if k in first]
+        rows = [("–", k, first[k]) for k in fixed + sorted(k for k in first if k not in
+                                                            (*fixed, "corrected", "strongest_reference"))]
+        rows += [(fold, "corrected", v["corrected"]) for fold, v in transfer.items()]
+        for label, k, v in rows:  # the non-learnt rows are the same for every model: shown once
+            s, h = v.get("surface") or {}, v.get("holes") or {}
+            lines.append(f"| {label} | {k} | {_f(v['all']['rmse'])} | {_f(v['all']['delta1'], 3)} | "
+                         f"{_f(s.get('rmse'))} | {_f(s.get('delta1'), 3)} | {_f(h.get('rmse'))} | "
+                         f"{_f(h.get('delta1'), 3)} |")
         s, h = first["baseline"].get("surface") or {}, first["baseline"].get("holes") or {}
         lines += ["", f"Pixels: camera surface {s.get('pixels', 0)}, camera holes {h.get('pixels', 0)}.", ""]
     return lines

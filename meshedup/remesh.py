@@ -13,11 +13,12 @@ settings (``fusion.voxel_length``, ``camera_sdf_trunc``, ``depth_max``). Three r
 - ``corrected``: the network's corrected inverse depth (``pred.zarr``, ``invdepth``).
 
 **Which pixels are integrated** (no laser, no truth): every camera-surface pixel (camera inverse
-depth > 0), and a hole pixel only if the filler or the corrector gives it a surface (> 0) *and*
-it lies within ``remesh.fill_max_px`` pixels (Euclidean, at the training scale) of a camera-surface
-pixel (:func:`integrable`). Every filler, and so the corrector, fills every hole, sky included;
-the pixel-distance rule keeps a band around the camera's own surfaces and drops the open sky and
-the large gaps above roofs. The same mask is used for the reference and the corrector. Depth
+depth > 0), and a hole pixel only if the filler or the corrector gives it a surface (> 0), it
+lies within ``remesh.fill_max_px`` pixels (Euclidean, at the training scale) of a camera-surface
+pixel, *and* its hole region is enclosed: a connected hole region that reaches the image's top
+row is open sky (or the space above roofs) and is dropped (:func:`integrable`). Every filler,
+and so the corrector, fills every hole, sky included; the two rules keep the enclosed holes of
+the camera's own surfaces (road, façades, cars). The same mask is used for the reference and the corrector. Depth
 beyond ``fusion.depth_max`` is not integrated (as for the camera mesh). How many integrated hole
 pixels show no true surface (sky) is reported when a truth store is available.
 
@@ -89,8 +90,10 @@ def views_of(features_store: Path, scale: float) -> Views:
 
 def integrable(inv_c: np.ndarray, filled: np.ndarray, max_px: float) -> np.ndarray:
     """(H, W) bool: camera-surface pixels (``inv_c`` > 0, where ``filled`` > 0 too), and hole
-    pixels with ``filled`` > 0 within ``max_px`` pixels of a camera-surface pixel."""
-    from scipy.ndimage import distance_transform_edt
+    pixels with ``filled`` > 0 within ``max_px`` pixels of a camera-surface pixel, in a hole
+    region enclosed by the image's surface: a hole region (4-connected camera-hole pixels) that
+    reaches the image's top row is open sky or the space above roofs, and is never integrated."""
+    from scipy.ndimage import distance_transform_edt, label
 
     inv_c, filled = np.asarray(inv_c), np.asarray(filled)
     if inv_c.shape != filled.shape or inv_c.ndim != 2:
@@ -101,8 +104,10 @@ def integrable(inv_c: np.ndarray, filled: np.ndarray, max_px: float) -> np.ndarr
     surface = inv_c > 0
     if not surface.any():
         return np.zeros(inv_c.shape, bool)
+    regions, _ = label(~surface)
+    open_sky = np.isin(regions, np.unique(regions[0][regions[0] > 0]))
     near = distance_transform_edt(~surface) <= max_px
-    return (filled > 0) & near
+    return (filled > 0) & near & ~open_sky
 
 
 def depth_image(inv: np.ndarray, keep: np.ndarray, A: float) -> np.ndarray:

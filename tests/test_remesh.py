@@ -68,17 +68,22 @@ def test_depth_beyond_depth_max_is_not_integrated(params) -> None:
         remesh.fuse_depths(views(2, 0.5), [far, far], params, "far")
 
 
-def test_integrable_keeps_surface_and_fills_within_the_radius_only() -> None:
+def test_integrable_keeps_surface_and_enclosed_fills_within_the_radius_only() -> None:
     inv_c = np.zeros((21, 21), np.float32)
-    inv_c[10, 10] = 0.1  # one camera-surface pixel
+    inv_c[5, 5:16] = inv_c[15, 5:16] = inv_c[5:16, 5] = inv_c[5:16, 15] = 0.1  # a square ring of surface
+    ring = inv_c > 0
     filled = np.full_like(inv_c, 0.1)
-    keep = remesh.integrable(inv_c, filled, 2.0)
     yy, xx = np.mgrid[:21, :21]
-    np.testing.assert_array_equal(keep, (yy - 10) ** 2 + (xx - 10) ** 2 <= 4)  # a disc of 13 pixels
-    assert keep.sum() == 13
-    filled[10, 11] = 0.0  # the filler claims no surface there: not integrated
-    assert not remesh.integrable(inv_c, filled, 2.0)[10, 11]
-    assert remesh.integrable(inv_c, filled, 0.0).sum() == 1  # radius 0: the camera surface only
+    inside = (yy > 5) & (yy < 15) & (xx > 5) & (xx < 15)
+    dist = np.minimum.reduce([yy - 5, 15 - yy, xx - 5, 15 - xx])  # to the ring, inside it
+    keep = remesh.integrable(inv_c, filled, 2.0)
+    np.testing.assert_array_equal(keep, ring | (inside & (dist <= 2)))
+    # outside the ring the hole reaches the top row: open sky, dropped however near the surface
+    assert not keep[~ring & ~inside].any() and not remesh.integrable(inv_c, filled, 10.0)[~ring & ~inside].any()
+    assert remesh.integrable(inv_c, filled, 10.0)[inside].all()
+    filled[10, 7] = 0.0  # the filler claims no surface there: not integrated
+    assert not remesh.integrable(inv_c, filled, 2.0)[10, 7]
+    np.testing.assert_array_equal(remesh.integrable(inv_c, filled, 0.0), ring)  # radius 0: the surface only
     assert not remesh.integrable(np.zeros_like(inv_c), filled, 5.0).any()  # nothing to grow from
     with pytest.raises(remesh.RemeshError, match="same"):
         remesh.integrable(inv_c, filled[:5], 1.0)
