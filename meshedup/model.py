@@ -137,6 +137,20 @@ class Bottleneck(nn.Module):
 _PHASE_TAPS = torch.tensor([[0, 2, 4], [5, 1, 3]])
 
 
+def unpool_phase_weights(weight: torch.Tensor,
+                         bias: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """The 3x3 convolution of :func:`fast_unpool_conv5x5`: ``(O, C, 5, 5)`` weights (and
+    ``(O,)`` bias) -> ``(4 O, C, 3, 3)`` phase weights (and ``(4 O,)`` bias), output channel
+    ``o * 4 + r * 2 + s`` for the output pixel phase (r, s)."""
+    o, c = weight.shape[:2]
+    w = F.pad(weight, (0, 1, 0, 1))                     # (O, C, 6, 6): index 5 is zero
+    taps = _PHASE_TAPS.to(weight.device)
+    # (O, C, 2[r], 3[dy], 6) -> (O, C, 2[r], 3[dy], 2[s], 3[dx])
+    w = w[:, :, taps][:, :, :, :, taps]
+    w = w.permute(0, 2, 4, 1, 3, 5).reshape(o * 4, c, 3, 3)  # channel = o*4 + r*2 + s
+    return w, (None if bias is None else bias.repeat_interleave(4))
+
+
 def fast_unpool_conv5x5(x: torch.Tensor, weight: torch.Tensor,
                         bias: torch.Tensor | None = None) -> torch.Tensor:
     """``conv5x5(unpool2x(x))`` (padding 2) computed as one 3x3 conv + pixel shuffle.
@@ -148,13 +162,7 @@ def fast_unpool_conv5x5(x: torch.Tensor, weight: torch.Tensor,
     Returns:
         ``(N, O, 2H, 2W)``.
     """
-    o, c = weight.shape[:2]
-    w = F.pad(weight, (0, 1, 0, 1))                     # (O, C, 6, 6): index 5 is zero
-    taps = _PHASE_TAPS.to(weight.device)
-    # (O, C, 2[r], 3[dy], 6) -> (O, C, 2[r], 3[dy], 2[s], 3[dx])
-    w = w[:, :, taps][:, :, :, :, taps]
-    w = w.permute(0, 2, 4, 1, 3, 5).reshape(o * 4, c, 3, 3)  # channel = o*4 + r*2 + s
-    b = None if bias is None else bias.repeat_interleave(4)
+    w, b = unpool_phase_weights(weight, bias)
     return F.pixel_shuffle(F.conv2d(x, w, b, padding=1), 2)
 
 
@@ -313,7 +321,9 @@ def fold_batchnorm(model: nn.Module) -> nn.Module:
     """Inference copy with every BatchNorm folded into the preceding conv (eval mode only).
 
     Works on this module's structure (conv->bn pairs by name); the result gives the same
-    output as ``model.eval()`` up to float rounding.
+    output as ``model.eval()`` up to float rounding. The up-projections' two 5x5 convolutions
+    are also turned into their 3x3 phase weights once (:func:`unpool_phase_weights`), which
+    training recomputes at every step (a fifth of an inference pass on a CPU).
     """
     import copy
 
@@ -346,14 +356,21 @@ def fold_batchnorm(model: nn.Module) -> nn.Module:
                 fold(mod.proj, mod.bn_proj)
                 fold(mod.conv2, mod.bn2)
                 mod.bn1, mod.bn2, mod.bn_proj = nn.Identity(), nn.Identity(), nn.Identity()
+                w, b = unpool_phase_weights(torch.cat([mod.conv1.weight, mod.proj.weight]),
+                                            torch.cat([mod.conv1.bias, mod.proj.bias]))
+                mod.register_buffer("phase_weight", w.contiguous())
+                mod.register_buffer("phase_bias", b)
+                del mod.conv1, mod.proj
     return m
 
 
 class _FoldedUpProjection(UpProjection):
     """UpProjection whose BNs were folded into conv biases (see :func:`fold_batchnorm`)."""
 
+    phase_weight: torch.Tensor
+    phase_bias: torch.Tensor
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        both = fast_unpool_conv5x5(x, torch.cat([self.conv1.weight, self.proj.weight]),
-                                   torch.cat([self.conv1.bias, self.proj.bias]))
+        both = F.pixel_shuffle(F.conv2d(x, self.phase_weight, self.phase_bias, padding=1), 2)
         upper, lower = both[:, :self.mid], both[:, self.mid:]
         return F.relu(self.conv2(self.act(upper)) + lower)
