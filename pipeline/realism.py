@@ -61,6 +61,29 @@ def build_real(params: Params, out: Path, work: Path) -> tuple[Path, Path, int]:
     return features, gt, len(drive)
 
 
+def relocate_attributes(zarr_store: Path, old: str, new: str) -> None:
+    """Replace the prefix ``old`` by ``new`` in every string attribute of a store's groups (the
+    stages record their input paths; built in a temporary folder, the stores would name it, and
+    the published bytes would differ from run to run)."""
+    import zarr
+
+    def fix(v: object) -> object:
+        if isinstance(v, str):
+            return v.replace(old, new)
+        if isinstance(v, dict):
+            return {k: fix(x) for k, x in v.items()}
+        if isinstance(v, list):
+            return [fix(x) for x in v]
+        return v
+
+    root = zarr.open_group(str(zarr_store), mode="r+", zarr_format=3)
+    for g in (root, *(g for _, g in root.groups())):
+        attrs = dict(g.attrs)
+        fixed = fix(attrs)
+        if fixed != attrs:
+            g.attrs.update(fixed)
+
+
 def main(args: argparse.Namespace, params: Params) -> str:
     from meshedup import realism
     from meshedup.evaluate import evaluate_fold
@@ -75,12 +98,15 @@ def main(args: argparse.Namespace, params: Params) -> str:
             raise FileNotFoundError(f"{p}: not found (run the stages before realism)")
     with store.atomic_dir(args.out_dir) as tmp, tempfile.TemporaryDirectory(prefix="realism-") as work:
         features, gt, _ = build_real(rp, tmp / "real", Path(work))
+        for z in (features, gt):  # name the published folder, not the temporary one
+            relocate_attributes(z, str(tmp), str(args.out_dir))
         result = {"scale": scale, "drive": params.realism.drive,
                   "camera_sdf_trunc": params.realism.camera_sdf_trunc,
                   "train_source": params.data.source, "train_sequences": list(params.data.sequences),
                   "spread": list(params.realism.spread),
                   "train": realism.dataset_stats(train_stores, scale, params),
                   "real": realism.dataset_stats([(features, gt)], scale, params)}
+        result["real"]["stores"] = [str(args.out_dir / "real" / features.name)]
         result["comparison"] = realism.compare(result["train"], result["real"], params.realism.spread)
         result["transfer"] = {}
         for fold, pt in models.items():
