@@ -25,6 +25,8 @@ from typing import Callable
 
 import numpy as np
 
+from targets import report
+
 from meshedup.config import load_params
 from meshedup.metrics import MetricAccumulator, correct, median_reference
 from meshedup.render.features import CHANNELS
@@ -119,7 +121,8 @@ def main() -> None:
               f"{t_eager:.1f} ms/frame, ratio {res[profile] / t_eager:.2f}x; max |Δ* difference| "
               f"{diff:.1e} 1/m; {params.train.threads} CPU threads")
         if profile == "cpu":
-            print(f"   target <= 50 ms/frame: {'met' if res[profile] <= 50 else 'not met'}")
+            report("network: cpu profile per 620x188 frame, as served, 2 threads", res[profile], 50,
+                   at_most=True, unit=" ms")
     print(f"   paper/cpu network ratio {res['paper'] / res['cpu']:.1f}x; the paper reports 72 ms per half-size "
           f"frame (TensorFlow, its GPU); the full network here takes {res['paper'] / 72.0:.1f}x that")
 

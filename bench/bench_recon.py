@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from targets import report
+
 from meshedup import fusion
 from meshedup.config import load_params
 from meshedup.kitti import KittiSequence, open_raw
@@ -64,10 +66,12 @@ def bench_stereo(seq: KittiSequence, params, workers: list[int], store: Path) ->
     n = len(seq)
     w, h = seq.image_size
     ref = None
+    walls = {}
     for nw in workers:
         cfg = type(params.stereo)(**{**params.stereo.__dict__, "workers": nw})
         with Clock() as c:
             frames = list(depth_frames(seq, cfg))
+        walls[nw] = c.wall
         print(f"stereo  workers={nw}: {c.wall / n:.3f} s/frame wall, {c.cpu / n:.3f} s/frame CPU "
               f"(main process) [{w}x{h}, {cfg.num_disparities} disparities, {cfg.mode}, "
               f"lr_check={cfg.lr_check}]")
@@ -81,6 +85,8 @@ def bench_stereo(seq: KittiSequence, params, workers: list[int], store: Path) ->
         else:
             same = all(np.array_equal(a, b) for a, b in zip(ref, frames))
             print(f"        identical to workers={workers[0]}: {same}")
+            report(f"stereo: workers={nw} speed-up over workers={workers[0]} (outputs identical: {same})",
+                   walls[workers[0]] / walls[nw], 1.6, at_most=False)
 
 
 def bench_volume(name: str, make_inputs, volume_factory, n: int, ahead: int) -> None:  # noqa: ANN001
@@ -106,6 +112,7 @@ def bench_volume(name: str, make_inputs, volume_factory, n: int, ahead: int) -> 
           f"bare integrate loop {loop.wall / n:.3f} s/frame wall ({loop.cpu / n:.3f} CPU), "
           f"overhead ratio {stage.wall / loop.wall:.2f} wall, {stage.cpu / loop.cpu:.2f} CPU "
           f"[{len(items)} depth images]")
+    report(f"fusion {name}: stage / bare integrate loop (wall)", stage.wall / loop.wall, 1.2, at_most=True)
 
 
 def bench_extraction(name: str, make_inputs, volume_factory, n: int, marks: list[int]) -> None:  # noqa: ANN001

@@ -29,6 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
+from targets import report
+
 from meshedup.config import load_params
 from meshedup.render import fixtures as fx
 from meshedup.render.backends import open_backend
@@ -75,6 +77,7 @@ def speed(raw: Path, fused: Path, params, frames: int) -> None:
                                    params.render.platform) for name in ("pyrender", "raycast")}
     print(f"\n{'scale':>6} {'size':>9} {'depth-only GL':>14} {'full pyrender':>14} {'full raycast':>13} "
           f"{'ratio GL':>9} {'ratio rc':>9} {'ids agree raw / refined':>24}")
+    costs = []
     for scale in params.render.scales:
         K, w, h = scale_intrinsics(inputs.K, inputs.width, inputs.height, scale)
         rays = pixel_rays(K, w, h)
@@ -94,7 +97,11 @@ def speed(raw: Path, fused: Path, params, frames: int) -> None:
         print(f"{scale:>6g} {f'{w}x{h}':>9} {base:>10.1f} f/s {full['pyrender']:>10.1f} f/s "
               f"{full['raycast']:>9.1f} f/s {full['pyrender'] / base:>9.3f} {full['raycast'] / base:>9.3f} "
               f"{100 * agree_raw / max(cover, 1):>14.3f}% / {100 * agree / max(cover, 1):.3f}%")
+        costs.append((scale, base / full["pyrender"]))
     print(f"pyrender GL renderer: {backends['pyrender'].renderer}")
+    for scale, cost in costs:
+        report(f"render: full feature frame / bare depth-only render, pyrender, scale {scale:g}",
+               cost, 3.0, at_most=True)
     for b in backends.values():
         b.close()
 
@@ -141,6 +148,8 @@ def workers(tmp: Path, params, frames: int, n_workers: int, fused: Path | None, 
     same = all(np.array_equal(arr[...], b[k][...]) for k, arr in a.members(max_depth=None)
                if isinstance(arr, zarr.Array))
     print(f"  speed-up workers={n_workers} vs 1: {walls[1] / walls[n_workers]:.2f}x; stores identical: {same}")
+    report(f"render: workers={n_workers} speed-up over workers=1 (stores identical: {same})",
+           walls[1] / walls[n_workers], 1.6, at_most=False)
 
 
 def _subset(raw: Path, tmp: Path, n: int) -> Path:

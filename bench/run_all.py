@@ -64,6 +64,7 @@ def main(argv: list[str]) -> int:
              "Command: `.venv/bin/python bench/run_all.py`. Every ratio compares against a",
              "baseline measured in the same run.", ""]
     failed = 0
+    targets: list[str] = []
     for script in scripts:
         print(f"== {script.name}", flush=True)
         t0 = time.perf_counter()
@@ -74,6 +75,7 @@ def main(argv: list[str]) -> int:
                              cwd=HERE.parent)
         took = time.perf_counter() - t0
         print(res.stdout, end="")
+        targets += [ln for ln in res.stdout.splitlines() if ln.startswith("TARGET |")]
         status = "ok" if res.returncode == 0 else f"FAILED (exit {res.returncode})"
         failed += res.returncode != 0
         lines += [f"## {script.stem} ({status}, {took:.0f} s)", "",
@@ -81,6 +83,10 @@ def main(argv: list[str]) -> int:
         if res.returncode:
             lines.append(res.stderr.rstrip()[-3000:])
         lines += ["```", ""]
+    if targets:  # the summary goes first, under the header
+        table = ["## Targets (issue 15)", "", "| target | measured | aim | |", "| --- | --- | --- | --- |"]
+        table += ["| " + " | ".join(c.strip() for c in ln.split("|")[1:]) + " |" for ln in targets]
+        lines[7:7] = table + [""]
     (HERE / "results.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {HERE / 'results.md'}")
     return 1 if failed else 0

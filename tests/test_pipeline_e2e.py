@@ -113,7 +113,7 @@ def test_exp_run_with_train_param_reruns_only_downstream(project: Path):
     res = run(["dvc", "exp", "run", "-S", "train.lr=3e-4", "-n", "lr3e-4"], project)
     kinds = {s.split("@")[0] for s in _stages_run(res.stdout)}
     assert "train" in kinds
-    assert kinds <= {"train", "evaluate", "finetune", "remesh", "report"}, kinds
+    assert kinds <= {"train", "evaluate", "finetune", "remesh", "realism", "report"}, kinds
     rows = json.loads(run(["dvc", "exp", "show", "--json"], project).stdout)
 
     def corrected(row: dict) -> float:

@@ -222,27 +222,27 @@ def test_run_errors_name_the_input(tmp_path: Path, params) -> None:
         remesh.run(bad, tmp_path, params, "06")
 
 
-def test_sky_fills_are_bounded_and_counted(tmp_path: Path, params) -> None:
-    """Sky filled by the corrector is integrated only within fill_max_px = 8 rows of the wall:
-    rows 22..29 of the 30 sky rows, 8 x W pixels per frame, all without a true surface."""
+def test_open_sky_fills_are_never_integrated(tmp_path: Path, params) -> None:
+    """The corrector fills the 30 sky rows above the wall too; that hole region reaches the
+    image's top row (open sky), so none of it is integrated: the corrected mesh grows no
+    geometry into the sky and ends where the control does."""
     inp = _fold_inputs(tmp_path, params, sky=True)
     out = tmp_path / "out"
     out.mkdir()
     rows = remesh.run(inp, out, params, "06")["meshes"]
-    n, band = 3, int(params.remesh.fill_max_px)
+    n = 3
     c = rows["corrected"]
     assert c["hole_pixels"] == n * (400 + SKY_ROWS * W)
-    assert c["hole_pixels_integrated"] == n * (400 - 16 + band * W)
-    assert c["hole_pixels_integrated_no_true_surface"] == n * band * W
+    assert c["hole_pixels_integrated"] == n * (400 - 16)    # the enclosed hole, as without sky
+    assert c["hole_pixels_integrated_no_true_surface"] == 0
     assert rows["control"]["hole_pixels_integrated_no_true_surface"] == 0
-    # the corrected mesh grows 8 rows (0.8 m at 10 m) up into the sky, and no farther
     import open3d as o3d
 
     top = {k: np.asarray(o3d.io.read_triangle_mesh(str(out / f"{k}.ply")).vertices)[:, 1].min()
            for k in ("control", "corrected")}
     cy, voxel = (H - 1) / 2, params.fusion.voxel_length
     assert top["control"] == pytest.approx((SKY_ROWS - cy) * WALL / F, abs=voxel)
-    assert top["corrected"] == pytest.approx((SKY_ROWS - band - cy) * WALL / F, abs=voxel)
+    assert top["corrected"] == pytest.approx(top["control"], abs=voxel)
 
 
 def test_stage_exits_2_naming_a_missing_input(tmp_path: Path) -> None:

@@ -26,7 +26,7 @@ F = 718.856 / 4
 TINY = ["synth.frames=3", "synth.image_width=310", "synth.image_height=94", f"synth.focal={F}",
         f"synth.cx={607.1928 / 4}", f"synth.cy={185.2157 / 4}", "synth.lidar.azimuth_steps=360",
         "synth.lidar.rings=16", "synth.scene.margin_ahead=50.0"]
-EXACT = TINY + ["synth.moving_cars=0", "synth.calib_error_deg=0.0"]
+EXACT = TINY + ["synth.moving_cars=0", "synth.calib_error_deg=0.0", "synth.stereo_yaw_deg=0.0"]
 
 
 def _generate(out: Path, overrides: list[str], seq: str = "00") -> dict:
@@ -176,6 +176,39 @@ def test_rendered_depth_matches_calibration_and_truth(exact_raw: Path) -> None:
     noise = params.synth.image_noise
     assert err(0.0) < 2.5 * noise
     assert err(0.0) < 0.6 * min(err(-1.0), err(1.0))
+
+
+def test_rectification_error_shifts_the_stereo_pair_by_focal_tan_yaw(tmp_path: Path) -> None:
+    """With ``synth.stereo_yaw_deg`` = atan(1 / f), image_3 is one pixel right of where P2/P3
+    put it at the image centre (a yaw moves pixel u by f (1 + (u / f)^2) yaw, so up to 1.7 px at
+    the sides): sampling it at u - f b / z + 1 matches image_2 best, the calibrated u - f b / z
+    does not."""
+    import cv2
+
+    yaw = float(np.degrees(np.arctan(1.0 / F)))
+    over = [o for o in EXACT if not o.startswith("synth.stereo_yaw_deg")] + [f"synth.stereo_yaw_deg={yaw}"]
+    params = load_params(PARAMS, over)
+    raw = tmp_path / "raw00"
+    _generate(raw, over)
+    plan = plan_sequence(params.synth, "00")
+    seq = kitti.open_raw(raw)
+    rig = CameraRig(plan.scene, params.synth, params.render.platform)
+    try:
+        _, depth = rig.render(plan.trajectory.T_G_cam0[0] @ np.linalg.inv(seq.calib.T_cam_cam0(2)))
+    finally:
+        rig.close()
+    left, right = (seq.image(c, 0).astype(np.float32) for c in (2, 3))
+    vv, uu = np.mgrid[0:94, 0:310].astype(np.float32)
+    disp = np.where(depth > 0, F * 0.54 / np.maximum(depth, 1e-6), 0).astype(np.float32)
+    grad = np.abs(cv2.Sobel(left.mean(axis=2), cv2.CV_32F, 1, 0))
+    ok = (depth > 0) & (uu - disp > 3) & (grad > 20)
+
+    def err(shift: float) -> float:
+        warped = cv2.remap(right, uu - disp + shift, vv, cv2.INTER_LINEAR)
+        return float(np.median(np.abs(warped - left).max(axis=2)[ok]))
+
+    assert ok.sum() > 200
+    assert err(1.0) < 0.6 * err(0.0) and err(1.0) < err(2.0)
 
 
 def test_lidar_points_land_on_truth_mesh(exact_raw: Path) -> None:
