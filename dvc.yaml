@@ -373,6 +373,7 @@ stages:
       - meshedup/progress.py
       - meshedup/store.py
       - meshedup/realism.py
+      - meshedup/real_drive.py
       - meshedup/exr.py
       - meshedup/kitti.py
       - meshedup/kitti_raw.py

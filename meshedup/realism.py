@@ -13,6 +13,8 @@ feature store and its ground-truth store at one scale, frame by frame:
 :func:`compare` puts a training dataset (synthetic) beside a real one: a statistic is
 *within* when the training data's median of per-frame values lies between the real data's
 per-frame quantiles ``realism.spread``. Pooled values (all pixels of all frames) are given too.
+
+The real drive itself goes through the pipeline in :mod:`meshedup.real_drive`.
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 Puts the training data beside a real KITTI raw drive (``realism.drive``, by default the 3 real
 frames in ``tests/data/kitti_raw``): the drive goes through the pipeline's own stereo, fusion
 (camera truncation ``realism.camera_sdf_trunc``), rendering at ``train.scale`` and ground truth,
-then :mod:`meshedup.realism` compares the camera-mesh error statistics of the two, and every
+(:mod:`meshedup.real_drive`), then :mod:`meshedup.realism` compares the camera-mesh error statistics of the two, and every
 fold's model (``<models_dir>/<fold>/model.pt``, trained on synthetic data) is scored on the
 drive: transfer from synthetic to real. Publishes ``<out_dir>/{realism.json, realism.md,
 real/{fused/, features.zarr, gt.zarr}, transfer/<fold>/}`` atomically; the drive's images are
@@ -13,16 +13,12 @@ read where they are (the odometry copy is a temporary folder).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import tempfile
 from pathlib import Path
 
 from meshedup import store
 from meshedup.config import Params
 from pipeline._stage import run_stage
-
-REAL_SEQ = "real"
-"""Sequence name of the drive inside the stage (never a training sequence)."""
 
 
 def _paths(ap: argparse.ArgumentParser) -> None:
@@ -32,74 +28,22 @@ def _paths(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("out_dir", type=Path, help="output folder data/realism")
 
 
-def real_params(params: Params) -> Params:
-    """The training data's params with the real drive's camera truncation, rendering only
-    ``train.scale`` and no EXR files."""
-    return dataclasses.replace(
-        params,
-        fusion=dataclasses.replace(params.fusion, camera_sdf_trunc=params.realism.camera_sdf_trunc),
-        render=dataclasses.replace(params.render, scales=[params.train.scale], write_exr=False))
-
-
-def build_real(params: Params, out: Path, work: Path) -> tuple[Path, Path, int]:
-    """Drive → stereo → fusion → features → ground truth; meshes and stores under ``out``,
-    the odometry copy and the stereo store under ``work``. Returns the stores and the frames."""
-    from meshedup import fusion, kitti_raw, stereo
-    from meshedup.groundtruth import build_groundtruth
-    from meshedup.render.sequence import open_inputs, render_sequence
-
-    r = params.realism
-    drive = kitti_raw.read_drive(Path(r.drive), Path(r.calib_dir) if r.calib_dir else None, r.first, r.last)
-    raw, depth = work / "raw", work / "stereo.zarr"
-    kitti_raw.write_raw_dir(drive, raw, REAL_SEQ)
-    stereo.run(raw, depth, params)
-    fused, features, gt = out / "fused", out / "features.zarr", out / "gt.zarr"
-    fused.mkdir(parents=True)
-    fusion.run(raw, depth, fused, params)
-    render_sequence(open_inputs(raw, fused), params, features, None)
-    build_groundtruth(features, gt, params.data.A)
-    return features, gt, len(drive)
-
-
-def relocate_attributes(zarr_store: Path, old: str, new: str) -> None:
-    """Replace the prefix ``old`` by ``new`` in every string attribute of a store's groups (the
-    stages record their input paths; built in a temporary folder, the stores would name it, and
-    the published bytes would differ from run to run)."""
-    import zarr
-
-    def fix(v: object) -> object:
-        if isinstance(v, str):
-            return v.replace(old, new)
-        if isinstance(v, dict):
-            return {k: fix(x) for k, x in v.items()}
-        if isinstance(v, list):
-            return [fix(x) for x in v]
-        return v
-
-    root = zarr.open_group(str(zarr_store), mode="r+", zarr_format=3)
-    for g in (root, *(g for _, g in root.groups())):
-        attrs = dict(g.attrs)
-        fixed = fix(attrs)
-        if fixed != attrs:
-            g.attrs.update(fixed)
-
-
 def main(args: argparse.Namespace, params: Params) -> str:
-    from meshedup import realism
+    from meshedup import real_drive, realism
     from meshedup.evaluate import evaluate_fold
     from meshedup.metrics import nan_to_none
     from meshedup.predict import load_fold_predictor
 
-    scale, rp = float(params.train.scale), real_params(params)
+    scale, rp = float(params.train.scale), real_drive.real_params(params)
     train_stores = [(args.features_dir / f"{s}.zarr", args.gt_dir / f"{s}.zarr") for s in params.data.sequences]
     models = {f: args.models_dir / f / "model.pt" for f in params.folds}
     for p in [x for pair in train_stores for x in pair] + list(models.values()):
         if not p.exists():
             raise FileNotFoundError(f"{p}: not found (run the stages before realism)")
     with store.atomic_dir(args.out_dir) as tmp, tempfile.TemporaryDirectory(prefix="realism-") as work:
-        features, gt, _ = build_real(rp, tmp / "real", Path(work))
+        features, gt, _ = real_drive.build_real(rp, tmp / "real", Path(work))
         for z in (features, gt):  # name the published folder, not the temporary one
-            relocate_attributes(z, str(tmp), str(args.out_dir))
+            real_drive.relocate_attributes(z, str(tmp), str(args.out_dir))
         result = {"scale": scale, "drive": params.realism.drive,
                   "camera_sdf_trunc": params.realism.camera_sdf_trunc,
                   "train_source": params.data.source, "train_sequences": list(params.data.sequences),
@@ -110,7 +54,7 @@ def main(args: argparse.Namespace, params: Params) -> str:
         result["comparison"] = realism.compare(result["train"], result["real"], params.realism.spread)
         result["transfer"] = {}
         for fold, pt in models.items():
-            m = evaluate_fold(load_fold_predictor(pt, REAL_SEQ, params), REAL_SEQ, features, gt, rp,
+            m = evaluate_fold(load_fold_predictor(pt, real_drive.REAL_SEQ, params), real_drive.REAL_SEQ, features, gt, rp,
                               tmp / "transfer" / fold, ablation=False, outputs=[], scales=[scale])
             result["transfer"][fold] = realism.transfer_row(m, store.scale_group(scale))
         store.write_json(tmp / "realism.json", nan_to_none(result))

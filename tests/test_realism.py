@@ -93,7 +93,7 @@ def test_bad_realism_params_name_the_key(override: str, key: str) -> None:
 
 
 def test_real_params_change_only_the_camera_truncation_and_the_rendering(params) -> None:
-    from pipeline.realism import real_params
+    from meshedup.real_drive import real_params
 
     rp = real_params(params)
     assert rp.fusion.camera_sdf_trunc == params.realism.camera_sdf_trunc
