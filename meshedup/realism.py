@@ -29,8 +29,6 @@ from meshedup import store
 from meshedup.config import Params, RealismConfig
 from meshedup.evaluate import open_scale
 
-THRESHOLD = 1.25
-"""δ1's threshold (the first of ``evaluate.thresholds`` is checked to be this)."""
 
 
 def depth_edges(inv_l: np.ndarray, laser: np.ndarray, ratio: float, grow_px: int) -> np.ndarray:
@@ -58,8 +56,9 @@ def depth_edges(inv_l: np.ndarray, laser: np.ndarray, ratio: float, grow_px: int
 class FrameStats:
     """Per-frame statistics and pooled sums of one dataset (see the module docstring)."""
 
-    def __init__(self, A: float, range_edges: Sequence[float], cfg: RealismConfig) -> None:
-        self.A, self.cfg = float(A), cfg
+    def __init__(self, A: float, range_edges: Sequence[float], cfg: RealismConfig,
+                 threshold: float) -> None:
+        self.A, self.cfg, self.threshold = float(A), cfg, float(threshold)
         self.range_edges = [float(e) for e in range_edges]
         self.delta_edges = np.asarray(cfg.delta_edges, np.float64)
         self.per_frame: dict[str, list[float]] = {}
@@ -72,7 +71,7 @@ class FrameStats:
         """Hole share, surface RMSE and δ1 of pixel set ``x`` (bool) into ``name``_*."""
         n_x, s = int(x.sum()), x & surface
         n_s = int(s.sum())
-        sq, good = float(np.sum(err[s] ** 2)), int(np.sum(ratio[s] < THRESHOLD))
+        sq, good = float(np.sum(err[s] ** 2)), int(np.sum(ratio[s] < self.threshold))
         frame = {"hole_share": (n_x - n_s) / n_x if n_x else np.nan,
                  "surface_rmse": np.sqrt(sq / n_s) if n_s else np.nan,
                  "surface_delta1": good / n_s if n_s else np.nan}
@@ -133,10 +132,8 @@ def _nanquantile(values: Iterable[float], q: float) -> float:
 def dataset_stats(stores: Sequence[tuple[Path, Path]], scale: float, params: Params) -> dict[str, Any]:
     """Statistics of the (feature store, ground-truth store) pairs at ``scale``, pooled over
     their frames (StoreError naming a store that lacks the scale or its arrays)."""
-    if abs(params.evaluate.thresholds[0] - THRESHOLD) > 1e-12:
-        raise ValueError(f"realism scores δ1 at {THRESHOLD}; evaluate.thresholds starts at "
-                         f"{params.evaluate.thresholds[0]}")
-    fs = FrameStats(params.data.A, params.evaluate.range_edges, params.realism)
+    fs = FrameStats(params.data.A, params.evaluate.range_edges, params.realism,
+                    params.evaluate.thresholds[0])  # δ1's threshold
     for features, gt in stores:
         inp = open_scale(features, gt, scale)
         ci = {c: i for i, c in enumerate(inp.channels)}

@@ -42,7 +42,7 @@ def test_frame_stats_of_a_plane_with_a_known_error(params) -> None:
     inv_c[:, :8] = A / 2.2
     inv_c[:, 8:12] = A / 4.0
     mask = np.ones(inv_l.shape, np.uint8)
-    fs = realism.FrameStats(A, params.evaluate.range_edges, params.realism)
+    fs = realism.FrameStats(A, params.evaluate.range_edges, params.realism, params.evaluate.thresholds[0])
     fs.add(inv_c, inv_l, mask)
     fs.add(inv_c, inv_l, mask)
     p = fs.pooled()

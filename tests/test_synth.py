@@ -123,6 +123,34 @@ def _cast_depth(rs: object, K: np.ndarray, pose: np.ndarray, w: int, h: int, du:
     return rs.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()  # ray z-component is 1: t = depth
 
 
+def _cam2_depth(params, seq: kitti.KittiSequence) -> np.ndarray:
+    """The generator's own cam2 depth render of frame 0 (metres, 0 = sky)."""
+    plan = plan_sequence(params.synth, "00")
+    rig = CameraRig(plan.scene, params.synth, params.render.platform)
+    try:
+        return rig.render(plan.trajectory.T_G_cam0[0] @ np.linalg.inv(seq.calib.T_cam_cam0(2)))[1]
+    finally:
+        rig.close()
+
+
+def _stereo_warp_error(seq: kitti.KittiSequence, depth: np.ndarray, margin: float):
+    """``err(shift)``: median over textured pixels of the max-over-RGB difference between
+    image_2 and image_3 sampled at ``u - f b / z + shift`` (frame 0), and how many pixels count."""
+    import cv2
+
+    left, right = (seq.image(c, 0).astype(np.float32) for c in (2, 3))
+    vv, uu = np.mgrid[0:94, 0:310].astype(np.float32)
+    disp = np.where(depth > 0, F * 0.54 / np.maximum(depth, 1e-6), 0).astype(np.float32)
+    grad = np.abs(cv2.Sobel(left.mean(axis=2), cv2.CV_32F, 1, 0))
+    ok = (depth > 0) & (uu - disp > margin) & (grad > 20)
+
+    def err(shift: float) -> float:
+        warped = cv2.remap(right, uu - disp + shift, vv, cv2.INTER_LINEAR)
+        return float(np.median(np.abs(warped - left).max(axis=2)[ok]))
+
+    return err, int(ok.sum())
+
+
 def test_rendered_depth_matches_calibration_and_truth(exact_raw: Path) -> None:
     """cam2's rendered depth at frame 0 agrees with a ray cast of truth.ply through K and P2.
 
@@ -133,13 +161,8 @@ def test_rendered_depth_matches_calibration_and_truth(exact_raw: Path) -> None:
     import open3d as o3d
 
     params = load_params(PARAMS, EXACT)
-    plan = plan_sequence(params.synth, "00")
     seq = kitti.open_raw(exact_raw)
-    rig = CameraRig(plan.scene, params.synth, params.render.platform)
-    try:
-        _, depth = rig.render(plan.trajectory.T_G_cam0[0] @ np.linalg.inv(seq.calib.T_cam_cam0(2)))
-    finally:
-        rig.close()
+    depth = _cam2_depth(params, seq)
     assert depth.shape == (94, 310)
     v, f = _truth(exact_raw)
     rs = o3d.t.geometry.RaycastingScene()
@@ -157,20 +180,8 @@ def test_rendered_depth_matches_calibration_and_truth(exact_raw: Path) -> None:
     assert sky.sum() > 100 and (depth[sky] == 0).mean() > 0.99
 
     # The written stereo pair obeys P2/P3: image_3 sampled at u - f b / z reproduces image_2.
-    import cv2
-
-    left = seq.image(2, 0).astype(np.float32)
-    right = seq.image(3, 0).astype(np.float32)
-    vv, uu = np.mgrid[0:94, 0:310].astype(np.float32)
-    disp = np.where(depth > 0, F * 0.54 / np.maximum(depth, 1e-6), 0).astype(np.float32)
-    grad = np.abs(cv2.Sobel(left.mean(axis=2), cv2.CV_32F, 1, 0))
-    ok = (depth > 0) & (uu - disp > 2) & (grad > 20)
-
-    def err(shift: float) -> float:
-        warped = cv2.remap(right, uu - disp + shift, vv, cv2.INTER_LINEAR)
-        return float(np.median(np.abs(warped - left).max(axis=2)[ok]))
-
-    assert ok.sum() > 200
+    err, n_ok = _stereo_warp_error(seq, depth, margin=2)
+    assert n_ok > 200
     # Aligned to sensor noise (max over RGB of |N(0, 2 sqrt 2)| has median ~4.3 grey levels);
     # a one-pixel disparity error doubles it.
     noise = params.synth.image_noise
@@ -183,31 +194,13 @@ def test_rectification_error_shifts_the_stereo_pair_by_focal_tan_yaw(tmp_path: P
     put it at the image centre (a yaw moves pixel u by f (1 + (u / f)^2) yaw, so up to 1.7 px at
     the sides): sampling it at u - f b / z + 1 matches image_2 best, the calibrated u - f b / z
     does not."""
-    import cv2
-
     yaw = float(np.degrees(np.arctan(1.0 / F)))
     over = [o for o in EXACT if not o.startswith("synth.stereo_yaw_deg")] + [f"synth.stereo_yaw_deg={yaw}"]
-    params = load_params(PARAMS, over)
     raw = tmp_path / "raw00"
     _generate(raw, over)
-    plan = plan_sequence(params.synth, "00")
     seq = kitti.open_raw(raw)
-    rig = CameraRig(plan.scene, params.synth, params.render.platform)
-    try:
-        _, depth = rig.render(plan.trajectory.T_G_cam0[0] @ np.linalg.inv(seq.calib.T_cam_cam0(2)))
-    finally:
-        rig.close()
-    left, right = (seq.image(c, 0).astype(np.float32) for c in (2, 3))
-    vv, uu = np.mgrid[0:94, 0:310].astype(np.float32)
-    disp = np.where(depth > 0, F * 0.54 / np.maximum(depth, 1e-6), 0).astype(np.float32)
-    grad = np.abs(cv2.Sobel(left.mean(axis=2), cv2.CV_32F, 1, 0))
-    ok = (depth > 0) & (uu - disp > 3) & (grad > 20)
-
-    def err(shift: float) -> float:
-        warped = cv2.remap(right, uu - disp + shift, vv, cv2.INTER_LINEAR)
-        return float(np.median(np.abs(warped - left).max(axis=2)[ok]))
-
-    assert ok.sum() > 200
+    err, n_ok = _stereo_warp_error(seq, _cam2_depth(load_params(PARAMS, over), seq), margin=3)
+    assert n_ok > 200
     assert err(1.0) < 0.6 * err(0.0) and err(1.0) < err(2.0)
 
 
