@@ -132,9 +132,16 @@ class Bottleneck(nn.Module):
         return self.relu(y + identity)
 
 
-# Rows/columns of the 5x5 kernel that each phase (0: even output index, 1: odd) of the
-# un-pooled convolution uses, at low-resolution offsets -1, 0, +1; 5 = a zero tap.
-_PHASE_TAPS = torch.tensor([[0, 2, 4], [5, 1, 3]])
+def _phase_taps(w: torch.Tensor, dim: int) -> torch.Tensor:
+    """Split a size-5 kernel axis ``dim`` into (2 phases, 3 taps at low-resolution offsets -1, 0,
+    +1): the even output phase reads kernel rows 0, 2, 4, the odd one a zero tap and rows 1, 3.
+    Strided slices and a zero pad, not an index gather: every weight lands in exactly one place,
+    so the values and their gradients are the same, and the backward pass is a copy rather than
+    an accumulating scatter."""
+    even = w[(slice(None),) * dim + (slice(0, 5, 2),)]
+    odd = w[(slice(None),) * dim + (slice(1, 5, 2),)]
+    pad = [0, 0] * (w.dim() - 1 - dim) + [1, 0]
+    return torch.stack([even, F.pad(odd, pad)], dim)
 
 
 def unpool_phase_weights(weight: torch.Tensor,
@@ -143,10 +150,8 @@ def unpool_phase_weights(weight: torch.Tensor,
     ``(O,)`` bias) -> ``(4 O, C, 3, 3)`` phase weights (and ``(4 O,)`` bias), output channel
     ``o * 4 + r * 2 + s`` for the output pixel phase (r, s)."""
     o, c = weight.shape[:2]
-    w = F.pad(weight, (0, 1, 0, 1))                     # (O, C, 6, 6): index 5 is zero
-    taps = _PHASE_TAPS.to(weight.device)
-    # (O, C, 2[r], 3[dy], 6) -> (O, C, 2[r], 3[dy], 2[s], 3[dx])
-    w = w[:, :, taps][:, :, :, :, taps]
+    # (O, C, 5, 5) -> (O, C, 2[r], 3[dy], 5) -> (O, C, 2[r], 3[dy], 2[s], 3[dx])
+    w = _phase_taps(_phase_taps(weight, 2), 4)
     w = w.permute(0, 2, 4, 1, 3, 5).reshape(o * 4, c, 3, 3)  # channel = o*4 + r*2 + s
     return w, (None if bias is None else bias.repeat_interleave(4))
 
