@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -33,6 +34,8 @@ from meshedup.config import load_params
 from meshedup.kitti import KittiSequence, open_raw
 from meshedup.stereo import depth_frames
 from meshedup.store import FrameWriter, create_group
+
+CORES = os.cpu_count() or 1
 
 
 class Clock:
@@ -66,12 +69,12 @@ def bench_stereo(seq: KittiSequence, params, workers: list[int], store: Path) ->
     n = len(seq)
     w, h = seq.image_size
     ref = None
-    walls = {}
+    walls, cpus = {}, {}
     for nw in workers:
         cfg = type(params.stereo)(**{**params.stereo.__dict__, "workers": nw})
         with Clock() as c:
             frames = list(depth_frames(seq, cfg))
-        walls[nw] = c.wall
+        walls[nw], cpus[nw] = c.wall, c.cpu
         print(f"stereo  workers={nw}: {c.wall / n:.3f} s/frame wall, {c.cpu / n:.3f} s/frame CPU "
               f"(main process) [{w}x{h}, {cfg.num_disparities} disparities, {cfg.mode}, "
               f"lr_check={cfg.lr_check}]")
@@ -84,7 +87,12 @@ def bench_stereo(seq: KittiSequence, params, workers: list[int], store: Path) ->
             wr.close()
         else:
             same = all(np.array_equal(a, b) for a, b in zip(ref, frames))
-            print(f"        identical to workers={workers[0]}: {same}")
+            # workers=1 already keeps cpu1/wall1 cores busy (OpenCV's own threads): with the same
+            # CPU seconds per frame, N workers on C cores can at best reach min(N, C) / that
+            busy = cpus[workers[0]] / walls[workers[0]]
+            print(f"        identical to workers={workers[0]}: {same}; workers={workers[0]} keeps "
+                  f"{busy:.2f} cores busy, so {min(nw, CORES)} workers can reach at most "
+                  f"{min(nw, CORES) / busy:.2f}x on {CORES} cores")
             report(f"stereo: workers={nw} speed-up over workers={workers[0]} (outputs identical: {same})",
                    walls[workers[0]] / walls[nw], 1.6, at_most=False)
 
@@ -102,6 +110,9 @@ def bench_volume(name: str, make_inputs, volume_factory, n: int, ahead: int) -> 
                 vol.integrate(x.rgbd, x.intrinsic, x.extrinsic)
         return c
 
+    with Clock() as prep:                   # reading and preparing alone, in this thread
+        for _ in make_inputs():
+            pass
     first = bare()
     stats = fusion.VolumeStats(frames=n)
     vol = volume_factory()
@@ -112,6 +123,10 @@ def bench_volume(name: str, make_inputs, volume_factory, n: int, ahead: int) -> 
           f"bare integrate loop {loop.wall / n:.3f} s/frame wall ({loop.cpu / n:.3f} CPU), "
           f"overhead ratio {stage.wall / loop.wall:.2f} wall, {stage.cpu / loop.cpu:.2f} CPU "
           f"[{len(items)} depth images]")
+    # however well preparation overlaps integration, C cores must do both jobs' CPU seconds
+    floor = max(1.0, (prep.cpu + loop.cpu) / (CORES * loop.wall))
+    print(f"        preparation alone {prep.wall / n:.3f} s/frame wall ({prep.cpu / n:.3f} CPU); with "
+          f"perfect overlap the ratio cannot fall below {floor:.2f} on {CORES} cores")
     report(f"fusion {name}: stage / bare integrate loop (wall)", stage.wall / loop.wall, 1.2, at_most=True)
 
 

@@ -143,9 +143,9 @@ def _view_points(view: LaserView, pts: np.ndarray) -> np.ndarray:
     R = view.T_velo_view[:3, :3].astype(np.float32)
     t = view.T_velo_view[:3, 3].astype(np.float32)
     p = (pts - t) @ R  # velodyne -> view: R^T (p - t)
+    front = p[:, 2] > 1e-6
+    p = np.compress(front, p, axis=0)  # row selection; np.compress is ~5x faster than p[front]
     z = p[:, 2]
-    front = z > 1e-6
-    p, z = p[front], z[front]
     K = view.K
     u = np.floor(np.float32(K[0, 0]) * p[:, 0] / z + np.float32(K[0, 2])).astype(np.int64)
     v = np.floor(np.float32(K[1, 1]) * p[:, 1] / z + np.float32(K[1, 2])).astype(np.int64)
@@ -157,9 +157,13 @@ def _in_range(points: np.ndarray, min_depth: float, max_depth: float) -> np.ndar
     pts = np.asarray(points)
     if pts.ndim != 2 or pts.shape[1] < 3:
         raise FusionError(f"laser points must be (N, 3+), got {pts.shape}")
-    pts = np.ascontiguousarray(pts[:, :3], dtype=np.float32)
-    r2 = np.einsum("ij,ij->i", pts, pts)
-    return pts[(r2 >= min_depth ** 2) & (r2 <= max_depth ** 2)]
+    pts = pts.astype(np.float32, copy=False)
+    xyz = pts[:, :3]
+    r2 = np.einsum("ij,ij->i", xyz, xyz)
+    # select rows first, then copy the three coordinates of the kept ones (np.compress is
+    # several times faster than boolean row indexing)
+    kept = np.compress((r2 >= min_depth ** 2) & (r2 <= max_depth ** 2), pts, axis=0)
+    return np.ascontiguousarray(kept[:, :3])
 
 
 def project_points(points: np.ndarray, view: LaserView, min_depth: float,
@@ -182,9 +186,11 @@ def scan_depth_images(points: np.ndarray, views: list[LaserView], cfg: FusionCon
     k = np.floor(az / fov + n / 2.0).astype(np.int64)
     if n * fov >= 2 * np.pi - 1e-9:
         k %= n
-    order = np.argsort(k, kind="stable")
+    # a stable sort of small integers is a radix sort in numpy (int8/int16 keys only)
+    order = np.argsort(k.astype(np.int16 if n < 2 ** 15 else np.int64), kind="stable")
     bounds = np.searchsorted(k[order], np.arange(n + 1))
-    return [_view_points(view, pts[order[bounds[j]:bounds[j + 1]]]) for j, view in enumerate(views)]
+    return [_view_points(view, np.take(pts, order[bounds[j]:bounds[j + 1]], axis=0))
+            for j, view in enumerate(views)]
 
 
 # ----------------------------------------------------------------------------- volumes
