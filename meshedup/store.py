@@ -143,21 +143,28 @@ class FrameWriter:
             dimension_names=dims, attributes=jsonable(attributes or {}), fill_value=fill_value,
         )
         self.n_frames, self.shard, self.frame_shape = n_frames, shard, frame_shape
-        self._buf: list[np.ndarray] = []
+        # one shard of frames, allocated at the first frame and reused for every shard: a fresh
+        # block per shard is fresh memory pages to fault in (hundreds of MB per sequence)
+        self._block: np.ndarray | None = None
+        self._fill = 0
         self._start = 0
 
     def append(self, frame: np.ndarray) -> None:
+        frame = np.asarray(frame)
         if tuple(frame.shape) != self.frame_shape:
             raise ValueError(f"{self.array.name}: frame shape {frame.shape} != {self.frame_shape}")
-        self._buf.append(np.asarray(frame, dtype=self.array.dtype))
-        if len(self._buf) == self.shard:
+        if self._block is None:
+            self._block = np.empty((self.shard, *self.frame_shape), dtype=self.array.dtype)
+        self._block[self._fill] = frame
+        self._fill += 1
+        if self._fill == self.shard:
             self.flush()
 
     def flush(self) -> None:
-        if self._buf:
-            stop = self._start + len(self._buf)
-            self.array[self._start:stop] = np.stack(self._buf)
-            self._start, self._buf = stop, []
+        if self._fill:
+            stop = self._start + self._fill
+            self.array[self._start:stop] = self._block[:self._fill]
+            self._start, self._fill = stop, 0
 
     def close(self) -> None:
         self.flush()
