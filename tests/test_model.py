@@ -7,7 +7,8 @@ import torch
 
 from meshedup.config import load_params
 from meshedup.model import (CReLU, FCRN, FCRNSpec, build_model, count_parameters, fast_unpool_conv5x5,
-                            fold_batchnorm, model_from_config, pad_to_stride, unpool_conv5x5_reference)
+                            fold_batchnorm, model_from_config, pad_to_stride, unpool_conv5x5_reference,
+                            unpool_phase_weights)
 from meshedup.render.features import channels_of
 
 PAPER_F = 10  # rgb 3 + invdepth 1 + area 1 + normal 3 + edge_ratio 1 + view_angle 1
@@ -107,6 +108,28 @@ def test_fast_unpool_equals_literal_unpool_and_5x5() -> None:
     ref = unpool_conv5x5_reference(x, w, b)
     assert fast.shape == (2, 4, 10, 14)
     torch.testing.assert_close(fast, ref, rtol=0, atol=1e-12)
+
+
+def test_fast_unpool_gradients_equal_the_literal_form() -> None:
+    torch.manual_seed(1)
+    x = torch.randn(2, 3, 4, 6, dtype=torch.float64)
+    w = torch.randn(4, 3, 5, 5, dtype=torch.float64, requires_grad=True)
+    g = torch.randn(2, 4, 8, 12, dtype=torch.float64)
+    (fast,) = torch.autograd.grad(fast_unpool_conv5x5(x, w), w, g)
+    (ref,) = torch.autograd.grad(unpool_conv5x5_reference(x, w), w, g)
+    torch.testing.assert_close(fast, ref, rtol=0, atol=1e-12)
+
+
+def test_phase_weights_place_every_tap_once() -> None:
+    # weights 1..25: the four 3x3 phase kernels hold each tap exactly once, the other 11 are 0
+    w = torch.arange(1.0, 26.0).reshape(1, 1, 5, 5)
+    phases, _ = unpool_phase_weights(w)
+    assert phases.shape == (4, 1, 3, 3)
+    values = phases.flatten()
+    assert sorted(values[values > 0].tolist()) == list(range(1, 26))
+    assert int((values == 0).sum()) == 4 * 9 - 25
+    # the even/even phase reads kernel rows and columns 0, 2, 4
+    assert phases[0, 0].tolist() == [[1.0, 3.0, 5.0], [11.0, 13.0, 15.0], [21.0, 23.0, 25.0]]
 
 
 def test_crelu_concatenates() -> None:
