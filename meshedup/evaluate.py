@@ -37,7 +37,7 @@ import numpy as np
 
 from meshedup import store, viz
 from meshedup.config import Params, to_dict
-from meshedup.metrics import MetricAccumulator, MetricsError, correct, median_reference, nan_to_none
+from meshedup.metrics import MetricAccumulator, MetricsError, Reference, correct, median_reference, nan_to_none
 from meshedup.progress import progress
 from meshedup.references import fill
 from meshedup.scoring import Scoreboard
@@ -514,8 +514,10 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
                 board.add({k: (v[0][j], v[1][j]) for k, v in preds.items()}, b.inv_c[j], b.inv_l[j], b.mask[j],
                           min_inv, None if b.truth_inv is None else b.truth_inv[j],
                           None if b.truth_dynamic is None else b.truth_dynamic[j])
-                for key, (inv, clamped) in abl_pred.items():
-                    abl_acc[key].add(inv[j], b.inv_l[j], b.mask[j], b.inv_c[j], clamped[j])
+                if abl_acc:
+                    ref = Reference(b.inv_l[j], b.mask[j], b.inv_c[j], A, ev.depth_cap)
+                    for key, (inv, clamped) in abl_pred.items():
+                        abl_acc[key].add_reference(inv[j], ref, clamped[j])
             for o in outputs:
                 o.add_batch(scale, b, preds)
         scored = board.result()

@@ -114,6 +114,50 @@ def _keys(n_thr: int) -> list[str]:
     return ["rmse"] + [f"delta{k + 1}" for k in range(n_thr)] + ["abs_rel", "sq_rel", "rmse_m", "rmse_log"]
 
 
+class Reference:
+    """One frame's ground truth on one pixel set: what :meth:`MetricAccumulator.add` computes from
+    the truth alone (the valid pixels X, their laser inverse and metric depths, the depth-capped
+    subset and its logarithm, the per-range bins), computed once and shared by every prediction
+    scored on that set.
+
+    Args:
+        inv_gt: ``(H, W)`` laser inverse depth A/d_l, 0 = no surface.
+        mask: ``(H, W)`` ground-truth valid mask (bool or 0/1).
+        inv_c: ``(H, W)`` camera inverse depth (to count camera holes in X), or None: then each
+            prediction counts its own.
+        A, depth_cap: as :class:`MetricAccumulator`.
+    """
+
+    def __init__(self, inv_gt: np.ndarray, mask: np.ndarray, inv_c: np.ndarray | None,
+                 A: float, depth_cap: float) -> None:
+        inv_gt = np.asarray(inv_gt)
+        mask = np.asarray(mask).astype(bool)
+        shapes = {inv_gt.shape, mask.shape} | ({np.shape(inv_c)} if inv_c is not None else set())
+        if len(shapes) != 1 or inv_gt.ndim != 2:
+            raise MetricsError(f"frame arrays must share one (H, W) shape, got {sorted(shapes)}")
+        self.A, self.depth_cap, self.shape = A, depth_cap, inv_gt.shape
+        self.x = x = mask & (inv_gt > 0)
+        gx = inv_gt[x].astype(np.float64)
+        self.finite = bool(np.isfinite(gx).all())
+        self.dropped = float((mask & ~x).sum())
+        self.holes = None if inv_c is None else float((x & ~(np.asarray(inv_c) > 0)).sum())
+        self.g = gx / A  # 1/m
+        self.d_l = 1.0 / self.g
+        self.cap = self.d_l <= depth_cap
+        self.cap_all = bool(self.cap.all())
+        self.dl = self.d_l if self.cap_all else self.d_l[self.cap]
+        self.log_dl = np.log(self.dl)
+        self._bins: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+
+    def bins(self, edges: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per valid pixel: its laser-depth bin for ``edges`` and whether it falls in one."""
+        key = edges.tobytes()
+        if key not in self._bins:
+            b = np.digitize(self.d_l, edges) - 1
+            self._bins[key] = (b, (b >= 0) & (b < len(edges) - 1))
+        return self._bins[key]
+
+
 @dataclass
 class MetricAccumulator:
     """Streams frames into pooled sums and per-frame values (memory: O(frames), not pixels).
@@ -161,24 +205,31 @@ class MetricAccumulator:
             inv_c: ``(H, W)`` camera inverse depth, to count camera holes in X; default inv_pred.
             clamped: ``(H, W)`` bool, pixels whose corrected inverse depth was clamped.
         """
-        inv_pred = np.asarray(inv_pred, dtype=np.float64)
-        inv_gt = np.asarray(inv_gt, dtype=np.float64)
-        mask = np.asarray(mask).astype(bool)
-        inv_c = inv_pred if inv_c is None else np.asarray(inv_c, dtype=np.float64)
-        shapes = {a.shape for a in (inv_pred, inv_gt, mask, inv_c)}
-        if len(shapes) != 1 or inv_pred.ndim != 2:
-            raise MetricsError(f"frame arrays must share one (H, W) shape, got {sorted(shapes)}")
-        x = mask & (inv_gt > 0)
-        if not (np.isfinite(inv_pred[x]).all() and np.isfinite(inv_gt[x]).all()):
+        return self.add_reference(inv_pred, Reference(inv_gt, mask, inv_c, self.A, self.depth_cap), clamped)
+
+    def add_reference(self, inv_pred: np.ndarray, ref: "Reference",
+                      clamped: np.ndarray | None = None) -> dict[str, float]:
+        """:meth:`add` against a precomputed :class:`Reference` (the same sums, in the same order)."""
+        if ref.A != self.A or ref.depth_cap != self.depth_cap:
+            raise MetricsError(f"reference built for A={ref.A}, depth_cap={ref.depth_cap}; this "
+                               f"accumulator has A={self.A}, depth_cap={self.depth_cap}")
+        inv_pred = np.asarray(inv_pred)
+        if inv_pred.shape != ref.shape:
+            raise MetricsError(f"frame arrays must share one (H, W) shape, got "
+                               f"{sorted({inv_pred.shape, ref.shape})}")
+        x = ref.x
+        # select, then widen: float32 -> float64 is exact, so this equals widening the frame first
+        p = inv_pred[x].astype(np.float64)
+        if not np.isfinite(p).all() or not ref.finite:
             raise MetricsError("non-finite inverse depth on valid pixels")
-        if np.any(inv_pred[x] <= 0):
+        if np.any(p <= 0):
             raise MetricsError("predicted inverse depth <= 0 on valid pixels (clamp it with correct())")
         s = self._sums
-        s["dropped"] += float((mask & ~x).sum())
-        s["holes"] += float((x & ~(inv_c > 0)).sum())
+        s["dropped"] += ref.dropped
+        s["holes"] += ref.holes if ref.holes is not None else float((x & ~(inv_pred > 0)).sum())
         if clamped is not None:
             s["clamped"] += float((np.asarray(clamped, bool) & x).sum())
-        p, g = inv_pred[x] / self.A, inv_gt[x] / self.A  # 1/m
+        p, g = p / self.A, ref.g  # 1/m
         n = p.size
         frame = {k: math.nan for k in _keys(len(self.thresholds))}
         frame["pixels"] = float(n)
@@ -192,14 +243,12 @@ class MetricAccumulator:
                 hits = float((ratio < t).sum())
                 s[f"hit{k}"] += hits
                 frame[f"delta{k + 1}"] = hits / n
-            d_l = 1.0 / g
-            cap = d_l <= self.depth_cap
-            if cap.any():
-                dl = d_l[cap]
-                ds = np.minimum(1.0 / p[cap], self.depth_cap)
+            if ref.dl.size:
+                dl = ref.dl
+                ds = np.minimum(1.0 / (p if ref.cap_all else p[ref.cap]), self.depth_cap)
                 err = ds - dl
                 parts = {"abs_rel": np.abs(err) / dl, "sq_rel": err ** 2 / dl,
-                         "sq_m": err ** 2, "sq_log": (np.log(ds) - np.log(dl)) ** 2}
+                         "sq_m": err ** 2, "sq_log": (np.log(ds) - ref.log_dl) ** 2}
                 s["n_cap"] += dl.size
                 for k, v in parts.items():
                     s[k] += v.sum()
@@ -208,8 +257,7 @@ class MetricAccumulator:
                 frame["rmse_m"] = math.sqrt(parts["sq_m"].mean())
                 frame["rmse_log"] = math.sqrt(parts["sq_log"].mean())
             if self._bins.size:
-                b = np.digitize(d_l, self._edges) - 1
-                inb = (b >= 0) & (b < len(self._bins))
+                b, inb = ref.bins(self._edges)
                 np.add.at(self._bins[:, 0], b[inb], 1.0)
                 np.add.at(self._bins[:, 1], b[inb], sq[inb])
                 np.add.at(self._bins[:, 2], b[inb], (ratio[inb] < self.thresholds[0]).astype(float))

@@ -23,7 +23,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from meshedup.metrics import MetricAccumulator
+from meshedup.metrics import MetricAccumulator, Reference
 
 LASER_SETS = ("all", "surface", "holes")
 TRUTH_SETS = ("truth", "truth_surface", "truth_holes")
@@ -44,6 +44,7 @@ class Scoreboard:
     def __init__(self, names: Sequence[str], A: float, thresholds: Sequence[float], depth_cap: float,
                  range_edges: Sequence[float] = (), truth: bool = False) -> None:
         self.names, self.truth = list(names), truth
+        self.A, self.depth_cap = A, depth_cap
         self.acc: dict[str, dict[str, MetricAccumulator]] = {}
         for n in self.names:
             self.acc[n] = {s: MetricAccumulator(A, thresholds, depth_cap, range_edges if s == "all" else ())
@@ -74,12 +75,13 @@ class Scoreboard:
             t_empty, t_has = no_ref & (inv_t <= 0) & static, no_ref & (inv_t > 0) & static
             for s, m in t_sets.items():
                 self.acc[LASER_NAME][s].add(inv_l, inv_t, m, inv_c)
+        # each set's ground truth is prepared once and shared by every corrector
+        refs = {s: Reference(inv_l, m, inv_c, self.A, self.depth_cap) for s, m in laser_sets.items()}
+        refs.update({s: Reference(inv_t, m, inv_c, self.A, self.depth_cap) for s, m in t_sets.items()})
         for n in self.names:
             inv, clamped = preds[n]
-            for s, m in laser_sets.items():
-                self.acc[n][s].add(inv, inv_l, m, inv_c, clamped)
-            for s, m in t_sets.items():
-                self.acc[n][s].add(inv, inv_t, m, inv_c, clamped)
+            for s, ref in refs.items():
+                self.acc[n][s].add_reference(inv, ref, clamped)
             filled = (inv > min_invdepth) & ~clamped
             f = self.fills[n]
             f[0] += no_ref.sum()

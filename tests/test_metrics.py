@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from meshedup.config import load_params
-from meshedup.metrics import MetricAccumulator, MetricsError, correct, median_reference, nan_to_none
+from meshedup.metrics import MetricAccumulator, MetricsError, Reference, correct, median_reference, nan_to_none
 
 THR = (1.25, 1.25 ** 2, 1.25 ** 3)
 
@@ -169,6 +169,29 @@ def test_bad_inputs_are_clear_errors():
         MetricAccumulator(1.0, (1.0,), 80.0)
     with pytest.raises(MetricsError, match="range_edges"):
         MetricAccumulator(1.0, THR, 80.0, (5.0, 1.0))
+
+
+def test_a_shared_reference_scores_like_add():
+    # two predictions against one frame's truth: through one shared Reference, the same
+    # per-frame and pooled numbers (exactly) as two plain add() calls; a depth cap that drops
+    # a pixel and range bins exercise the cached parts
+    rng = np.random.default_rng(3)
+    gt = rng.uniform(0.01, 1.0, (6, 7))
+    gt[0, :3] = 0.0                                   # no laser there
+    mask = rng.random((6, 7)) > 0.2
+    inv_c = np.where(rng.random((6, 7)) > 0.3, gt, 0.0)
+    preds = [rng.uniform(0.01, 1.0, (6, 7)) for _ in range(2)]
+    plain = [_acc(cap=50.0, edges=(0, 5, 20, 80)) for _ in preds]
+    shared = [_acc(cap=50.0, edges=(0, 5, 20, 80)) for _ in preds]
+    ref = Reference(gt, mask, inv_c, 1.0, 50.0)
+    assert not ref.cap_all                           # gt 0.01 is 100 m, beyond the 50 m cap
+    for pred, a, b in zip(preds, plain, shared):
+        assert a.add(pred, gt, mask, inv_c) == b.add_reference(pred, ref)
+        assert a.result() == b.result()
+    with pytest.raises(MetricsError, match="depth_cap"):
+        _acc(cap=80.0).add_reference(preds[0], ref)
+    with pytest.raises(MetricsError, match="shape"):
+        shared[0].add_reference(np.ones((2, 2)), ref)
 
 
 def test_params_thresholds_are_powers_of_1_25():
