@@ -186,8 +186,10 @@ def scan_depth_images(points: np.ndarray, views: list[LaserView], cfg: FusionCon
     k = np.floor(az / fov + n / 2.0).astype(np.int64)
     if n * fov >= 2 * np.pi - 1e-9:
         k %= n
-    # a stable sort of small integers is a radix sort in numpy (int8/int16 keys only)
-    order = np.argsort(k.astype(np.int16 if n < 2 ** 15 else np.int64), kind="stable")
+    # numpy's stable sort of int16 keys is a radix sort; sector indices fit unless the views are
+    # very narrow (|k| ~ pi / fov)
+    fits = k.size == 0 or np.abs(k).max() < 2 ** 15
+    order = np.argsort(k.astype(np.int16) if fits else k, kind="stable")
     bounds = np.searchsorted(k[order], np.arange(n + 1))
     return [_view_points(view, np.take(pts, order[bounds[j]:bounds[j + 1]], axis=0))
             for j, view in enumerate(views)]

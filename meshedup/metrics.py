@@ -144,8 +144,7 @@ class Reference:
         self.g = gx / A  # 1/m
         self.d_l = 1.0 / self.g
         self.cap = self.d_l <= depth_cap
-        self.cap_all = bool(self.cap.all())
-        self.dl = self.d_l if self.cap_all else self.d_l[self.cap]
+        self.dl = self.d_l[self.cap]
         self.log_dl = np.log(self.dl)
         self._bins: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
 
@@ -245,7 +244,7 @@ class MetricAccumulator:
                 frame[f"delta{k + 1}"] = hits / n
             if ref.dl.size:
                 dl = ref.dl
-                ds = np.minimum(1.0 / (p if ref.cap_all else p[ref.cap]), self.depth_cap)
+                ds = np.minimum(1.0 / p[ref.cap], self.depth_cap)
                 err = ds - dl
                 parts = {"abs_rel": np.abs(err) / dl, "sq_rel": err ** 2 / dl,
                          "sq_m": err ** 2, "sq_log": (np.log(ds) - ref.log_dl) ** 2}

@@ -73,11 +73,11 @@ class Scoreboard:
             t = x & (inv_t > 0) & static
             t_sets = {"truth": t, "truth_surface": t & surface, "truth_holes": t & ~surface}
             t_empty, t_has = no_ref & (inv_t <= 0) & static, no_ref & (inv_t > 0) & static
-            for s, m in t_sets.items():
-                self.acc[LASER_NAME][s].add(inv_l, inv_t, m, inv_c)
-        # each set's ground truth is prepared once and shared by every corrector
+        # each set's ground truth is prepared once and shared by every corrector (and the laser)
         refs = {s: Reference(inv_l, m, inv_c, self.A, self.depth_cap) for s, m in laser_sets.items()}
         refs.update({s: Reference(inv_t, m, inv_c, self.A, self.depth_cap) for s, m in t_sets.items()})
+        for s in t_sets:
+            self.acc[LASER_NAME][s].add_reference(inv_l, refs[s])
         for n in self.names:
             inv, clamped = preds[n]
             for s, ref in refs.items():

@@ -184,7 +184,7 @@ def test_a_shared_reference_scores_like_add():
     plain = [_acc(cap=50.0, edges=(0, 5, 20, 80)) for _ in preds]
     shared = [_acc(cap=50.0, edges=(0, 5, 20, 80)) for _ in preds]
     ref = Reference(gt, mask, inv_c, 1.0, 50.0)
-    assert not ref.cap_all                           # gt 0.01 is 100 m, beyond the 50 m cap
+    assert not ref.cap.all()                         # gt 0.01 is 100 m, beyond the 50 m cap
     for pred, a, b in zip(preds, plain, shared):
         assert a.add(pred, gt, mask, inv_c) == b.add_reference(pred, ref)
         assert a.result() == b.result()
