@@ -5,7 +5,8 @@
    same frame (which lets the 0 of "no surface" into the window) — the ratio is the price of
    handling holes correctly.
 2. Metric accumulation (``MetricAccumulator.add``) per half-size frame, beside one plain numpy
-   RMSE over the same pixels.
+   RMSE over the same pixels; and the evaluate stage's scoring of a frame (``Scoreboard.add``,
+   7 correctors on the three laser sets) beside a plain RMSE per corrector and set.
 3. Inference per half-size frame (``Predictor.predict`` with the profile's prior, random
    weights) of the network of the ``cpu`` profile and of the ``paper`` profile (full ResNet-50
    FCRN) as :meth:`Predictor.load` serves it (BatchNorm folded into the convolutions), beside the
@@ -30,6 +31,7 @@ from targets import report
 from meshedup.config import load_params
 from meshedup.metrics import MetricAccumulator, correct, median_reference
 from meshedup.render.features import CHANNELS
+from meshedup.scoring import Scoreboard
 
 
 def _time(fn: Callable[[], object], repeats: int) -> float:
@@ -107,6 +109,18 @@ def main() -> None:
     t_np = _time(lambda: np.sqrt(np.mean((corr[mask] - inv_l[mask]) ** 2)), args.repeats)
     print(f"2. metrics per frame: MetricAccumulator.add {t_acc:.2f} ms, plain numpy RMSE {t_np:.2f} ms, "
           f"ratio {t_acc / t_np:.1f}x (all metrics, ranges, per-frame values)")
+
+    # the evaluate stage's scoring of one frame: 7 correctors on the three laser sets
+    names = [f"c{k}" for k in range(7)]
+    preds = {n: (corr, cl) for n in names}
+    board = Scoreboard(names, params.data.A, ev.thresholds, ev.depth_cap, ev.range_edges)
+    t_board = _time(lambda: board.add(preds, inv_c, inv_l, mask, params.data.A / params.render.zfar),
+                    args.repeats)
+    sets = [mask, mask & (inv_c > 0), mask & ~(inv_c > 0)]
+    t_plain = _time(lambda: [np.sqrt(np.mean((corr[m] - inv_l[m]) ** 2)) for _ in names for m in sets],
+                    args.repeats)
+    print(f"2b. scoring per frame, {len(names)} correctors x 3 laser sets: Scoreboard.add {t_board:.1f} ms, "
+          f"plain numpy RMSE per corrector and set {t_plain:.1f} ms, ratio {t_board / t_plain:.1f}x")
 
     feats = np.zeros((1, len(CHANNELS), h, w), np.float32)
     feats[0, CHANNELS.index("invdepth")] = inv_c
