@@ -114,9 +114,10 @@ def main() -> None:
     names = [f"c{k}" for k in range(7)]
     preds = {n: (corr, cl) for n in names}
     board = Scoreboard(names, params.data.A, ev.thresholds, ev.depth_cap, ev.range_edges)
-    t_board = _time(lambda: board.add(preds, inv_c, inv_l, mask, params.data.A / params.render.zfar),
+    x = inv_l > 0                                   # the laser surface: holes included
+    t_board = _time(lambda: board.add(preds, inv_c, inv_l, x, params.data.A / params.render.zfar),
                     args.repeats)
-    sets = [mask, mask & (inv_c > 0), mask & ~(inv_c > 0)]
+    sets = [x, x & (inv_c > 0), x & ~(inv_c > 0)]
     t_plain = _time(lambda: [np.sqrt(np.mean((corr[m] - inv_l[m]) ** 2)) for _ in names for m in sets],
                     args.repeats)
     print(f"2b. scoring per frame, {len(names)} correctors x 3 laser sets: Scoreboard.add {t_board:.1f} ms, "
