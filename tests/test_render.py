@@ -203,6 +203,27 @@ def test_pyrender_and_raycast_agree_on_a_fused_mesh() -> None:
     assert np.median(np.concatenate(rel)) < 1e-3
 
 
+def test_provoking_layout_gives_each_face_its_own_last_vertex() -> None:
+    """The id upload: every face ends at a vertex no other face ends at; the first face ending at
+    a shared vertex keeps it, later ones get bit-exact copies; order and the other two corners
+    are untouched; the colours at those vertices decode to the face index."""
+    from meshedup.render.pyrender_backend import decode_ids, id_colours, provoking_layout
+
+    faces = np.array([[0, 1, 2], [2, 1, 3], [3, 0, 2], [1, 3, 0], [4, 1, 3]])
+    out, source = provoking_layout(faces, 5)
+    np.testing.assert_array_equal(out[:, :2], faces[:, :2])
+    np.testing.assert_array_equal(out[:, 2], [2, 3, 5, 0, 6])   # faces 2 and 4 got copies
+    np.testing.assert_array_equal(source, [0, 1, 2, 3, 4, 2, 3])
+    np.testing.assert_array_equal(source[out], faces)           # same corners, same order
+    assert len(np.unique(out[:, 2])) == len(faces)
+    c = id_colours(out, len(source))
+    rgba = np.round(c[out[:, 2]] * 255).astype(np.uint8)
+    np.testing.assert_array_equal(decode_ids(rgba), np.arange(len(faces)))
+    big = provoking_layout(np.full((70000, 3), 7), 8)[0]       # ids beyond one byte
+    rgba = np.round(id_colours(big, 8 + 69999)[big[:, 2]] * 255).astype(np.uint8)
+    np.testing.assert_array_equal(decode_ids(rgba[None])[0], np.arange(70000))
+
+
 def test_refinement_fixes_ids_off_by_an_edge() -> None:
     """Ids moved across an edge, or lost at a silhouette, are put back by the exact test."""
     v, f = fx.grid_plane(3.0, half=2.0, n=6)

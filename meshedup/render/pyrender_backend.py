@@ -1,9 +1,14 @@
 """OpenGL triangle-id backend on pyrender offscreen (EGL, falling back to OSMesa).
 
-Each mesh is uploaded once as one indexed primitive (its own vertices and faces) and drawn with
-``RenderFlags.FLAT`` through this package's own ``shaders/flat.{vert,frag}``, whose fragment
-shader writes ``gl_PrimitiveID + 1`` (the face index, for one indexed draw) packed into 24-bit
-RGB (0 = background). It is double-sided, and ``GL_MULTISAMPLE`` is disabled for every draw
+Each mesh is uploaded once as one indexed primitive and drawn with ``RenderFlags.FLAT`` through
+this package's own ``shaders/flat.{vert,frag}``. The triangle id travels as a ``flat`` vertex
+colour from each triangle's *provoking vertex* (OpenGL's default, the last one): the upload
+(:func:`provoking_layout`) gives every triangle a last vertex of its own, appending bit-exact
+copies of shared ones, and that vertex's colour is the face index + 1 packed into 24-bit RGB
+(0 = background). The image is the one ``gl_PrimitiveID`` gives for one indexed draw, but
+llvmpipe rasterises it a third faster: reading ``gl_PrimitiveID`` makes Mesa assemble every
+primitive again to attach the id. The copies have the same positions, so coverage and depth are
+unchanged. The pass is double-sided, and ``GL_MULTISAMPLE`` is disabled for every draw
 (:func:`_id_renderer_class`): pyrender always draws into a 4x multisample framebuffer, whose
 resolve would otherwise blend ids at triangle edges; with multisampling off every sample of a
 pixel gets the pixel-centre fragment, so the resolve is exact (the same holds on OSMesa, where
@@ -34,6 +39,43 @@ SHADER_DIR = Path(__file__).with_name("shaders")
 """Holds ``flat.vert`` / ``flat.frag``: the triangle-id programs used for FLAT renders."""
 
 
+def provoking_layout(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray]:
+    """Give every face a last (provoking) vertex no other face has as its last.
+
+    The first face ending at a vertex keeps it; each later one gets a new copy of that vertex,
+    appended after the originals. Positions are copied, not recomputed, and the faces keep their
+    order and winding, so the rasterised coverage and depth are those of the original mesh.
+
+    Args:
+        faces: (F, 3) vertex indices.
+        n_vertices: V, the number of vertices ``faces`` index.
+
+    Returns:
+        ``(faces (F, 3) int64, source (V', ) int64)``: the faces over the new vertex list, and
+        the original vertex each new vertex copies (``source[:V]`` is ``arange(V)``).
+    """
+    faces = np.asarray(faces, dtype=np.int64)
+    last = faces[:, 2]
+    order = np.argsort(last, kind="stable")
+    taken = np.zeros(len(order), dtype=bool)
+    taken[1:] = last[order][1:] == last[order][:-1]       # not the first face ending there
+    later = np.sort(order[taken])                          # copies in face order
+    out = faces.copy()
+    out[later, 2] = n_vertices + np.arange(len(later))
+    return out, np.concatenate([np.arange(n_vertices), last[later]])
+
+
+def id_colours(faces: np.ndarray, n_vertices: int) -> np.ndarray:
+    """(V, 4) float32 vertex colours that carry face index + 1 as 24-bit RGB bytes / 255 at
+    each face's last vertex (:func:`provoking_layout` makes those unique); alpha 1."""
+    ids = np.arange(1, len(faces) + 1, dtype=np.int64)
+    c = np.zeros((n_vertices, 4), dtype=np.float32)
+    c[:, 3] = 1.0
+    c[faces[:, 2], :3] = np.stack([(ids >> 16) & 255, (ids >> 8) & 255, ids & 255], axis=1)
+    c[:, :3] /= np.float32(255.0)
+    return c
+
+
 def decode_ids(rgba: np.ndarray) -> np.ndarray:
     """(H, W, 3+) uint8 colour image -> (H, W) int32 triangle ids, -1 for background."""
     c = rgba.astype(np.int32)
@@ -62,11 +104,13 @@ class PyrenderBackend:
         material = pyrender.MetallicRoughnessMaterial(
             baseColorFactor=[1.0, 1.0, 1.0, 1.0], doubleSided=True, alphaMode="OPAQUE")
         self._nodes: dict[str, Any] = {}
+        self._material = material
         for key, mesh in self.meshes.items():
+            faces, source = provoking_layout(mesh.faces, len(mesh.vertices))
             prim = pyrender.Primitive(
-                positions=(mesh.vertices - self.origin).astype(np.float32),
-                indices=mesh.faces.astype(np.uint32), material=material,
-                mode=pyrender.constants.GLTF.TRIANGLES)
+                positions=(mesh.vertices - self.origin).astype(np.float32)[source],
+                indices=faces.astype(np.uint32), color_0=id_colours(faces, len(source)),
+                material=material, mode=pyrender.constants.GLTF.TRIANGLES)
             self._nodes[key] = self.scene.add(pyrender.Mesh([prim]), name=key)
         self._cam_node = None
         self._renderer: Any = None
@@ -133,10 +177,19 @@ class PyrenderBackend:
         return self.render(key, camera)[0]
 
     def depth(self, key: str, camera: Camera) -> np.ndarray:
-        """Bare depth-only render (H, W) float32 metres, 0 = none (benchmark baseline)."""
+        """Bare depth-only render (H, W) float32 metres, 0 = none: the benchmark baseline, so it
+        draws the mesh as loaded (its own vertices, no id colours; uploaded on first use)."""
+        bare = f"{key} (as loaded)"
+        if bare not in self._nodes:
+            mesh = self.meshes[key]
+            prim = self._pyrender.Primitive(
+                positions=(mesh.vertices - self.origin).astype(np.float32),
+                indices=mesh.faces.astype(np.uint32), material=self._material,
+                mode=self._pyrender.constants.GLTF.TRIANGLES)
+            self._nodes[bare] = self.scene.add(self._pyrender.Mesh([prim]), name=bare)
         r = self._ensure_renderer(camera.width, camera.height)
         self._set_camera(camera)
-        self._show_only(key)
+        self._show_only(bare)
         return r.render(self.scene, flags=self._pyrender.RenderFlags.DEPTH_ONLY)
 
     def close(self) -> None:

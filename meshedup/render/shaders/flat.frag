@@ -1,11 +1,11 @@
 #version 330 core
-// Triangle-id pass (meshedup.render.pyrender_backend): the index of the triangle within the
-// draw call (= the mesh's face index for one indexed primitive) plus one, packed into 24-bit
-// RGB; 0 is the background. Exact: each byte b is written as b / 255 into an 8-bit target.
+// Triangle-id pass (meshedup.render.pyrender_backend): the face index plus one as 24-bit RGB
+// bytes / 255, from the provoking vertex (pyrender_backend.id_colours); 0 is the background.
+// Exact: each byte b arrives as b / 255 and an 8-bit target stores round(255 * (b / 255)) = b.
+flat in vec4 id_colour;
 out vec4 frag_color;
 
 void main()
 {
-    int id = gl_PrimitiveID + 1;
-    frag_color = vec4(float((id >> 16) & 255), float((id >> 8) & 255), float(id & 255), 255.0) / 255.0;
+    frag_color = id_colour;
 }
