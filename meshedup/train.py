@@ -22,7 +22,9 @@ Checkpoints: after every epoch ``<checkpoint_dir>/last.pt`` is replaced atomical
 fingerprint of the run (config, features, stores' metadata, init model). A run finding a
 checkpoint with the same fingerprint resumes after its last epoch (crop offsets and shuffles are
 functions of seed and epoch, so a resumed run sees exactly the data of an uninterrupted one); a
-different fingerprint starts afresh. The checkpoint directory is *not* a DVC output (DVC
+different fingerprint starts afresh. The fingerprint includes the code (:func:`code_identity`),
+so a checkpoint left behind by an interrupted run of other code is never resumed: its epochs
+would carry that code's numerics into this run's ``model.pt``. The checkpoint directory is *not* a DVC output (DVC
 deletes outputs before rerunning a stage), default ``<model_dir>/checkpoints``; it is removed
 when ``model.pt`` has been published.
 
@@ -138,6 +140,19 @@ def _store_identity(path: Path) -> str:
     for meta in sorted(Path(path).rglob("zarr.json")):
         h.update(str(meta.relative_to(path)).encode())
         h.update(meta.read_bytes())
+    return h.hexdigest()
+
+
+def code_identity() -> str:
+    """sha256 of this package's Python sources and the numeric libraries' versions: what a
+    resumed run must share with the run that wrote the checkpoint besides config and data."""
+    import meshedup
+
+    root = Path(meshedup.__file__).resolve().parent
+    h = hashlib.sha256(f"torch {torch.__version__} numpy {np.__version__}".encode())
+    for src in sorted(root.rglob("*.py")):
+        h.update(str(src.relative_to(root)).encode())
+        h.update(src.read_bytes())
     return h.hexdigest()
 
 
@@ -359,7 +374,7 @@ def run_fingerprint(params: Params, features: Sequence[str], schedule: tuple[int
         "stores": [[str(f), _store_identity(f), str(g), _store_identity(g)]
                    for f, g in zip(feature_stores, gt_stores)],
         "init_from": _file_sha(Path(init_from)) if init_from else None,
-        "world": world}, sort_keys=True).encode()).hexdigest()
+        "code": code_identity(), "world": world}, sort_keys=True).encode()).hexdigest()
 
 
 def resume(ckpt_path: Path, fingerprint: str, model: FCRN, optim: torch.optim.Optimizer,

@@ -224,6 +224,19 @@ def test_provoking_layout_gives_each_face_its_own_last_vertex() -> None:
     np.testing.assert_array_equal(decode_ids(rgba[None])[0], np.arange(70000))
 
 
+def test_id_pass_beyond_pyrender_index_precision_is_a_clear_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    """pyrender stores indices as float32 (exact below 2**24); a mesh whose id layout needs more
+    vertices is refused with its name, not drawn with rounded indices (the limit is lowered
+    here so a small mesh reaches it)."""
+    from meshedup.render import pyrender_backend as pb
+
+    v, f = fx.grid_plane(2.0, half=1.0, n=4)
+    mesh = mesh_from_arrays(v, f, name="big.ply")
+    monkeypatch.setattr(pb, "MAX_GL_VERTICES", len(v))        # the copies go beyond it
+    with pytest.raises(MeshError, match="big.ply.*float32"):
+        open_backend("pyrender", {"camera": mesh}, 0.1, 200.0)
+
+
 def test_refinement_fixes_ids_off_by_an_edge() -> None:
     """Ids moved across an edge, or lost at a silhouette, are put back by the exact test."""
     v, f = fx.grid_plane(3.0, half=2.0, n=6)

@@ -101,6 +101,21 @@ def test_checkpoint_of_other_run_is_ignored(stores: tuple[Path, Path], tmp_path:
     assert res.epochs_run == 3  # started afresh: the checkpoint had another fingerprint
 
 
+def test_checkpoint_of_other_code_is_ignored(stores: tuple[Path, Path], tmp_path: Path,
+                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    """A checkpoint left by an interrupted run of other code (same config and data) starts a
+    fresh run: resuming would carry the other code's numerics into this model.pt."""
+    import meshedup.train as mt
+
+    fdir, gdir = stores
+    ck = tmp_path / "ck"
+    monkeypatch.setattr(mt, "code_identity", lambda: "an older tree")
+    train_fold(params(), "06", fdir, gdir, tmp_path / "a", checkpoint_dir=ck, stop_after=1)
+    monkeypatch.undo()
+    res = train_fold(params(), "06", fdir, gdir, tmp_path / "a", checkpoint_dir=ck)
+    assert res.epochs_run == 3   # resuming would have run 2
+
+
 def _ddp_worker(rank: int, world: int, port: int, fdir: str, gdir: str, out: str) -> None:
     os.environ.update({"RANK": str(rank), "WORLD_SIZE": str(world), "LOCAL_RANK": str(rank),
                        "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port)})

@@ -31,12 +31,16 @@ import numpy as np
 from meshedup.render import gl
 from meshedup.render.base import BackendUnavailable, scene_origin
 from meshedup.render.camera import Camera
-from meshedup.render.triangles import TriangleMesh
+from meshedup.render.triangles import MeshError, TriangleMesh
 
 log = logging.getLogger("meshedup")
 
 SHADER_DIR = Path(__file__).with_name("shaders")
 """Holds ``flat.vert`` / ``flat.frag``: the triangle-id programs used for FLAT renders."""
+
+
+MAX_GL_VERTICES = 1 << 24
+"""pyrender keeps index arrays as float32 before uploading them: exact below 2**24 vertices."""
 
 
 def provoking_layout(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray]:
@@ -107,6 +111,10 @@ class PyrenderBackend:
         self._material = material
         for key, mesh in self.meshes.items():
             faces, source = provoking_layout(mesh.faces, len(mesh.vertices))
+            if len(source) > MAX_GL_VERTICES:
+                raise MeshError(f"{mesh.name}: the id pass needs {len(source)} vertices for "
+                                f"{mesh.n_triangles} triangles, beyond pyrender's {MAX_GL_VERTICES} "
+                                "(its indices are float32); use render.backend=raycast")
             prim = pyrender.Primitive(
                 positions=(mesh.vertices - self.origin).astype(np.float32)[source],
                 indices=faces.astype(np.uint32), color_0=id_colours(faces, len(source)),
