@@ -2,7 +2,8 @@
 
 1. Frames/s per scale of the full feature set (both meshes: ids, exact features, rgb) on each
    backend, beside a bare pyrender depth-only render of the same mesh at the same scale in the
-   same run (the ratio is the cost of exact features over "just rasterise").
+   same run (the ratio is the cost of exact features over "just rasterise"), and what the two
+   id passes alone cost against it.
 2. Peak memory (max RSS of a fresh ``python -m pipeline.render`` process) for N and 2N frames:
    streaming frame by frame, it must stay flat. Also the stage's wall time with and without EXR.
 3. pyrender vs raycast triangle-id agreement on the same views, raw and after the exact
@@ -84,6 +85,7 @@ def speed(raw: Path, fused: Path, params, frames: int) -> None:
         cams = [Camera(K, w, h, inputs.poses[i % len(inputs.poses)]) for i in range(n)]
         gl_be = backends["pyrender"]
         base = _fps(lambda i: gl_be.depth("camera", cams[i]), n)
+        id_pass = {k: _fps(lambda i, k=k: gl_be.ids(k, cams[i]), n) for k in meshes}
         full = {name: _fps(lambda i, b=b: render_frame(b, meshes, cams[i], image, 1.0, rays), n)
                 for name, b in backends.items()}
         agree, agree_raw, cover = 0, 0, 0
@@ -97,6 +99,9 @@ def speed(raw: Path, fused: Path, params, frames: int) -> None:
         print(f"{scale:>6g} {f'{w}x{h}':>9} {base:>10.1f} f/s {full['pyrender']:>10.1f} f/s "
               f"{full['raycast']:>9.1f} f/s {full['pyrender'] / base:>9.3f} {full['raycast'] / base:>9.3f} "
               f"{100 * agree_raw / max(cover, 1):>14.3f}% / {100 * agree / max(cover, 1):.3f}%")
+        print(f"{'':>16} one id pass (GL, read back, decoded): camera {1000 / id_pass['camera']:.1f} ms, "
+              f"laser {1000 / id_pass['laser']:.1f} ms; depth-only {1000 / base:.1f} ms; both id passes "
+              f"= {base / id_pass['camera'] + base / id_pass['laser']:.2f}x the depth-only render")
         costs.append((scale, base / full["pyrender"]))
     print(f"pyrender GL renderer: {backends['pyrender'].renderer}")
     for scale, cost in costs:

@@ -6,8 +6,9 @@ colour from each triangle's *provoking vertex* (OpenGL's default, the last one):
 (:func:`provoking_layout`) gives every triangle a last vertex of its own, appending bit-exact
 copies of shared ones, and that vertex's colour is the face index + 1 packed into 24-bit RGB
 (0 = background). The image is the one ``gl_PrimitiveID`` gives for one indexed draw, but
-llvmpipe rasterises it a third faster: reading ``gl_PrimitiveID`` makes Mesa assemble every
-primitive again to attach the id. The copies have the same positions, so coverage and depth are
+llvmpipe draws it in about a fifth less time (40 against 51 ms per id pass on the default
+meshes): a fragment shader that reads ``gl_PrimitiveID`` makes Mesa assemble every primitive
+again to attach the id. The copies have the same positions, so coverage and depth are
 unchanged. The pass is double-sided, and ``GL_MULTISAMPLE`` is disabled for every draw
 (:func:`_id_renderer_class`): pyrender always draws into a 4x multisample framebuffer, whose
 resolve would otherwise blend ids at triangle edges; with multisampling off every sample of a

@@ -172,10 +172,16 @@ class _FrameSource:
 
 def _pooled_source(inputs: SequenceInputs, params: Params, exr_dir: Optional[Path]) -> _FrameSource:
     """A pool worker's renderer (see :mod:`meshedup.workers`), its BLAS single-threaded for good
-    (the reason is in :func:`_rendered`)."""
+    (the reason is in :func:`_rendered`) and, unless ``LP_NUM_THREADS`` is set, Mesa's llvmpipe
+    rasterising in the worker's own thread: the pool already keeps every core busy, and
+    llvmpipe's own threads (one per core in every worker) would only add hand-offs. The ids do
+    not depend on llvmpipe's thread count."""
+    import os
+
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(limits=1, user_api="blas")
+    os.environ.setdefault("LP_NUM_THREADS", "0")   # read when the GL context is created
     return _FrameSource(inputs, params, exr_dir)
 
 
