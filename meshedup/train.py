@@ -24,8 +24,8 @@ checkpoint with the same fingerprint resumes after its last epoch (crop offsets 
 functions of seed and epoch, so a resumed run sees exactly the data of an uninterrupted one); a
 different fingerprint starts afresh. The fingerprint includes the code (:func:`code_identity`),
 so a checkpoint left behind by an interrupted run of other code is never resumed: its epochs
-would carry that code's numerics into this run's ``model.pt``. The checkpoint directory is *not* a DVC output (DVC
-deletes outputs before rerunning a stage), default ``<model_dir>/checkpoints``; it is removed
+would carry that code's numerics into this run's ``model.pt``. The checkpoint directory is
+*not* a DVC output (DVC deletes outputs before rerunning a stage), default ``<model_dir>/checkpoints``; it is removed
 when ``model.pt`` has been published.
 
 Distributed: under ``torchrun`` (``WORLD_SIZE > 1``) the process group is initialised from the
@@ -134,13 +134,20 @@ def _set_rng_state(state: dict[str, Any]) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
+def _tree_sha(root: Path, pattern: str, prefix: str = "") -> str:
+    """sha256 of ``prefix`` and every file under ``root`` matching ``pattern`` (relative paths
+    and contents, in sorted order)."""
+    root = Path(root)
+    h = hashlib.sha256(prefix.encode())
+    for f in sorted(root.rglob(pattern)):
+        h.update(str(f.relative_to(root)).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
 def _store_identity(path: Path) -> str:
     """sha256 of a store's metadata documents (attributes carry the inputs' hashes)."""
-    h = hashlib.sha256()
-    for meta in sorted(Path(path).rglob("zarr.json")):
-        h.update(str(meta.relative_to(path)).encode())
-        h.update(meta.read_bytes())
-    return h.hexdigest()
+    return _tree_sha(path, "zarr.json")
 
 
 def code_identity() -> str:
@@ -148,12 +155,8 @@ def code_identity() -> str:
     resumed run must share with the run that wrote the checkpoint besides config and data."""
     import meshedup
 
-    root = Path(meshedup.__file__).resolve().parent
-    h = hashlib.sha256(f"torch {torch.__version__} numpy {np.__version__}".encode())
-    for src in sorted(root.rglob("*.py")):
-        h.update(str(src.relative_to(root)).encode())
-        h.update(src.read_bytes())
-    return h.hexdigest()
+    return _tree_sha(Path(meshedup.__file__).resolve().parent, "*.py",
+                     f"torch {torch.__version__} numpy {np.__version__}")
 
 
 def _file_sha(path: Path) -> str:

@@ -116,16 +116,23 @@ class PyrenderBackend:
                 raise MeshError(f"{mesh.name}: the id pass needs {len(source)} vertices for "
                                 f"{mesh.n_triangles} triangles, beyond pyrender's {MAX_GL_VERTICES} "
                                 "(its indices are float32); use render.backend=raycast")
-            prim = pyrender.Primitive(
-                positions=(mesh.vertices - self.origin).astype(np.float32)[source],
-                indices=faces.astype(np.uint32), color_0=id_colours(faces, len(source)),
-                material=material, mode=pyrender.constants.GLTF.TRIANGLES)
-            self._nodes[key] = self.scene.add(pyrender.Mesh([prim]), name=key)
+            self._add_node(key, mesh, faces, source, id_colours(faces, len(source)))
         self._cam_node = None
         self._renderer: Any = None
         self.renderer = ""
 
     # ------------------------------------------------------------------ internals
+    def _add_node(self, name: str, mesh: TriangleMesh, faces: np.ndarray, source: np.ndarray,
+                  colours: np.ndarray | None = None) -> None:
+        """Upload ``mesh`` as one indexed primitive over the vertices ``source`` (local float32
+        coordinates) and add it to the scene under ``name``."""
+        pyrender = self._pyrender
+        prim = pyrender.Primitive(
+            positions=(mesh.vertices[source] - self.origin).astype(np.float32),
+            indices=np.asarray(faces).astype(np.uint32), color_0=colours, material=self._material,
+            mode=pyrender.constants.GLTF.TRIANGLES)
+        self._nodes[name] = self.scene.add(pyrender.Mesh([prim]), name=name)
+
     def _ensure_renderer(self, width: int, height: int) -> Any:
         if self._renderer is None:
             try:
@@ -191,11 +198,7 @@ class PyrenderBackend:
         bare = f"{key} (as loaded)"
         if bare not in self._nodes:
             mesh = self.meshes[key]
-            prim = self._pyrender.Primitive(
-                positions=(mesh.vertices - self.origin).astype(np.float32),
-                indices=mesh.faces.astype(np.uint32), material=self._material,
-                mode=self._pyrender.constants.GLTF.TRIANGLES)
-            self._nodes[bare] = self.scene.add(self._pyrender.Mesh([prim]), name=bare)
+            self._add_node(bare, mesh, mesh.faces, np.arange(len(mesh.vertices)))
         r = self._ensure_renderer(camera.width, camera.height)
         self._set_camera(camera)
         self._show_only(bare)

@@ -17,6 +17,7 @@ backend) and written in order by this process, so the output does not depend on 
 from __future__ import annotations
 
 import logging
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -176,8 +177,6 @@ def _pooled_source(inputs: SequenceInputs, params: Params, exr_dir: Optional[Pat
     rasterising in the worker's own thread: the pool already keeps every core busy, and
     llvmpipe's own threads (one per core in every worker) would only add hand-offs. The ids do
     not depend on llvmpipe's thread count."""
-    import os
-
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(limits=1, user_api="blas")
