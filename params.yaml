@@ -423,6 +423,7 @@ evaluate:
   - 40.0
   - 80.0
   batch_frames: 4
+  channels_last: true
   shard_frames: 16
   figure_frames: 3
   timing_repeats: 5

@@ -9,8 +9,10 @@
    7 correctors on the three laser sets) beside a plain RMSE per corrector and set.
 3. Inference per half-size frame (``Predictor.predict`` with the profile's prior, random
    weights) of the network of the ``cpu`` profile and of the ``paper`` profile (full ResNet-50
-   FCRN) as :meth:`Predictor.load` serves it (BatchNorm folded into the convolutions), beside the
-   eager network it was trained as (same weights, same run) and the paper's 72 ms.
+   FCRN) as :meth:`Predictor.load` serves it (BatchNorm folded into the convolutions, in the
+   memory format ``evaluate.channels_last`` picks per profile), beside the other memory format
+   and the eager network it was trained as (same weights, interleaved in one run), with the
+   largest output difference, and the paper's 72 ms.
 
 Usage::
 
@@ -56,13 +58,14 @@ def _frame(h: int, w: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _predictors(profile: str, threads: int):
-    """The profile's network (random weights, random BN statistics) with its prior, twice: as
-    trained (eager, BatchNorm layers) and as :meth:`Predictor.load` serves it (BN folded)."""
+    """Predictors of one profile's network (random weights, the profile's prior): ``eager`` as
+    trained (BatchNorm layers), ``nchw`` and ``nhwc`` as :func:`meshedup.predict.serving_model`
+    serves it (BN folded) in each memory format; ``evaluate.channels_last`` picks the served one."""
     import torch
 
     from meshedup.data import NormStats
-    from meshedup.model import fold_batchnorm, model_from_config
-    from meshedup.predict import Predictor
+    from meshedup.model import model_from_config
+    from meshedup.predict import Predictor, serving_model
     from meshedup.prior import Prior, input_channels
     from meshedup.render.features import channels_of
 
@@ -79,9 +82,28 @@ def _predictors(profile: str, threads: int):
     torch.set_num_threads(threads)
     stats = NormStats(chans, np.zeros(len(chans)), np.ones(len(chans)))
     feats = list(p.data.features)
-    eager = Predictor(model, feats, chans, p.train.scale, stats, batch=1, prior=prior)
-    folded = Predictor(fold_batchnorm(model), feats, chans, p.train.scale, stats, batch=1, prior=prior)
-    return eager, folded, p
+    cpu = torch.device("cpu")
+
+    def make(net, channels_last: bool = False) -> Predictor:
+        return Predictor(net, feats, chans, p.train.scale, stats, batch=1, prior=prior,
+                         channels_last=channels_last)
+
+    return {"eager": make(model), "nchw": make(serving_model(model, cpu)),
+            "nhwc": make(serving_model(model, cpu, True), True)}, p
+
+
+def _time_interleaved(fns: dict[str, Callable[[], object]], repeats: int) -> dict[str, float]:
+    """Median ms of each function, run in turn ``repeats`` times (after one warm-up each), so a
+    change in the machine's speed hits every variant alike."""
+    for fn in fns.values():
+        fn()
+    ts: dict[str, list[float]] = {k: [] for k in fns}
+    for _ in range(repeats):
+        for k, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            ts[k].append(time.perf_counter() - t0)
+    return {k: float(np.median(v)) * 1e3 for k, v in ts.items()}
 
 
 def main() -> None:
@@ -127,20 +149,25 @@ def main() -> None:
     feats[0, CHANNELS.index("invdepth")] = inv_c
     res = {}
     for profile in ("cpu", "paper"):
-        eager, folded, p = _predictors(profile, params.train.threads)
-        t_eager = _time(lambda: eager.predict(feats, CHANNELS), args.repeats)
-        res[profile] = _time(lambda: folded.predict(feats, CHANNELS), args.repeats)
-        diff = float(np.max(np.abs(eager.predict(feats, CHANNELS) - folded.predict(feats, CHANNELS))))
+        preds, p = _predictors(profile, params.train.threads)
+        t = _time_interleaved({k: (lambda q=q: q.predict(feats, CHANNELS)) for k, q in preds.items()},
+                              args.repeats)
+        out = {k: q.predict(feats, CHANNELS) for k, q in preds.items()}
+        diff = {k: float(np.max(np.abs(out[k] - out["eager"]))) for k in ("nchw", "nhwc")}
+        served = "nhwc" if p.evaluate.channels_last else "nchw"
+        res[profile] = t[served]
         print(f"3. inference, {profile} profile (width {p.model.width:g}, blocks {list(p.model.blocks)}, "
-              f"prior {p.model.prior}): {res[profile]:.1f} ms/frame as served (BN folded), eager "
-              f"{t_eager:.1f} ms/frame, ratio {res[profile] / t_eager:.2f}x; max |Δ* difference| "
-              f"{diff:.1e} 1/m; {params.train.threads} CPU threads")
+              f"prior {p.model.prior}), ms/frame, {params.train.threads} CPU threads: eager {t['eager']:.1f}; "
+              f"BN folded NCHW {t['nchw']:.1f} ({t['nchw'] / t['eager']:.2f}x eager, max |Δ* difference| "
+              f"{diff['nchw']:.1e} 1/m); BN folded channels-last {t['nhwc']:.1f} ({t['nhwc'] / t['nchw']:.2f}x "
+              f"NCHW, max |Δ* difference| {diff['nhwc']:.1e} 1/m to eager)")
+        print(f"   as served (evaluate.channels_last={str(p.evaluate.channels_last).lower()}): "
+              f"{t[served]:.1f} ms/frame, {t[served] / t['eager']:.2f}x eager")
         if profile == "cpu":
             report("network: cpu profile per 620x188 frame, as served, 2 threads", res[profile], 50,
                    at_most=True, unit=" ms")
     print(f"   paper/cpu network ratio {res['paper'] / res['cpu']:.1f}x; the paper reports 72 ms per half-size "
           f"frame (TensorFlow, its GPU); the full network here takes {res['paper'] / 72.0:.1f}x that")
-
 
 if __name__ == "__main__":
     main()

@@ -576,6 +576,12 @@ class EvaluateConfig:
     """Laser-depth bin edges of the per-range error (plot), metres, increasing."""
     batch_frames: int
     """Frames per forward pass at evaluation (results do not depend on it)."""
+    channels_last: bool
+    """Serve the trained network in channels-last (NHWC) memory (evaluation, fine-tune scoring,
+    ``meshedup correct``): the same function up to float rounding (|ΔΔ*| < 1e-6 A/m). On this
+    project's 2-core CPU it cuts the cpu profile's forward pass to ~0.76x (oneDNN runs its
+    narrow full-resolution layers better in NHWC) and leaves the paper's network about as it is
+    (0.9-1.0x); ``bench/bench_eval.py`` times both formats, so other hardware can choose."""
     shard_frames: int
     """Frames per zarr shard of the prediction store."""
     figure_frames: int

@@ -34,7 +34,7 @@ import torch
 from meshedup.data import DataError, NormStats, expand_features
 from meshedup.errors import InputError
 from meshedup.prior import PRIOR_CHANNELS, Prior, input_channels
-from meshedup.model import FCRN, FCRNSpec, fold_batchnorm, pad_to_stride
+from meshedup.model import FCRN, FCRNSpec, STRIDE, fold_batchnorm
 from meshedup.render.features import FEATURES
 
 if TYPE_CHECKING:
@@ -57,19 +57,29 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     return ckpt
 
 
+def serving_model(model: FCRN, device: torch.device, channels_last: bool = False) -> FCRN:
+    """The network as :class:`Predictor` runs it: BatchNorm folded (:func:`fold_batchnorm`), in
+    eval mode on ``device``, in channels-last memory if ``channels_last`` (a copy; ``model``
+    is unchanged)."""
+    served = fold_batchnorm(model).to(device).eval()
+    return served.to(memory_format=torch.channels_last) if channels_last else served
+
+
 @dataclass
 class Predictor:
     """A trained FCRN with its normalisation, in eval mode.
 
     :meth:`load` folds every BatchNorm into its convolution (:func:`meshedup.model.fold_batchnorm`:
-    the same function up to float rounding, about half the CPU time). The prior's channels of
-    the last batch are kept, so the feature ablation's passes over the same frames compute the
-    filler once.
+    the same function up to float rounding, about half the CPU time) and, with
+    ``channels_last``, serves the network in channels-last (NHWC) memory, which oneDNN runs
+    faster for the cpu profile's narrow layers (the same function up to float rounding; see
+    ``evaluate.channels_last``). The prior's channels of the last batch are kept, so the
+    feature ablation's passes over the same frames compute the filler once.
 
     Attributes:
         features: feature groups, in order. channels: their channel names (network input).
         scale: feature scale the model was trained on. stats: normalisation.
-        batch: frames per forward pass.
+        batch: frames per forward pass. channels_last: the model and its inputs are NHWC.
     """
 
     model: FCRN
@@ -81,10 +91,12 @@ class Predictor:
     batch: int = 4
     meta: dict[str, Any] = field(default_factory=dict)
     prior: Prior | None = None
+    channels_last: bool = False
     _prior_memo: tuple[Any, Any] | None = field(default=None, repr=False, compare=False)
 
     @classmethod
-    def load(cls, model_pt: Path, device: str | torch.device = "cpu", batch: int | None = None) -> "Predictor":
+    def load(cls, model_pt: Path, device: str | torch.device = "cpu", batch: int | None = None,
+             channels_last: bool = False) -> "Predictor":
         """Load ``model_pt``; checks that features, channels and normalisation agree."""
         ckpt = load_checkpoint(model_pt)
         features = list(ckpt["features"])
@@ -103,16 +115,20 @@ class Predictor:
         model = FCRN(spec)
         model.load_state_dict(ckpt["state_dict"])
         dev = torch.device(device)
-        model = fold_batchnorm(model).to(dev).eval()
+        model = serving_model(model, dev, channels_last)
         meta = {k: ckpt.get(k) for k in ("train_sequences", "history", "params", "A")}
         return cls(model, features, channels, float(ckpt["scale"]), stats, dev,
-                   int(batch or ckpt.get("infer_batch", 4)), meta, prior)
+                   int(batch or ckpt.get("infer_batch", 4)), meta, prior, bool(channels_last))
 
     def input_tensor(self, features: np.ndarray, channels: Sequence[str],
-                     disabled: Sequence[str] = ()) -> tuple[np.ndarray, np.ndarray | None]:
-        """Select (and with a prior, compute) and normalise the model's channels:
-        ``(N, C_store, H, W) -> (N, C, H, W)``; channels of ``disabled`` groups are set to 0
-        (= their training mean). Also returns the prior's ``(offset, scale)`` (or None)."""
+                     disabled: Sequence[str] = ()) -> tuple[np.ndarray, tuple[int, int], Any]:
+        """The network's input for ``(N, C_store, H, W)`` store frames: the model's channels
+        selected (and with a prior, computed), normalised, channels of ``disabled`` groups set
+        to 0 (= their training mean), replicate-padded at the bottom/right to the stride.
+
+        Returns ``(x, (H, W), offset)``: ``x`` is ``(N, C, Hp, Wp)`` float32, laid out
+        channels-last in memory if :attr:`channels_last` (one buffer, written once: no
+        separate pad or layout copy); ``offset`` is the prior's ``(offset, scale)`` or None."""
         if features.ndim != 4 or features.shape[1] != len(channels):
             raise DataError(f"predict: features must be (N, {len(channels)}, H, W) matching "
                             f"`channels`, got shape {features.shape}")
@@ -128,20 +144,32 @@ class Predictor:
         unused = [g for g in disabled if g not in self.features]
         if unused:
             raise DataError(f"predict: cannot disable {unused}: the model uses only {self.features}")
-        x = np.asarray(features[:, [channels.index(c) for c in own]], dtype=np.float32)
+        n, (h, w), c = features.shape[0], features.shape[2:], len(self.channels)
+        hp, wp = h + (-h) % STRIDE, w + (-w) % STRIDE
+        if self.channels_last:
+            x = np.empty((n, hp, wp, c), dtype=np.float32).transpose(0, 3, 1, 2)
+        else:
+            x = np.empty((n, c, hp, wp), dtype=np.float32)
+        inner = x[:, :, :h, :w]
+        for j, name in enumerate(own):
+            inner[:, j] = features[:, channels.index(name)]
         offset = None
         if self.prior is not None:
             pri, off, scale = self._prior_inputs(features[:, channels.index("invdepth")])
             offset = (off, scale)
-            x = np.concatenate([x, pri], axis=1)
-        x = self.stats.apply(x)
+            inner[:, len(own):] = pri
+        # in place: the same float32 operations as NormStats.apply, without its temporaries
+        inner -= self.stats.mean[:, None, None]
+        inner /= self.stats.std[:, None, None]
         off = set(expand_features(list(disabled))) if disabled else set()
-        for j, c in enumerate(self.channels):
-            if c in off:
-                x[:, j] = 0.0
-        if not np.isfinite(x).all():
+        for j, name in enumerate(self.channels):
+            if name in off:
+                inner[:, j] = 0.0
+        if not np.isfinite(inner).all():
             raise DataError("predict: non-finite feature values")
-        return x, offset
+        x[:, :, h:, :w] = inner[:, :, h - 1:h]       # replicate padding, as pad_to_stride
+        x[:, :, :, w:] = x[:, :, :, w - 1:w]
+        return x, (h, w), offset
 
     def _prior_inputs(self, inv_c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`Prior.inputs`, computed once for the same frames (keyed by their bytes)."""
@@ -164,13 +192,12 @@ class Predictor:
             ``(N, H, W)`` float32, predicted inverse-depth error Δ* (A/m, the model's A) on
             every pixel (mask it yourself); corrected inverse depth = ``invdepth - Δ*``.
         """
-        x, offset = self.input_tensor(features, channels, disabled)
-        out = np.empty((x.shape[0], *x.shape[2:]), dtype=np.float32)
+        x, (h, w), offset = self.input_tensor(features, channels, disabled)
+        out = np.empty((x.shape[0], h, w), dtype=np.float32)
         with torch.inference_mode():
             for s in range(0, x.shape[0], self.batch):
                 xb = torch.from_numpy(x[s:s + self.batch]).to(self.device)
-                xp, (h, w) = pad_to_stride(xb)
-                out[s:s + self.batch] = self.model(xp)[:, 0, :h, :w].float().cpu().numpy()
+                out[s:s + self.batch] = self.model(xb)[:, 0, :h, :w].float().cpu().numpy()
         return out if offset is None else offset[0] + offset[1] * out
 
 
@@ -182,7 +209,8 @@ def load_fold_predictor(model_pt: Path, fold: str, params: "Params") -> Predicto
 
     model_pt = Path(model_pt)
     device = select_device(params.train.device, params.train.threads)
-    p = Predictor.load(model_pt, device=device, batch=params.evaluate.batch_frames)
+    p = Predictor.load(model_pt, device=device, batch=params.evaluate.batch_frames,
+                       channels_last=params.evaluate.channels_last)
     # train_sequences holds sequence names or their feature-store paths (<seq>.zarr)
     trained_on = [Path(str(s)).name.removesuffix(".zarr") for s in (p.meta.get("train_sequences") or [])]
     if fold in trained_on:

@@ -323,8 +323,9 @@ def test_predictor_folds_batchnorm_and_fills_once_per_batch(stores: tuple[Path, 
     calls = []
     real_inputs = Prior.inputs
     monkeypatch.setattr(Prior, "inputs", lambda self, inv: calls.append(1) or real_inputs(self, inv))
-    x, (off, scale) = pred.input_tensor(frames, channels)
-    xp, (h, w) = pad_to_stride(torch.from_numpy(x))
+    x, (h, w), (off, scale) = pred.input_tensor(frames, channels)
+    xp, _ = pad_to_stride(torch.from_numpy(np.ascontiguousarray(x[:, :, :h, :w])))
+    assert torch.equal(xp, torch.from_numpy(x))          # padded as pad_to_stride pads
     with torch.no_grad():
         want = off + scale * eager(xp)[:, 0, :h, :w].numpy()
     np.testing.assert_allclose(pred.predict(frames, channels), want, rtol=1e-4, atol=1e-5)
@@ -332,6 +333,14 @@ def test_predictor_folds_batchnorm_and_fills_once_per_batch(stores: tuple[Path, 
     assert len(calls) == 1
     pred.predict(frames[:1], channels)                  # other frames: filled again
     assert len(calls) == 2
+    # served channels-last (evaluate.channels_last): the same input values in NHWC memory,
+    # the same Δ* up to float rounding
+    nhwc = Predictor.load(mdir / "model.pt", channels_last=True)
+    xc, hw, _ = nhwc.input_tensor(frames, channels)
+    assert hw == (h, w) and torch.from_numpy(xc).is_contiguous(memory_format=torch.channels_last)
+    assert np.array_equal(xc, x)
+    np.testing.assert_allclose(nhwc.predict(frames, channels), pred.predict(frames, channels),
+                               rtol=1e-5, atol=1e-6)
 
 
 def test_pieces_alone(stores: tuple[Path, Path]) -> None:
