@@ -111,8 +111,9 @@ def speed(raw: Path, fused: Path, params, frames: int) -> None:
         b.close()
 
 
-def _stage(raw: Path, fused: Path, out: Path, *overrides: str) -> tuple[float, float]:
-    """(wall seconds, peak RSS MiB) of one fresh render-stage process."""
+def _stage(raw: Path, fused: Path, out: Path, *overrides: str) -> tuple[float, float, float]:
+    """(wall seconds, peak RSS MiB, CPU seconds with its reaped pool workers) of one fresh
+    render-stage process."""
     cmd = [sys.executable, "-m", "pipeline.render", "--params", str(ROOT / "params.yaml"),
            str(raw), str(fused), str(out), str(out.with_suffix(".exr")), *overrides]
     t = time.perf_counter()
@@ -121,7 +122,7 @@ def _stage(raw: Path, fused: Path, out: Path, *overrides: str) -> tuple[float, f
     wall = time.perf_counter() - t
     if status != 0:
         raise RuntimeError(f"render stage failed: {proc.stderr.read().decode()[-2000:]}")
-    return wall, usage.ru_maxrss / 1024
+    return wall, usage.ru_maxrss / 1024, usage.ru_utime + usage.ru_stime
 
 
 def memory(tmp: Path, params, frames: int, fused: Path | None, raw_real: Path | None) -> None:
@@ -130,7 +131,7 @@ def memory(tmp: Path, params, frames: int, fused: Path | None, raw_real: Path | 
     for n in (frames, 2 * frames):
         raw, fz = _synthetic(tmp / f"m{n}", n, params) if fused is None else (_subset(raw_real, tmp, n), fused)
         for backend, exr in (("pyrender", "true"), ("pyrender", "false"), ("raycast", "false")):
-            wall, rss = _stage(raw, fz, tmp / f"out{n}{backend}{exr}.zarr", f"render.backend={backend}",
+            wall, rss, _ = _stage(raw, fz, tmp / f"out{n}{backend}{exr}.zarr", f"render.backend={backend}",
                                f"render.write_exr={exr}")
             print(f"{n:>7} {backend:>9} {exr:>5} {wall:>8.1f} {n * len(params.render.scales) / wall:>9.1f} {rss:>13.0f}")
 
@@ -143,12 +144,18 @@ def workers(tmp: Path, params, frames: int, n_workers: int, fused: Path | None, 
     raw, fz = _synthetic(tmp / "w", frames, params) if fused is None else (_subset(raw_real, tmp / "w", frames), fused)
     print(f"\nrender.workers (fresh process each, {frames} frames x scales {list(params.render.scales)}, "
           f"pyrender, no EXR; {os.cpu_count()} CPUs):")
-    walls, stores = {}, {}
+    walls, cpus, stores = {}, {}, {}
     for nw in (1, n_workers):
         stores[nw] = tmp / f"workers{nw}.zarr"
-        walls[nw], _ = _stage(raw, fz, stores[nw], "render.backend=pyrender", "render.write_exr=false",
-                              f"render.workers={nw}")
-        print(f"  workers={nw}: {walls[nw]:.1f} s wall, {frames / walls[nw]:.2f} frames/s")
+        walls[nw], _, cpus[nw] = _stage(raw, fz, stores[nw], "render.backend=pyrender",
+                                        "render.write_exr=false", f"render.workers={nw}")
+        print(f"  workers={nw}: {walls[nw]:.1f} s wall, {frames / walls[nw]:.2f} frames/s, "
+              f"{cpus[nw]:.1f} CPU s ({cpus[nw] / walls[nw]:.2f} cores busy)")
+    # one worker already runs llvmpipe's own threads: with the same CPU work, n workers on this
+    # machine's cores can gain at most cores / (cores busy with one)
+    busy = cpus[1] / walls[1]
+    print(f"  workers=1 keeps {busy:.2f} cores busy, so {n_workers} workers can reach at most "
+          f"{min(n_workers, os.cpu_count() or 1) / busy:.2f}x on {os.cpu_count()} cores")
     a, b = zarr.open_group(stores[1], mode="r"), zarr.open_group(stores[n_workers], mode="r")
     same = all(np.array_equal(arr[...], b[k][...]) for k, arr in a.members(max_depth=None)
                if isinstance(arr, zarr.Array))
