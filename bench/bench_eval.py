@@ -11,8 +11,8 @@
    weights) of the network of the ``cpu`` profile and of the ``paper`` profile (full ResNet-50
    FCRN) as :meth:`Predictor.load` serves it (BatchNorm folded into the convolutions, in the
    memory format ``evaluate.channels_last`` picks per profile), beside the other memory format
-   and the eager network it was trained as (same weights, interleaved in one run), with the
-   largest output difference, and the paper's 72 ms.
+   (the two interleaved) and the eager network it was trained as (same weights, same run),
+   with the largest output difference, and the paper's 72 ms.
 
 Usage::
 
@@ -150,8 +150,11 @@ def main() -> None:
     res = {}
     for profile in ("cpu", "paper"):
         preds, p = _predictors(profile, params.train.threads)
-        t = _time_interleaved({k: (lambda q=q: q.predict(feats, CHANNELS)) for k, q in preds.items()},
-                              args.repeats)
+        # the eager pass on its own first: its large transient allocations (BatchNorm outputs kept
+        # for nothing) would otherwise fall on whichever variant runs after it in each round
+        t = {"eager": _time(lambda: preds["eager"].predict(feats, CHANNELS), args.repeats)}
+        t.update(_time_interleaved({k: (lambda q=preds[k]: q.predict(feats, CHANNELS))
+                                    for k in ("nchw", "nhwc")}, args.repeats))
         out = {k: q.predict(feats, CHANNELS) for k, q in preds.items()}
         diff = {k: float(np.max(np.abs(out[k] - out["eager"]))) for k in ("nchw", "nhwc")}
         served = "nhwc" if p.evaluate.channels_last else "nchw"

@@ -155,7 +155,10 @@ def workers(tmp: Path, params, frames: int, n_workers: int, fused: Path | None, 
     # machine's cores can gain at most cores / (cores busy with one)
     busy = cpus[1] / walls[1]
     print(f"  workers=1 keeps {busy:.2f} cores busy, so {n_workers} workers can reach at most "
-          f"{min(n_workers, os.cpu_count() or 1) / busy:.2f}x on {os.cpu_count()} cores")
+          f"{min(n_workers, os.cpu_count() or 1) / busy:.2f}x on {os.cpu_count()} cores with the same CPU work; "
+          f"they spent {cpus[n_workers] / cpus[1]:.2f}x its CPU seconds (each spawned worker imports, loads "
+          f"both meshes and sets up GL once, and frames travel to the writer by pickle), which longer "
+          f"sequences spread over more frames")
     a, b = zarr.open_group(stores[1], mode="r"), zarr.open_group(stores[n_workers], mode="r")
     same = all(np.array_equal(arr[...], b[k][...]) for k, arr in a.members(max_depth=None)
                if isinstance(arr, zarr.Array))
