@@ -579,9 +579,10 @@ class EvaluateConfig:
     channels_last: bool
     """Serve the trained network in channels-last (NHWC) memory (evaluation, fine-tune scoring,
     ``meshedup correct``): the same function up to float rounding (|ΔΔ*| < 1e-6 A/m). On this
-    project's 2-core CPU it cuts the cpu profile's forward pass to ~0.76x (oneDNN runs its
-    narrow full-resolution layers better in NHWC) and leaves the paper's network about as it is
-    (0.9-1.0x); ``bench/bench_eval.py`` times both formats, so other hardware can choose."""
+    project's 2-core CPU it cut the cpu profile's forward pass to 0.76-0.95x of NCHW across
+    runs (oneDNN runs its narrow full-resolution layers better in NHWC), while the paper's wide
+    network took 0.9-1.8x NCHW's time, so ``profiles.paper`` serves NCHW (not measured on a
+    GPU). ``bench/bench_eval.py`` times both formats, so other hardware can choose."""
     shard_frames: int
     """Frames per zarr shard of the prediction store."""
     figure_frames: int
