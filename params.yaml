@@ -31,7 +31,7 @@ profiles:
       scale: 0.5
     evaluate:
       finetune_epochs: 50
-      channels_last: false   # on the 2-core CPU 0.9-1.8x NCHW's time across runs (bench_eval); not measured on a GPU
+      channels_last: false   # on the 2-core CPU 0.75-1.84x NCHW's time across runs (bench_eval); not measured on a GPU
 
 # held-out sequence of split 1, 2, 3 (the paper's order)
 folds:

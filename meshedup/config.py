@@ -579,10 +579,11 @@ class EvaluateConfig:
     channels_last: bool
     """Serve the trained network in channels-last (NHWC) memory (evaluation, fine-tune scoring,
     ``meshedup correct``): the same function up to float rounding (|ΔΔ*| < 1e-6 A/m). On this
-    project's 2-core CPU it cut the cpu profile's forward pass to 0.76-0.95x of NCHW across
-    runs (oneDNN runs its narrow full-resolution layers better in NHWC), while the paper's wide
-    network took 0.9-1.8x NCHW's time, so ``profiles.paper`` serves NCHW (not measured on a
-    GPU). ``bench/bench_eval.py`` times both formats, so other hardware can choose."""
+    project's 2-core CPU it never made the cpu profile's forward pass slower than NCHW and often
+    faster (oneDNN runs its narrow full-resolution layers better in NHWC), while for the paper's
+    wide network it was faster in some runs and much slower in others, so ``profiles.paper``
+    serves NCHW (not measured on a GPU). ``bench/bench_eval.py`` times both formats in one run,
+    so other hardware can choose; the README gives the ranges measured."""
     shard_frames: int
     """Frames per zarr shard of the prediction store."""
     figure_frames: int
