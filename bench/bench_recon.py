@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import os
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -72,12 +73,15 @@ def bench_stereo(seq: KittiSequence, params, workers: list[int], store: Path) ->
     walls, cpus = {}, {}
     for nw in workers:
         cfg = type(params.stereo)(**{**params.stereo.__dict__, "workers": nw})
+        kids0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         with Clock() as c:
             frames = list(depth_frames(seq, cfg))
-        walls[nw], cpus[nw] = c.wall, c.cpu
+        kids1 = resource.getrusage(resource.RUSAGE_CHILDREN)   # the pool's workers, reaped at its end
+        pool_cpu = (kids1.ru_utime + kids1.ru_stime) - (kids0.ru_utime + kids0.ru_stime)
+        walls[nw], cpus[nw] = c.wall, c.cpu + pool_cpu
         print(f"stereo  workers={nw}: {c.wall / n:.3f} s/frame wall, {c.cpu / n:.3f} s/frame CPU "
-              f"(main process) [{w}x{h}, {cfg.num_disparities} disparities, {cfg.mode}, "
-              f"lr_check={cfg.lr_check}]")
+              f"(main process), {cpus[nw] / n:.3f} with its workers [{w}x{h}, {cfg.num_disparities} "
+              f"disparities, {cfg.mode}, lr_check={cfg.lr_check}]")
         if ref is None:
             ref = frames
             g = create_group(store)
@@ -87,12 +91,13 @@ def bench_stereo(seq: KittiSequence, params, workers: list[int], store: Path) ->
             wr.close()
         else:
             same = all(np.array_equal(a, b) for a, b in zip(ref, frames))
-            # workers=1 already keeps cpu1/wall1 cores busy (OpenCV's own threads): with the same
-            # CPU seconds per frame, N workers on C cores can at best reach min(N, C) / that
+            # workers=1 already keeps cpu1/wall1 cores busy (OpenCV's own threads): if a frame
+            # cost the pool the same CPU seconds, N workers on C cores could reach min(N, C) / that
             busy = cpus[workers[0]] / walls[workers[0]]
             print(f"        identical to workers={workers[0]}: {same}; workers={workers[0]} keeps "
-                  f"{busy:.2f} cores busy, so {min(nw, CORES)} workers can reach at most "
-                  f"{min(nw, CORES) / busy:.2f}x on {CORES} cores")
+                  f"{busy:.2f} cores busy, so at the same CPU seconds per frame {min(nw, CORES)} workers "
+                  f"could reach {min(nw, CORES) / busy:.2f}x on {CORES} cores; they spent "
+                  f"{cpus[nw] / cpus[workers[0]]:.2f}x its CPU seconds")
             report(f"stereo: workers={nw} speed-up over workers={workers[0]} (outputs identical: {same})",
                    walls[workers[0]] / walls[nw], 1.6, at_most=False)
 
