@@ -37,13 +37,8 @@ from meshedup.scoring import Scoreboard
 
 
 def _time(fn: Callable[[], object], repeats: int) -> float:
-    fn()  # warm-up
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts)) * 1e3
+    """Median ms of ``fn`` over ``repeats`` runs after one warm-up."""
+    return _time_interleaved({"": fn}, repeats)[""]
 
 
 def _frame(h: int, w: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

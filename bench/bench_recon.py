@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from targets import report
+from targets import pool_bound, report
 
 from meshedup import fusion
 from meshedup.config import load_params
@@ -91,13 +91,9 @@ def bench_stereo(seq: KittiSequence, params, workers: list[int], store: Path) ->
             wr.close()
         else:
             same = all(np.array_equal(a, b) for a, b in zip(ref, frames))
-            # workers=1 already keeps cpu1/wall1 cores busy (OpenCV's own threads): if a frame
-            # cost the pool the same CPU seconds, N workers on C cores could reach min(N, C) / that
-            busy = cpus[workers[0]] / walls[workers[0]]
-            print(f"        identical to workers={workers[0]}: {same}; workers={workers[0]} keeps "
-                  f"{busy:.2f} cores busy, so at the same CPU seconds per frame {min(nw, CORES)} workers "
-                  f"could reach {min(nw, CORES) / busy:.2f}x on {CORES} cores; they spent "
-                  f"{cpus[nw] / cpus[workers[0]]:.2f}x its CPU seconds")
+            # one worker already runs OpenCV's own threads
+            print(f"        identical to workers={workers[0]}: {same}; "
+                  f"{pool_bound(walls, cpus, nw, CORES)}")
             report(f"stereo: workers={nw} speed-up over workers={workers[0]} (outputs identical: {same})",
                    walls[workers[0]] / walls[nw], 1.6, at_most=False)
 

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from targets import report
+from targets import pool_bound, report
 
 from meshedup.config import load_params
 from meshedup.render import fixtures as fx
@@ -151,14 +151,10 @@ def workers(tmp: Path, params, frames: int, n_workers: int, fused: Path | None, 
                                         "render.write_exr=false", f"render.workers={nw}")
         print(f"  workers={nw}: {walls[nw]:.1f} s wall, {frames / walls[nw]:.2f} frames/s, "
               f"{cpus[nw]:.1f} CPU s ({cpus[nw] / walls[nw]:.2f} cores busy)")
-    # one worker already runs llvmpipe's own threads: at the same CPU seconds per frame, n workers
-    # on this machine's cores could gain cores / (cores busy with one)
-    busy = cpus[1] / walls[1]
-    print(f"  workers=1 keeps {busy:.2f} cores busy, so at the same CPU seconds per frame {n_workers} workers "
-          f"could reach {min(n_workers, os.cpu_count() or 1) / busy:.2f}x on {os.cpu_count()} cores; "
-          f"they spent {cpus[n_workers] / cpus[1]:.2f}x its CPU seconds (each spawned worker imports, loads "
-          f"both meshes and sets up GL once, and frames travel to the writer by pickle), which longer "
-          f"sequences spread over more frames")
+    # one worker already runs llvmpipe's own threads
+    print(f"  {pool_bound(walls, cpus, n_workers, os.cpu_count() or 1)} (each spawned worker imports, "
+          f"loads both meshes and sets up GL once, and frames travel to the writer by pickle), which "
+          f"longer sequences spread over more frames")
     a, b = zarr.open_group(stores[1], mode="r"), zarr.open_group(stores[n_workers], mode="r")
     same = all(np.array_equal(arr[...], b[k][...]) for k, arr in a.members(max_depth=None)
                if isinstance(arr, zarr.Array))

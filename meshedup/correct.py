@@ -186,7 +186,8 @@ def run(inp: Inputs, out: Path, params: Params, scale: Optional[float] = None,
     if not warn_sigma > 0:
         raise CorrectError(f"--warn-sigma must be > 0, got {warn_sigma}")
     device = select_device(params.train.device, params.train.threads)
-    predictor = Predictor.load(inp.model, device=device, batch=1, channels_last=params.evaluate.channels_last)
+    predictor = Predictor.load(inp.model, device=device, batch=1,
+                               channels_last=params.evaluate.channels_last)
     A = float(predictor.meta.get("A") or params.data.A)
     scale = float(predictor.scale if scale is None else scale)
     if not 0 < scale <= 1:
