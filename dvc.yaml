@@ -1,6 +1,6 @@
 # The pipeline (see README "Data flow"). Paths live here, numbers in params.yaml.
 # deps list every project file a stage's module imports, at module level or lazily, and the
-# package __init__ files on the way (meshedup/config.py imports meshedup/references.py for its
+# package __init__ files on the way (meshedup/core/config.py imports meshedup/depth/fillers.py for its
 # checks); tests/test_dvc_deps.py walks the imports and fails on a missing one.
 stages:
   synthesize:
@@ -8,24 +8,27 @@ stages:
     do:
       cmd: python -m pipeline.synthesize ${item} data/raw/${item}
       deps:
-        - pipeline/synthesize.py
         - pipeline/__init__.py
         - pipeline/_stage.py
+        - pipeline/synthesize.py
         - meshedup/__init__.py
-        - meshedup/config.py
-        - meshedup/errors.py
-        - meshedup/references.py
-        - meshedup/progress.py
-        - meshedup/store.py
-        - meshedup/synth
-        - meshedup/kitti.py
-        - meshedup/kitti_raw.py
+        - meshedup/core/__init__.py
+        - meshedup/core/config.py
+        - meshedup/core/errors.py
+        - meshedup/core/progress.py
+        - meshedup/core/store.py
+        - meshedup/io/__init__.py
+        - meshedup/io/kitti.py
+        - meshedup/io/kitti_raw.py
         - meshedup/render/__init__.py
         - meshedup/render/gl.py
+        - meshedup/synth
       params:
         - data.source
         - data.kitti_root
         - data.kitti_raw
+        - data.inputs
+        - data.real_root
         - synth
         - render.platform
       outs:
@@ -36,18 +39,20 @@ stages:
     do:
       cmd: python -m pipeline.stereo data/raw/${item} data/stereo/${item}.zarr
       deps:
-        - pipeline/stereo.py
         - pipeline/__init__.py
         - pipeline/_stage.py
+        - pipeline/stereo.py
         - meshedup/__init__.py
-        - meshedup/config.py
-        - meshedup/errors.py
-        - meshedup/references.py
-        - meshedup/progress.py
-        - meshedup/store.py
-        - meshedup/stereo.py
-        - meshedup/kitti.py
-        - meshedup/workers.py
+        - meshedup/core/__init__.py
+        - meshedup/core/config.py
+        - meshedup/core/errors.py
+        - meshedup/core/progress.py
+        - meshedup/core/store.py
+        - meshedup/core/workers.py
+        - meshedup/io/__init__.py
+        - meshedup/io/kitti.py
+        - meshedup/recon/__init__.py
+        - meshedup/recon/stereo.py
         - data/raw/${item}
       params:
         - stereo
@@ -59,19 +64,21 @@ stages:
     do:
       cmd: python -m pipeline.fuse data/raw/${item} data/stereo/${item}.zarr data/fused/${item} --timing data/fused/${item}.timing.json
       deps:
-        - pipeline/fuse.py
         - pipeline/__init__.py
         - pipeline/_stage.py
+        - pipeline/fuse.py
         - meshedup/__init__.py
-        - meshedup/config.py
-        - meshedup/errors.py
-        - meshedup/references.py
-        - meshedup/progress.py
-        - meshedup/store.py
-        - meshedup/fusion.py
-        - meshedup/quality.py
-        - meshedup/preview.py
-        - meshedup/kitti.py
+        - meshedup/core/__init__.py
+        - meshedup/core/config.py
+        - meshedup/core/errors.py
+        - meshedup/core/progress.py
+        - meshedup/core/store.py
+        - meshedup/io/__init__.py
+        - meshedup/io/kitti.py
+        - meshedup/recon/__init__.py
+        - meshedup/recon/fusion.py
+        - meshedup/recon/preview.py
+        - meshedup/recon/quality.py
         - meshedup/render/__init__.py
         - meshedup/render/gl.py
         - data/raw/${item}
@@ -91,19 +98,21 @@ stages:
     do:
       cmd: python -m pipeline.render data/raw/${item} data/fused/${item} data/features/${item}.zarr data/features/${item}/exr
       deps:
-        - pipeline/render.py
         - pipeline/__init__.py
         - pipeline/_stage.py
+        - pipeline/render.py
         - meshedup/__init__.py
-        - meshedup/config.py
-        - meshedup/errors.py
-        - meshedup/references.py
-        - meshedup/progress.py
-        - meshedup/store.py
+        - meshedup/core/__init__.py
+        - meshedup/core/channels.py
+        - meshedup/core/config.py
+        - meshedup/core/errors.py
+        - meshedup/core/progress.py
+        - meshedup/core/store.py
+        - meshedup/core/workers.py
+        - meshedup/io/__init__.py
+        - meshedup/io/exr.py
+        - meshedup/io/kitti.py
         - meshedup/render
-        - meshedup/exr.py
-        - meshedup/kitti.py
-        - meshedup/workers.py
         - data/raw/${item}
         - data/fused/${item}/camera.ply
         - data/fused/${item}/laser.ply
@@ -119,20 +128,22 @@ stages:
     do:
       cmd: python -m pipeline.truth data/raw/${item} data/truth/${item}.zarr
       deps:
-        - pipeline/truth.py
         - pipeline/__init__.py
         - pipeline/_stage.py
+        - pipeline/truth.py
         - meshedup/__init__.py
-        - meshedup/config.py
-        - meshedup/errors.py
-        - meshedup/references.py
-        - meshedup/store.py
-        - meshedup/truth.py
-        - meshedup/synth
+        - meshedup/core/__init__.py
+        - meshedup/core/config.py
+        - meshedup/core/errors.py
+        - meshedup/core/store.py
+        - meshedup/io/__init__.py
+        - meshedup/io/kitti.py
         - meshedup/render/__init__.py
         - meshedup/render/camera.py
         - meshedup/render/gl.py
-        - meshedup/kitti.py
+        - meshedup/synth
+        - meshedup/targets/__init__.py
+        - meshedup/targets/truth.py
         - data/raw/${item}
       params:
         - data.A
@@ -148,15 +159,16 @@ stages:
     do:
       cmd: python -m pipeline.groundtruth data/features/${item}.zarr data/gt/${item}.zarr
       deps:
-        - pipeline/groundtruth.py
         - pipeline/__init__.py
         - pipeline/_stage.py
+        - pipeline/groundtruth.py
         - meshedup/__init__.py
-        - meshedup/config.py
-        - meshedup/errors.py
-        - meshedup/references.py
-        - meshedup/store.py
-        - meshedup/groundtruth.py
+        - meshedup/core/__init__.py
+        - meshedup/core/config.py
+        - meshedup/core/errors.py
+        - meshedup/core/store.py
+        - meshedup/targets/__init__.py
+        - meshedup/targets/groundtruth.py
         - data/features/${item}.zarr
       params:
         - data.A
@@ -168,24 +180,27 @@ stages:
     do:
       cmd: python -m pipeline.train --checkpoints data/checkpoints/${item} ${item} data/features data/gt data/models/${item}
       deps:
-        - pipeline/train.py
         - pipeline/__init__.py
         - pipeline/_stage.py
+        - pipeline/train.py
         - meshedup/__init__.py
-        - meshedup/config.py
-        - meshedup/errors.py
-        - meshedup/references.py
-        - meshedup/store.py
-        - meshedup/train.py
-        - meshedup/device.py
-        - meshedup/model.py
-        - meshedup/losses.py
-        - meshedup/data.py
-        - meshedup/metrics.py
-        - meshedup/predict.py
-        - meshedup/prior.py
-        - meshedup/render/__init__.py
-        - meshedup/render/features.py
+        - meshedup/core/__init__.py
+        - meshedup/core/channels.py
+        - meshedup/core/config.py
+        - meshedup/core/device.py
+        - meshedup/core/errors.py
+        - meshedup/core/store.py
+        - meshedup/depth/__init__.py
+        - meshedup/depth/fillers.py
+        - meshedup/depth/metrics.py
+        - meshedup/depth/shift.py
+        - meshedup/learn/__init__.py
+        - meshedup/learn/data.py
+        - meshedup/learn/losses.py
+        - meshedup/learn/model.py
+        - meshedup/learn/predict.py
+        - meshedup/learn/prior.py
+        - meshedup/learn/train.py
         - data/features
         - data/gt
       params:
@@ -213,26 +228,31 @@ stages:
     do:
       cmd: python -m pipeline.evaluate ${item} data/models/${item} data/features data/gt data/eval/${item} --truth data/truth --metrics data/metrics/${item}.json
       deps:
-        - pipeline/evaluate.py
         - pipeline/__init__.py
         - pipeline/_stage.py
+        - pipeline/evaluate.py
         - meshedup/__init__.py
-        - meshedup/config.py
-        - meshedup/errors.py
-        - meshedup/references.py
-        - meshedup/progress.py
-        - meshedup/store.py
-        - meshedup/evaluate.py
-        - meshedup/metrics.py
-        - meshedup/scoring.py
-        - meshedup/prior.py
-        - meshedup/viz.py
-        - meshedup/predict.py
-        - meshedup/device.py
-        - meshedup/model.py
-        - meshedup/data.py
-        - meshedup/render/__init__.py
-        - meshedup/render/features.py
+        - meshedup/core/__init__.py
+        - meshedup/core/channels.py
+        - meshedup/core/config.py
+        - meshedup/core/device.py
+        - meshedup/core/errors.py
+        - meshedup/core/progress.py
+        - meshedup/core/store.py
+        - meshedup/depth/__init__.py
+        - meshedup/depth/bootstrap.py
+        - meshedup/depth/fillers.py
+        - meshedup/depth/metrics.py
+        - meshedup/depth/scoring.py
+        - meshedup/depth/shift.py
+        - meshedup/eval/__init__.py
+        - meshedup/eval/evaluate.py
+        - meshedup/eval/figures.py
+        - meshedup/learn/__init__.py
+        - meshedup/learn/data.py
+        - meshedup/learn/model.py
+        - meshedup/learn/predict.py
+        - meshedup/learn/prior.py
         - data/models/${item}/model.pt
         - data/features/${item}.zarr
         - data/gt/${item}.zarr
@@ -273,29 +293,33 @@ stages:
     do:
       cmd: python -m pipeline.finetune ${item} data/models/${item} data/features data/gt data/models/${item}_reduced data/eval/${item}_reduced
       deps:
-        - pipeline/finetune.py
-        - pipeline/evaluate.py
         - pipeline/__init__.py
         - pipeline/_stage.py
+        - pipeline/finetune.py
         - meshedup/__init__.py
-        - meshedup/config.py
-        - meshedup/errors.py
-        - meshedup/references.py
-        - meshedup/progress.py
-        - meshedup/store.py
-        - meshedup/train.py
-        - meshedup/device.py
-        - meshedup/model.py
-        - meshedup/losses.py
-        - meshedup/data.py
-        - meshedup/predict.py
-        - meshedup/evaluate.py
-        - meshedup/metrics.py
-        - meshedup/scoring.py
-        - meshedup/prior.py
-        - meshedup/viz.py
-        - meshedup/render/__init__.py
-        - meshedup/render/features.py
+        - meshedup/core/__init__.py
+        - meshedup/core/channels.py
+        - meshedup/core/config.py
+        - meshedup/core/device.py
+        - meshedup/core/errors.py
+        - meshedup/core/progress.py
+        - meshedup/core/store.py
+        - meshedup/depth/__init__.py
+        - meshedup/depth/bootstrap.py
+        - meshedup/depth/fillers.py
+        - meshedup/depth/metrics.py
+        - meshedup/depth/scoring.py
+        - meshedup/depth/shift.py
+        - meshedup/eval/__init__.py
+        - meshedup/eval/evaluate.py
+        - meshedup/eval/figures.py
+        - meshedup/learn/__init__.py
+        - meshedup/learn/data.py
+        - meshedup/learn/losses.py
+        - meshedup/learn/model.py
+        - meshedup/learn/predict.py
+        - meshedup/learn/prior.py
+        - meshedup/learn/train.py
         - data/models/${item}/model.pt
         - data/features
         - data/gt
@@ -320,26 +344,33 @@ stages:
     do:
       cmd: python -m pipeline.remesh ${item} data/features/${item}.zarr data/eval/${item} data/fused/${item} data/raw/${item} data/corrected/${item} --truth data/truth/${item}.zarr
       deps:
-        - pipeline/remesh.py
         - pipeline/__init__.py
         - pipeline/_stage.py
+        - pipeline/remesh.py
         - meshedup/__init__.py
-        - meshedup/config.py
-        - meshedup/errors.py
-        - meshedup/references.py
-        - meshedup/progress.py
-        - meshedup/store.py
-        - meshedup/remesh.py
-        - meshedup/mesh_metrics.py
-        - meshedup/evaluate.py
-        - meshedup/metrics.py
-        - meshedup/scoring.py
-        - meshedup/render/features.py
-        - meshedup/quality.py
-        - meshedup/fusion.py
-        - meshedup/kitti.py
-        - meshedup/viz.py
-        - meshedup/preview.py
+        - meshedup/core/__init__.py
+        - meshedup/core/channels.py
+        - meshedup/core/config.py
+        - meshedup/core/errors.py
+        - meshedup/core/progress.py
+        - meshedup/core/store.py
+        - meshedup/depth/__init__.py
+        - meshedup/depth/bootstrap.py
+        - meshedup/depth/fillers.py
+        - meshedup/depth/metrics.py
+        - meshedup/depth/scoring.py
+        - meshedup/depth/shift.py
+        - meshedup/eval/__init__.py
+        - meshedup/eval/evaluate.py
+        - meshedup/eval/figures.py
+        - meshedup/eval/mesh_metrics.py
+        - meshedup/eval/remesh.py
+        - meshedup/io/__init__.py
+        - meshedup/io/kitti.py
+        - meshedup/recon/__init__.py
+        - meshedup/recon/fusion.py
+        - meshedup/recon/preview.py
+        - meshedup/recon/quality.py
         - meshedup/render/__init__.py
         - meshedup/render/gl.py
         - data/features/${item}.zarr
@@ -363,36 +394,46 @@ stages:
     # does not watch it: `dvc repro -f realism` after it changes
     cmd: python -m pipeline.realism data/features data/gt data/models data/realism
     deps:
-      - pipeline/realism.py
       - pipeline/__init__.py
       - pipeline/_stage.py
+      - pipeline/realism.py
       - meshedup/__init__.py
-      - meshedup/config.py
-      - meshedup/errors.py
-      - meshedup/references.py
-      - meshedup/progress.py
-      - meshedup/store.py
-      - meshedup/realism.py
-      - meshedup/real_drive.py
-      - meshedup/exr.py
-      - meshedup/kitti.py
-      - meshedup/kitti_raw.py
-      - meshedup/stereo.py
-      - meshedup/workers.py
-      - meshedup/fusion.py
-      - meshedup/quality.py
-      - meshedup/preview.py
-      - meshedup/groundtruth.py
+      - meshedup/core/__init__.py
+      - meshedup/core/channels.py
+      - meshedup/core/config.py
+      - meshedup/core/device.py
+      - meshedup/core/errors.py
+      - meshedup/core/progress.py
+      - meshedup/core/store.py
+      - meshedup/core/workers.py
+      - meshedup/depth/__init__.py
+      - meshedup/depth/bootstrap.py
+      - meshedup/depth/fillers.py
+      - meshedup/depth/metrics.py
+      - meshedup/depth/scoring.py
+      - meshedup/depth/shift.py
+      - meshedup/eval/__init__.py
+      - meshedup/eval/evaluate.py
+      - meshedup/eval/figures.py
+      - meshedup/eval/real_drive.py
+      - meshedup/eval/realism.py
+      - meshedup/io/__init__.py
+      - meshedup/io/exr.py
+      - meshedup/io/kitti.py
+      - meshedup/io/kitti_raw.py
+      - meshedup/learn/__init__.py
+      - meshedup/learn/data.py
+      - meshedup/learn/model.py
+      - meshedup/learn/predict.py
+      - meshedup/learn/prior.py
+      - meshedup/recon/__init__.py
+      - meshedup/recon/fusion.py
+      - meshedup/recon/preview.py
+      - meshedup/recon/quality.py
+      - meshedup/recon/stereo.py
       - meshedup/render
-      - meshedup/evaluate.py
-      - meshedup/metrics.py
-      - meshedup/scoring.py
-      - meshedup/prior.py
-      - meshedup/viz.py
-      - meshedup/predict.py
-      - meshedup/device.py
-      - meshedup/model.py
-      - meshedup/data.py
+      - meshedup/targets/__init__.py
+      - meshedup/targets/groundtruth.py
       - data/features
       - data/gt
       - data/models
@@ -421,24 +462,29 @@ stages:
   report:
     cmd: python -m pipeline.report data/eval data/report --metrics data/metrics/mean.json --meshes data/corrected --realism data/realism/realism.json
     deps:
-      - pipeline/report.py
       - pipeline/__init__.py
       - pipeline/_stage.py
+      - pipeline/report.py
       - meshedup/__init__.py
-      - meshedup/config.py
-      - meshedup/errors.py
-      - meshedup/references.py
-      - meshedup/progress.py
-      - meshedup/store.py
-      - meshedup/report.py
-      - meshedup/mesh_report.py
-      - meshedup/realism.py
-      - meshedup/viz.py
-      - meshedup/evaluate.py
-      - meshedup/metrics.py
-      - meshedup/scoring.py
-      - meshedup/render/__init__.py
-      - meshedup/render/features.py
+      - meshedup/core/__init__.py
+      - meshedup/core/channels.py
+      - meshedup/core/config.py
+      - meshedup/core/errors.py
+      - meshedup/core/progress.py
+      - meshedup/core/store.py
+      - meshedup/depth/__init__.py
+      - meshedup/depth/bootstrap.py
+      - meshedup/depth/fillers.py
+      - meshedup/depth/metrics.py
+      - meshedup/depth/scoring.py
+      - meshedup/depth/shift.py
+      - meshedup/eval/__init__.py
+      - meshedup/eval/evaluate.py
+      - meshedup/eval/figures.py
+      - meshedup/eval/realism.py
+      - meshedup/report/__init__.py
+      - meshedup/report/meshes.py
+      - meshedup/report/summary.py
       - data/eval
       - data/corrected
       - data/realism/realism.json

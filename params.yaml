@@ -43,6 +43,36 @@ data:
   kitti_root:   # empty = null
   # source kitti_raw: [{drive: <date>/<date>_drive_XXXX_sync, first: 0, last: null}, ...], one per sequence
   kitti_raw: []
+  # per-sequence sources: a sequence listed here comes from its entry, whatever `source` says
+  # (so synthetic, odometry and raw drives can share one run); entries of sequences not in
+  # `sequences` are a catalogue. The real KITTI sequences below are laid out by
+  # ../shared/real-kitti/extract.sh under real_root (docs/kitti.md, "Real leave-one-out").
+  real_root:   # the folder extract.sh wrote (an absolute path); empty = null
+  inputs:
+    13a:
+      source: kitti_raw
+      drive: raw/2011_09_26/2011_09_26_drive_0013_sync
+      first: 0
+      last: 71
+      step: 2
+    13b:
+      source: kitti_raw
+      drive: raw/2011_09_26/2011_09_26_drive_0013_sync
+      first: 72
+      last: 143
+      step: 2
+    '09':
+      source: kitti_raw
+      drive: raw/2011_09_26/2011_09_26_drive_0009_sync
+      first: 0
+      last: 50
+      step: 2
+    '04':
+      source: kitti
+      root: odometry
+      first: 0
+      last: 50
+      step: 2
   sequences:
   - '00'
   - '05'
@@ -375,6 +405,8 @@ model:
 
 train:
   scale: 0.25
+  # ship the prior, not a network that does not beat it on validation frames
+  fallback: true
   epochs: 5   # 5 + 2 at 12 crops per frame: the time budget (README, validation table)
   epochs_low: 2
   lr: 0.001
@@ -433,8 +465,12 @@ evaluate:
   - 0.70
   - 0.90
   target_rmse_gain: 0.10
+  # paired bootstrap over frames, network against the strongest reference (meshedup/depth/bootstrap.py)
+  bootstrap_samples: 2000
+  bootstrap_seed: 0
+  bootstrap_level: 0.95
 
-references:   # non-learnt hole fillers scored beside the network (meshedup/references.py)
+references:   # non-learnt hole fillers scored beside the network (meshedup/depth/fillers.py)
   fillers:
   - nearest
   - inpaint
@@ -447,8 +483,14 @@ references:   # non-learnt hole fillers scored beside the network (meshedup/refe
   ipbasic_large_fill: 31
   ipbasic_median: 5
   ipbasic_extend_top: true
+  # one-number references (meshedup/depth/shift.py): the camera surface shifted by the training
+  # sequences' median surface error, holes filled by shift_filler; `guided` then smooths it with
+  # a colour-guided filter
+  shift_filler: inpaint   # the strongest filler on X on every synthetic fold
+  guided_radius: 2
+  guided_eps: 0.01
 
-remesh:   # re-fusion of corrected inverse depth, mesh scores (meshedup/remesh.py, stage remesh@fold)
+remesh:   # re-fusion of corrected inverse depth, mesh scores (meshedup/eval/remesh.py, stage remesh@fold)
   fill_max_px: 8.0
   depth_stride: 1
   taus:
@@ -460,7 +502,7 @@ remesh:   # re-fusion of corrected inverse depth, mesh scores (meshedup/remesh.p
   error_cap: 1.0
   figure_points: 200000
 
-realism:   # training data against a real drive, and transfer to it (meshedup/realism.py, stage realism)
+realism:   # training data against a real drive, and transfer to it (meshedup/eval/realism.py, stage realism)
   drive: tests/data/kitti_raw/2011_09_26/2011_09_26_drive_0013_sync   # 3 real frames in the repository
   calib_dir:
   first: 0

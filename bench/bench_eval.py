@@ -1,6 +1,6 @@
 """Benchmark of the evaluation harness (prints figures and ratios; not a test).
 
-1. The median-filter reference corrector (``meshedup.metrics.median_reference``, which ignores
+1. The median-filter reference corrector (``meshedup.depth.metrics.median_reference``, which ignores
    pixels without a surface) per half-size frame, beside ``scipy.ndimage.median_filter`` on the
    same frame (which lets the 0 of "no surface" into the window) — the ratio is the price of
    handling holes correctly.
@@ -30,10 +30,10 @@ import numpy as np
 
 from targets import report
 
-from meshedup.config import load_params
-from meshedup.metrics import MetricAccumulator, correct, median_reference
-from meshedup.render.features import CHANNELS
-from meshedup.scoring import Scoreboard
+from meshedup.core.config import load_params
+from meshedup.depth.metrics import MetricAccumulator, correct, median_reference
+from meshedup.core.channels import CHANNELS
+from meshedup.depth.scoring import Scoreboard
 
 
 def _time(fn: Callable[[], object], repeats: int) -> float:
@@ -54,15 +54,15 @@ def _frame(h: int, w: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
 
 def _predictors(profile: str, threads: int):
     """Predictors of one profile's network (random weights, the profile's prior): ``eager`` as
-    trained (BatchNorm layers), ``nchw`` and ``nhwc`` as :func:`meshedup.predict.serving_model`
+    trained (BatchNorm layers), ``nchw`` and ``nhwc`` as :func:`meshedup.learn.predict.serving_model`
     serves it (BN folded) in each memory format; ``evaluate.channels_last`` picks the served one."""
     import torch
 
-    from meshedup.data import NormStats
-    from meshedup.model import model_from_config
-    from meshedup.predict import Predictor, serving_model
-    from meshedup.prior import Prior, input_channels
-    from meshedup.render.features import channels_of
+    from meshedup.learn.data import NormStats
+    from meshedup.learn.model import model_from_config
+    from meshedup.learn.predict import Predictor, serving_model
+    from meshedup.learn.prior import Prior, input_channels
+    from meshedup.core.channels import channels_of
 
     p = load_params("params.yaml", [f"profile={profile}"])
     prior = Prior.from_params(p)

@@ -30,11 +30,11 @@ import numpy as np
 
 from targets import pool_bound, report
 
-from meshedup import fusion
-from meshedup.config import load_params
-from meshedup.kitti import KittiSequence, open_raw
-from meshedup.stereo import depth_frames
-from meshedup.store import FrameWriter, create_group
+from meshedup.recon import fusion
+from meshedup.core.config import load_params
+from meshedup.io.kitti import KittiSequence, open_raw
+from meshedup.recon.stereo import depth_frames
+from meshedup.core.store import FrameWriter, create_group
 
 CORES = os.cpu_count() or 1
 

@@ -32,8 +32,10 @@ import numpy as np
 
 from targets import pool_bound, report
 
-from meshedup.config import load_params
-from meshedup.render import fixtures as fx
+from meshedup.core.config import load_params
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+import render_fixtures as fx  # noqa: E402  (the tests' scene fixtures)
 from meshedup.render.backends import open_backend
 from meshedup.render.camera import Camera, pixel_rays, scale_intrinsics
 from meshedup.render.sequence import open_inputs, render_frame
@@ -69,7 +71,7 @@ def speed(raw: Path, fused: Path, params, frames: int) -> None:
     inputs = open_inputs(raw, fused)
     meshes = {"camera": load_mesh(inputs.camera_ply), "laser": load_mesh(inputs.laser_ply)}
     print(f"meshes: camera {meshes['camera'].n_triangles} triangles, laser {meshes['laser'].n_triangles}")
-    from meshedup.kitti import open_raw
+    from meshedup.io.kitti import open_raw
 
     seq = open_raw(raw)
     image = seq.image(2, 0)
@@ -165,7 +167,7 @@ def workers(tmp: Path, params, frames: int, n_workers: int, fused: Path | None, 
 
 def _subset(raw: Path, tmp: Path, n: int) -> Path:
     """The first ``n`` frames of a raw sequence as a new raw folder (same calibration)."""
-    from meshedup.kitti import open_raw
+    from meshedup.io.kitti import open_raw
 
     seq = open_raw(raw)
     if len(seq) < n:

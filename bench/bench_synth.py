@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from meshedup.config import load_params
+from meshedup.core.config import load_params
 from meshedup.synth.camera import CameraRig
 from meshedup.synth.generate import generate_sequence, plan_sequence
 

@@ -34,10 +34,10 @@ from typing import Callable  # noqa: E402
 import torch  # noqa: E402
 from torch.utils.data import DataLoader  # noqa: E402
 
-from meshedup.config import Params, load_params  # noqa: E402
-from meshedup.data import CropDataset, SequenceFrames, collate, compute_stats, expand_features  # noqa: E402
-from meshedup.losses import berhu  # noqa: E402
-from meshedup.model import count_parameters, fold_batchnorm, model_from_config, pad_to_stride  # noqa: E402
+from meshedup.core.config import Params, load_params  # noqa: E402
+from meshedup.learn.data import CropDataset, SequenceFrames, collate, compute_stats, expand_features  # noqa: E402
+from meshedup.learn.losses import berhu  # noqa: E402
+from meshedup.learn.model import count_parameters, fold_batchnorm, model_from_config, pad_to_stride  # noqa: E402
 
 DEV = torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
@@ -68,7 +68,7 @@ def synthetic_stores(root: Path, n: int = 60, h: int = 94, w: int = 310) -> tupl
     spec = importlib.util.spec_from_file_location("fixtures_learning", path)
     fx = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(fx)  # the tests' store writers (render-stage schema)
-    from meshedup.groundtruth import build_groundtruth
+    from meshedup.targets.groundtruth import build_groundtruth
     fs, gs = [], []
     for k, s in enumerate(("00", "05")):
         f, g = root / f"{s}.zarr", root / f"{s}_gt.zarr"

@@ -22,9 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from meshedup import store
-from meshedup.config import load_params
-from meshedup.metrics import depth_ratio
+from meshedup.core import store
+from meshedup.core.config import load_params
+from meshedup.depth.metrics import depth_ratio
 
 
 def main() -> None:

@@ -84,7 +84,7 @@ def main(argv: list[str]) -> int:
             lines.append(res.stderr.rstrip()[-3000:])
         lines += ["```", ""]
     if targets:  # the summary goes first, under the header
-        table = ["## Targets (issue 15)", "", "| target | measured | aim | |", "| --- | --- | --- | --- |"]
+        table = ["## Targets", "", "| target | measured | aim | |", "| --- | --- | --- | --- |"]
         table += ["| " + " | ".join(c.strip() for c in ln.split("|")[1:]) + " |" for ln in targets]
         lines[7:7] = table + [""]
     (HERE / "results.md").write_text("\n".join(lines) + "\n")

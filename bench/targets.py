@@ -1,4 +1,4 @@
-"""One line per speed target of issue 15, printed by the benchmarks and collected by run_all.py.
+"""One line per speed target of the project, printed by the benchmarks and collected by run_all.py.
 
 ``TARGET | <name> | <measured> | <target> | met`` (or ``not met``): ``at_most`` for costs and
 ratios of costs, ``at_least`` for speed-ups; every ratio is measured in the same run as its

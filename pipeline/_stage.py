@@ -4,9 +4,9 @@ Every stage is ``python -m pipeline.<stage> [--params params.yaml] PATHS... [key
 positional paths come from ``dvc.yaml``; trailing ``key=value`` items are Hydra-style overrides
 (for tests and one-off runs; DVC runs use ``params.yaml`` as it is).
 
-Exit statuses: 0 done; 2 bad input (:class:`meshedup.errors.InputError`, or a missing input file),
+Exit statuses: 0 done; 2 bad input (:class:`meshedup.core.errors.InputError`, or a missing input file),
 one line naming the file or key; 3 this machine lacks something
-(:class:`meshedup.errors.EnvironmentUnavailable`, e.g. no headless OpenGL), one line saying
+(:class:`meshedup.core.errors.EnvironmentUnavailable`, e.g. no headless OpenGL), one line saying
 what to do; 130 Ctrl-C, one line; anything else is a bug: Python's traceback and status 1.
 ``MESHEDUP_TRACEBACK=1`` in the environment adds the traceback to the one-line errors too.
 """
@@ -21,8 +21,8 @@ import time
 from pathlib import Path
 from typing import Callable, NoReturn, Sequence
 
-from meshedup.config import Params, load_params
-from meshedup.errors import EnvironmentUnavailable, InputError
+from meshedup.core.config import Params, load_params
+from meshedup.core.errors import EnvironmentUnavailable, InputError
 
 log = logging.getLogger("meshedup")
 

@@ -1,7 +1,7 @@
 """Stage evaluate: ``python -m pipeline.evaluate <fold> <model_dir> <features_dir> <gt_dir> <eval_dir>``.
 
 Scores the fold's model on its held-out sequence ``<features_dir>/<fold>.zarr`` (ground truth
-``<gt_dir>/<fold>.zarr``) with :func:`meshedup.evaluate.evaluate_fold`; publishes
+``<gt_dir>/<fold>.zarr``) with :func:`meshedup.eval.evaluate.evaluate_fold`; publishes
 ``<eval_dir>/{metrics.json, timing.json, pred.zarr, plots/, figures/}`` atomically.
 """
 
@@ -10,8 +10,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from meshedup import store
-from meshedup.config import Params
+from meshedup.core import store
+from meshedup.core.config import Params
 from pipeline._stage import run_stage
 
 
@@ -28,9 +28,9 @@ def _paths(ap: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace, params: Params) -> str:
-    from meshedup.evaluate import evaluate_fold, headline, headline_scale
-    from meshedup.metrics import nan_to_none
-    from meshedup.predict import load_fold_predictor
+    from meshedup.eval.evaluate import evaluate_fold, headline, headline_scale
+    from meshedup.depth.metrics import nan_to_none
+    from meshedup.learn.predict import load_fold_predictor
 
     predictor = load_fold_predictor(args.model_dir / "model.pt", args.fold, params)
     fs = args.features_dir / f"{args.fold}.zarr"

@@ -14,8 +14,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from meshedup import store
-from meshedup.config import Params
+from meshedup.core import store
+from meshedup.core.config import Params
 from pipeline._stage import run_stage
 
 
@@ -29,9 +29,9 @@ def _paths(ap: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace, params: Params) -> str:
-    from meshedup.evaluate import evaluate_fold
-    from meshedup.predict import load_fold_predictor
-    from meshedup.train import fold_stores, train_model
+    from meshedup.eval.evaluate import evaluate_fold
+    from meshedup.learn.predict import load_fold_predictor
+    from meshedup.learn.train import fold_stores, train_model
 
     ev = params.evaluate
     init = args.model_dir / "model.pt"
@@ -46,8 +46,8 @@ def main(args: argparse.Namespace, params: Params) -> str:
     with store.atomic_dir(args.eval_dir) as tmp:
         m = evaluate_fold(predictor, args.fold, args.features_dir / f"{args.fold}.zarr",
                           args.gt_dir / f"{args.fold}.zarr", params, tmp, ablation=False,
-                          outputs=[], scales=[params.train.scale])
-    r = m[store.scale_group(params.train.scale)]["corrected"]["pooled"]
+                          outputs=[], scales=[predictor.scale])
+    r = m[store.scale_group(predictor.scale)]["corrected"]["pooled"]
     return (f"{args.out_model_dir}: fine-tuned on {seqs} with {list(ev.reduced_features)} for "
             f"{ev.finetune_epochs} epochs; held-out {args.fold}: δ1 {r['delta1']:.3f}, RMSE {r['rmse']:.4f}")
 

@@ -1,6 +1,6 @@
 """Stage ``fuse@<seq>``: ``python -m pipeline.fuse <raw_dir> <stereo.zarr> <out_dir> [overrides]``.
 
-TSDF fusion of the camera and laser meshes (see meshedup.fusion), published atomically:
+TSDF fusion of the camera and laser meshes (see meshedup.recon.fusion), published atomically:
 camera.ply, laser.ply, camera.png, laser.png, report.json; with ``--timing PATH`` the
 wall-clock times go to that JSON file (an uncached DVC output beside the folder, so the cached
 folder is the same bytes on every machine).
@@ -11,9 +11,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from meshedup.config import Params
-from meshedup.fusion import run
-from meshedup.store import atomic_dir, write_json
+from meshedup.core.config import Params
+from meshedup.recon.fusion import run
+from meshedup.core.store import atomic_dir, write_json
 from pipeline._stage import run_stage
 
 

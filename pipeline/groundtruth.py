@@ -1,6 +1,6 @@
 """Stage groundtruth: ``python -m pipeline.groundtruth <features.zarr> <gt.zarr>``.
 
-Δgt = A/d_c - A/d_l and its mask per scale group (meshedup.groundtruth).
+Δgt = A/d_c - A/d_l and its mask per scale group (meshedup.targets.groundtruth).
 """
 
 from __future__ import annotations
@@ -8,8 +8,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from meshedup.config import Params
-from meshedup.groundtruth import build_groundtruth
+from meshedup.core.config import Params
+from meshedup.targets.groundtruth import build_groundtruth
 from pipeline._stage import run_stage
 
 

@@ -3,7 +3,7 @@
 Puts the training data beside a real KITTI raw drive (``realism.drive``, by default the 3 real
 frames in ``tests/data/kitti_raw``): the drive goes through the pipeline's own stereo, fusion
 (camera truncation ``realism.camera_sdf_trunc``), rendering at ``train.scale`` and ground truth,
-(:mod:`meshedup.real_drive`), then :mod:`meshedup.realism` compares the camera-mesh error statistics of the two, and every
+(:mod:`meshedup.eval.real_drive`), then :mod:`meshedup.eval.realism` compares the camera-mesh error statistics of the two, and every
 fold's model (``<models_dir>/<fold>/model.pt``, trained on synthetic data) is scored on the
 drive: transfer from synthetic to real. Publishes ``<out_dir>/{realism.json, realism.md,
 real/{fused/, features.zarr, gt.zarr}, transfer/<fold>/}`` atomically; the drive's images are
@@ -16,8 +16,8 @@ import argparse
 import tempfile
 from pathlib import Path
 
-from meshedup import store
-from meshedup.config import Params
+from meshedup.core import store
+from meshedup.core.config import Params
 from pipeline._stage import run_stage
 
 
@@ -29,10 +29,11 @@ def _paths(ap: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace, params: Params) -> str:
-    from meshedup import real_drive, realism
-    from meshedup.evaluate import evaluate_fold
-    from meshedup.metrics import nan_to_none
-    from meshedup.predict import load_fold_predictor
+    from meshedup.eval import real_drive
+    from meshedup.eval import realism
+    from meshedup.eval.evaluate import evaluate_fold
+    from meshedup.depth.metrics import nan_to_none
+    from meshedup.learn.predict import load_fold_predictor
 
     scale, rp = float(params.train.scale), real_drive.real_params(params)
     train_stores = [(args.features_dir / f"{s}.zarr", args.gt_dir / f"{s}.zarr") for s in params.data.sequences]

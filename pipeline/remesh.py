@@ -5,7 +5,7 @@ Re-fusion of the held-out sequence's inverse depth along the virtual cameras at 
 (control = camera mesh uncorrected, reference = the strongest filler, corrected = the network's
 output) into ``control.ply``, ``reference.ply``, ``corrected.ply``, and the mesh metrics of those
 and of the camera and laser meshes against the true scene (or the laser mesh on real data):
-``metrics.json``, ``errors/<mesh>.ply``, ``errors.png`` (meshedup.remesh). Published atomically.
+``metrics.json``, ``errors/<mesh>.ply``, ``errors.png`` (meshedup.eval.remesh). Published atomically.
 """
 
 from __future__ import annotations
@@ -13,9 +13,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from meshedup.config import Params
-from meshedup.remesh import Inputs, run
-from meshedup.store import atomic_dir
+from meshedup.core.config import Params
+from meshedup.eval.remesh import Inputs, run
+from meshedup.core.store import atomic_dir
 from pipeline._stage import run_stage
 
 

@@ -11,9 +11,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from meshedup.config import Params
+from meshedup.core.config import Params
 from meshedup.render.sequence import open_inputs, render_sequence
-from meshedup.store import atomic_dir
+from meshedup.core.store import atomic_dir
 from pipeline._stage import run_stage
 
 

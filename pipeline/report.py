@@ -1,7 +1,7 @@
 """Stage report: ``python -m pipeline.report <eval_dir_root> <report_dir>``.
 
 Averages the folds of ``params.folds`` found under ``<eval_dir_root>/<fold>/`` (and the reduced
-models under ``<eval_dir_root>/<fold>_reduced/``) with :func:`meshedup.report.build_report`;
+models under ``<eval_dir_root>/<fold>_reduced/``) with :func:`meshedup.report.summary.build_report`;
 publishes ``<report_dir>/{metrics.json, report.md, figures/}`` atomically.
 """
 
@@ -10,8 +10,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from meshedup import store
-from meshedup.config import Params
+from meshedup.core import store
+from meshedup.core.config import Params
 from pipeline._stage import run_stage
 
 
@@ -27,8 +27,8 @@ def _paths(ap: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace, params: Params) -> str:
-    from meshedup.metrics import nan_to_none
-    from meshedup.report import build_report, mean_headline
+    from meshedup.depth.metrics import nan_to_none
+    from meshedup.report.summary import build_report, mean_headline
 
     with store.atomic_dir(args.report_dir) as tmp:
         s = build_report(args.eval_root, params, tmp, args.meshes, args.realism)

@@ -1,6 +1,6 @@
 """Stage ``stereo@<seq>``: ``python -m pipeline.stereo <raw_dir> <out.zarr> [overrides]``.
 
-Stereo depth maps of image_2/image_3 (see meshedup.stereo), published atomically.
+Stereo depth maps of image_2/image_3 (see meshedup.recon.stereo), published atomically.
 """
 
 from __future__ import annotations
@@ -8,9 +8,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from meshedup.config import Params
-from meshedup.stereo import run
-from meshedup.store import atomic_dir
+from meshedup.core.config import Params
+from meshedup.recon.stereo import run
+from meshedup.core.store import atomic_dir
 from pipeline._stage import run_stage
 
 

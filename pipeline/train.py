@@ -3,7 +3,7 @@
 between the paths and the trailing overrides).
 
 Trains the FCRN of one leave-one-out fold (the held-out sequence ``fold``) on the other
-sequences (meshedup.train); writes ``<model_dir>/model.pt`` and DVCLive logs in
+sequences (meshedup.learn.train); writes ``<model_dir>/model.pt`` and DVCLive logs in
 ``<model_dir>/live``; resumable checkpoints in ``--checkpoints`` (default
 ``<model_dir>/checkpoints``, kept outside the stage's DVC outputs). Multi-GPU:
 ``torchrun --nproc-per-node=N -m pipeline.train ...``.
@@ -14,8 +14,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from meshedup.config import Params
-from meshedup.train import TrainCallback, train_fold
+from meshedup.core.config import Params
+from meshedup.learn.train import TrainCallback, train_fold
 from pipeline._stage import run_stage
 
 

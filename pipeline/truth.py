@@ -2,8 +2,8 @@
 
 The true synthetic scene (``truth.ply``, and the moving cars of ``meta.json``) ray-cast at the
 render stage's virtual cam2 views, per ``render.scales``: ``invdepth`` (A/m, 0 = no truth
-surface) and ``dynamic`` (pixels the truth lacks) per scale group (meshedup.truth). Published
-atomically (:func:`meshedup.store.atomic_dir`, inside :func:`meshedup.truth.render_truth`); for
+surface) and ``dynamic`` (pixels the truth lacks) per scale group (meshedup.targets.truth). Published
+atomically (:func:`meshedup.core.store.atomic_dir`, inside :func:`meshedup.targets.truth.render_truth`); for
 real KITTI data (no ``truth.ply``) the store says ``available: false``.
 """
 
@@ -12,8 +12,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from meshedup.config import Params
-from meshedup.truth import render_truth
+from meshedup.core.config import Params
+from meshedup.targets.truth import render_truth
 from pipeline._stage import run_stage
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from meshedup import kitti
+from meshedup.io import kitti
 
 # KITTI odometry sequence 00 calibration (calib.txt), as published with the dataset.
 KITTI00 = {

@@ -3,7 +3,7 @@
 Scene (every frame, every scale): the laser sees a plane at 2 m (inverse depth 0.5 1/m) below
 the top row (sky: no laser surface); the camera mesh sees the same plane with a deterministic
 error pattern, and has a hole in the top-left corner. Frame ``empty_frame`` (if given) has no
-laser surface at all. Written with meshedup.store in the artefact schema.
+laser surface at all. Written with meshedup.core.store in the artefact schema.
 """
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ from typing import Sequence
 
 import numpy as np
 
-from meshedup import store
-from meshedup.render.features import CHANNELS, ID_CHANNELS
+from meshedup.core import store
+from meshedup.core.channels import CHANNELS, ID_CHANNELS
 
 FEATURES = ["rgb", "invdepth", "area", "normal", "edge_ratio", "view_angle"]
 PLANE_INV = 0.5  # 1/m: a plane at 2 m

@@ -1,4 +1,4 @@
-"""Tiny feature / ground-truth stores for the learning tests, written with meshedup.store."""
+"""Tiny feature / ground-truth stores for the learning tests, written with meshedup.core.store."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ from typing import Sequence
 
 import numpy as np
 
-from meshedup import store
-from meshedup.groundtruth import build_groundtruth
-from meshedup.render.features import CHANNELS, ID_CHANNELS
+from meshedup.core import store
+from meshedup.targets.groundtruth import build_groundtruth
+from meshedup.core.channels import CHANNELS, ID_CHANNELS
 
 TINY_OVERRIDES = [
     "model.width=0.0625", "model.blocks=[1,1,1,1]", "train.epochs=2", "train.epochs_low=1",

@@ -14,8 +14,8 @@ from typing import Sequence
 
 import numpy as np
 
-from meshedup import kitti
-from meshedup.kitti_raw import (EXTENSIONS, OXTS, RAW_CAMERAS, SENSORS, VELODYNE, link_or_copy,
+from meshedup.io import kitti
+from meshedup.io.kitti_raw import (EXTENSIONS, OXTS, RAW_CAMERAS, SENSORS, VELODYNE, link_or_copy,
                                 raw_frame_name)
 
 DATE = "2011_09_26"

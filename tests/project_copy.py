@@ -64,7 +64,7 @@ def run(cmd: Sequence[str], cwd: Path, check: bool = True, timeout: float = 1200
 def set_params(project: Path, values: Mapping[str, object]) -> None:
     cfg = OmegaConf.load(project / "params.yaml")
     for key, value in values.items():
-        OmegaConf.update(cfg, key, value, force_add=False)
+        OmegaConf.update(cfg, key, value, merge=False, force_add=False)
     OmegaConf.save(cfg, project / "params.yaml")
 
 

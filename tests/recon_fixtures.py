@@ -16,7 +16,7 @@ from typing import Sequence
 
 import numpy as np
 
-from meshedup import kitti
+from meshedup.io import kitti
 
 FOCAL, CX, CY = 179.714, 151.798, 46.304  # KITTI 00 at quarter size
 WIDTH, HEIGHT = 310, 94

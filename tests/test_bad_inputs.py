@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from meshedup import kitti
+from meshedup.io import kitti
 from project_copy import ROOT, TINY, env
 
 

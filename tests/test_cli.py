@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from meshedup.cli import _style, channel_stats, main
-from meshedup.store import FrameWriter, create_group, open_group
+from meshedup.apps.cli import _style, channel_stats, main
+from meshedup.core.store import FrameWriter, create_group, open_group
 
 
 def _store(path: Path) -> Path:

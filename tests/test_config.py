@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from meshedup.config import ConfigError, Params, load_params
+from meshedup.core.config import ConfigError, Params, load_params
 
 PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
 
@@ -184,7 +184,7 @@ def test_missing_section_is_an_error_naming_it():
 
 
 def test_sections_cannot_be_built_from_code_defaults():
-    from meshedup.config import ReferencesConfig, SynthLidarConfig
+    from meshedup.core.config import ReferencesConfig, SynthLidarConfig
 
     for cls in (ReferencesConfig, SynthLidarConfig, Params):
         with pytest.raises(TypeError, match="missing"):

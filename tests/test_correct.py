@@ -1,4 +1,4 @@
-"""``meshedup correct`` (meshedup.correct) on a tiny synthetic sequence the model never saw: the
+"""``meshedup correct`` (meshedup.apps.correct) on a tiny synthetic sequence the model never saw: the
 outputs, corrected = camera inverse depth - Δ* (clamped), the corrected mesh, the normalisation
 warning, and the input errors (one line naming the file, exit 2, no output left)."""
 
@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 
 from fixtures_learning import TINY_OVERRIDES
-from meshedup import kitti, store
-from meshedup.cli import main
-from meshedup.config import load_params
-from meshedup.render.fixtures import fused_like_mesh, write_mesh, write_sequence
+from meshedup.io import kitti
+from meshedup.core import store
+from meshedup.apps.cli import main
+from meshedup.core.config import load_params
+from render_fixtures import fused_like_mesh, write_mesh, write_sequence
 
 ROOT = Path(__file__).resolve().parents[1]
 W, H, FOCAL = 192, 144, 140.0
@@ -48,9 +49,9 @@ def _sequence(root: Path, seq: str, seed: int, poses: np.ndarray, scale: float =
 @pytest.fixture(scope="module")
 def project(tmp_path_factory: pytest.TempPathFactory) -> dict:
     """A model trained (tiny) on rendered sequences 00 and 05; sequence 06 is held out."""
-    from meshedup.groundtruth import build_groundtruth
+    from meshedup.targets.groundtruth import build_groundtruth
     from meshedup.render.sequence import open_inputs, render_sequence
-    from meshedup.train import train_model
+    from meshedup.learn.train import train_model
 
     root = tmp_path_factory.mktemp("correct")
     params = load_params(ROOT / "params.yaml", OVERRIDES)
@@ -77,12 +78,12 @@ def _argv(p: dict, out: Path, **changed: Path) -> list[str]:
 def test_correct_writes_corrected_depth_and_mesh(project: dict, tmp_path: Path, capsys) -> None:
     import open3d as o3d
 
-    from meshedup.exr import frame_path, read_frame
-    from meshedup.metrics import correct
-    from meshedup.predict import Predictor
+    from meshedup.io.exr import frame_path, read_frame
+    from meshedup.depth.metrics import correct
+    from meshedup.learn.predict import Predictor
     from meshedup.render.camera import Camera, pixel_rays, scale_intrinsics
     from meshedup.render.backends import open_backend
-    from meshedup.render.features import CHANNELS
+    from meshedup.core.channels import CHANNELS
     from meshedup.render.sequence import render_frame
     from meshedup.render.triangles import load_mesh
 

@@ -10,13 +10,13 @@ import pytest
 import torch
 
 from fixtures_learning import TINY_OVERRIDES, learnable_frames, write_feature_store, write_sequences
-from meshedup import store
-from meshedup.config import load_params
-from meshedup.data import (CropDataset, DataError, FrameDataset, NormStats, SequenceFrames, compute_stats,
+from meshedup.core import store
+from meshedup.core.config import load_params
+from meshedup.learn.data import (CropDataset, DataError, FrameDataset, NormStats, SequenceFrames, compute_stats,
                            expand_features, split_frames)
-from meshedup.groundtruth import build_groundtruth
-from meshedup.render.features import CHANNELS
-from meshedup.train import fold_stores, train_fold
+from meshedup.targets.groundtruth import build_groundtruth
+from meshedup.core.channels import CHANNELS
+from meshedup.learn.train import fold_stores, train_fold
 
 FEATURES = ["rgb", "invdepth", "area", "normal", "edge_ratio", "view_angle"]
 
@@ -62,7 +62,7 @@ def test_fold_never_reads_held_out_store(stores: tuple[Path, Path], tmp_path: Pa
     assert [f.name for f in feats] == ["00.zarr", "05.zarr"]
     res = train_fold(p, "06", fdir, gdir, tmp_path / "m06")
     saved = torch.load(res.model_path, weights_only=True)
-    from meshedup.prior import Prior, input_channels
+    from meshedup.learn.prior import Prior, input_channels
 
     prior = Prior.from_params(p)
     ch = input_channels(expand_features(FEATURES), prior)
@@ -165,7 +165,7 @@ def test_prior_channels_and_residual_target(tmp_path: Path) -> None:
     # camera plane at 0.4 with a hole, laser plane at 0.5: the nearest fill puts 0.4 in the hole,
     # so the residual target there is 0.4 - 0.5 = -0.1 (Δgt itself is 0 - 0.5 = -0.5)
     from fixtures_learning import plane_frames
-    from meshedup.prior import PRIOR_CHANNELS, Prior
+    from meshedup.learn.prior import PRIOR_CHANNELS, Prior
 
     x = plane_frames(2, 36, 44, 0.4, 0.5, camera_hole=(slice(10, 20), slice(10, 20)))
     fs = write_feature_store(tmp_path / "f.zarr", {0.25: x})

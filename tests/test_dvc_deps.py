@@ -1,4 +1,4 @@
-"""Every stage in dvc.yaml depends on all project code it imports (issue 14, item 1).
+"""Every stage in dvc.yaml depends on all project code it imports.
 
 For each stage, the module of its ``cmd`` (``python -m pipeline.<x>``) is walked statically: every
 ``import`` and ``from ... import`` of a project module (``meshedup.*``, ``pipeline.*``), at module
@@ -145,7 +145,7 @@ def test_removed_dep_is_reported() -> None:
     for name, body in stage_templates(dvc).items():
         module = CMD.search(body["cmd"]).group(1)
         own = module_file(ROOT, module).relative_to(ROOT).as_posix()
-        for victim in (own, "meshedup/config.py"):
+        for victim in (own, "meshedup/core/config.py"):
             broken = copy.deepcopy(dvc)
             tmpl = stage_templates(broken)[name]
             tmpl["deps"] = [d for d in tmpl["deps"] if d != victim]
@@ -194,10 +194,10 @@ def test_closure_follows_lazy_relative_and_parent_imports(tmp_path: Path) -> Non
 
 
 def test_coverage_by_file_and_folder() -> None:
-    deps = ["meshedup/render", "meshedup/kitti.py"]
-    assert covered("meshedup/render/gl.py", deps) and covered("meshedup/kitti.py", deps)
+    deps = ["meshedup/render", "meshedup/io/kitti.py"]
+    assert covered("meshedup/render/gl.py", deps) and covered("meshedup/io/kitti.py", deps)
     assert not covered("meshedup/renderer.py", deps)  # a prefix that is not a folder
-    assert not covered("meshedup/kitti_raw.py", deps)
+    assert not covered("meshedup/io/kitti_raw.py", deps)
 
 
 @pytest.mark.parametrize("cmd", ["python -m pipeline.nope a b", "dvc exp run"])

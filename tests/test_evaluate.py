@@ -1,4 +1,4 @@
-"""Evaluation harness (meshedup.evaluate) and stages evaluate / finetune on tiny stores."""
+"""Evaluation harness (meshedup.eval.evaluate) and stages evaluate / finetune on tiny stores."""
 
 from __future__ import annotations
 
@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 
 from eval_fixtures import ConstantPredictor, OraclePredictor, frame_arrays, write_fold
-from meshedup import store
-from meshedup.config import load_params
-from meshedup.evaluate import PredictionStore, evaluate_fold, figure_indices
-from meshedup.metrics import MetricAccumulator, MetricsError, correct, median_reference
-from meshedup.render.features import CHANNELS
-from meshedup.store import StoreError
+from meshedup.core import store
+from meshedup.core.config import load_params
+from meshedup.eval.evaluate import PredictionStore, evaluate_fold, figure_indices
+from meshedup.depth.metrics import MetricAccumulator, MetricsError, correct, median_reference
+from meshedup.core.channels import CHANNELS
+from meshedup.core.store import StoreError
 
 CH = list(CHANNELS)
 PARAMS = load_params("params.yaml", ["evaluate.figure_frames=2", "evaluate.timing_repeats=1"])
@@ -42,7 +42,12 @@ def test_perfect_corrector_scores_zero_rmse_and_delta_one(tmp_path):
     assert on_disk["s0.25"]["corrected"]["pooled"]["delta1"] == 1.0
     assert set(on_disk["s0.25"]) == {"baseline", "corrected", "median", "nearest", "inpaint", "ipbasic",
                                      "rmse_gain", "pixels_clamped", "strongest_reference",
-                                     "rmse_gain_vs_strongest_reference"}
+                                     "rmse_gain_vs_strongest_reference", "bootstrap"}
+    # the perfect corrector beats the strongest reference beyond the bootstrap's interval
+    bs = m["s0.25"]["bootstrap"]
+    assert bs["reference"] == m["s0.25"]["strongest_reference"]
+    assert bs["all"]["rmse"]["hi"] < 0 and bs["all"]["rmse"]["excludes_zero"]
+    assert on_disk["s0.25"]["bootstrap"]["all"]["rmse_hi"] == bs["all"]["rmse"]["hi"]
     for c in ("baseline", "corrected", "nearest"):
         # (the fixture's camera holes lie outside its mask: no "holes" set here)
         assert set(on_disk["s0.25"][c]) >= {"pooled", "surface", "fill_no_reference"}
@@ -187,7 +192,7 @@ TINY = ["model.width=0.0625", "model.blocks=[1,1,1,1]", "train.epochs=1", "train
 @pytest.fixture
 def trained(tmp_path):
     """Stores of three sequences and a tiny model trained on 05 and 00 (fold 06)."""
-    from meshedup.train import train_model
+    from meshedup.learn.train import train_model
 
     for seq in ("00", "05", "06"):
         write_fold(tmp_path / "data", seq, n=3, base=(128, 128))   # s0.25: 32 x 32
@@ -217,7 +222,7 @@ def test_evaluate_and_finetune_stages_end_to_end(trained):
     assert (d / "eval/06/pred.zarr/zarr.json").is_file() and not list(d.glob("eval/.06.tmp-*"))
     _stage("finetune", ["06", str(d / "models/06"), str(d / "features"), str(d / "gt"),
                         str(d / "models/06_reduced"), str(d / "eval/06_reduced")])
-    from meshedup.predict import Predictor
+    from meshedup.learn.predict import Predictor
 
     p = Predictor.load(d / "models/06_reduced/model.pt")
     assert p.features == ["rgb", "invdepth", "normal"]

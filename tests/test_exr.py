@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from meshedup.exr import ExrError, frame_path, read_frame, write_frame
-from meshedup.render.features import CHANNELS
+from meshedup.io.exr import ExrError, frame_path, read_frame, write_frame
+from meshedup.core.channels import CHANNELS
 
 
 def _frame(h: int = 12, w: int = 20) -> np.ndarray:

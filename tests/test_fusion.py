@@ -1,4 +1,4 @@
-"""TSDF fusion (meshedup.fusion, meshedup.quality, stage pipeline.fuse): analytic scenes."""
+"""TSDF fusion (meshedup.recon.fusion, meshedup.recon.quality, stage pipeline.fuse): analytic scenes."""
 
 from __future__ import annotations
 
@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 
 import recon_fixtures as rf
-from meshedup import fusion, quality
-from meshedup.config import load_params
-from meshedup.store import FrameWriter, StoreError, create_group
+from meshedup.recon import fusion
+from meshedup.recon import quality
+from meshedup.core.config import load_params
+from meshedup.core.store import FrameWriter, StoreError, create_group
 from pipeline import fuse as stage
 
 PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
@@ -43,7 +44,7 @@ def test_box_mesh_lies_on_the_box_faces() -> None:
     """Exact depth images of a 3 x 2.2 x 3.4 m box from 24 views all round: every vertex of the
     fused mesh more than one voxel from a box edge lies within half a voxel of a face; the rest
     (marching cubes chamfers edges) within one voxel. Truncation 1.5 voxels: a wider band bulges
-    convex edges outwards (voxels beyond an edge lie behind the other face; see meshedup.fusion)."""
+    convex edges outwards (voxels beyond an edge lie behind the other face; see meshedup.recon.fusion)."""
     p = params(f"fusion.voxel_length={VOXEL}", "fusion.sdf_trunc=0.3", "fusion.camera_stride=1")
     size, ctr = np.array([3.0, 2.2, 3.4]), np.array([0.05, 0.03, 0.07])
     verts, tris = rf.box(ctr, size)
@@ -196,7 +197,7 @@ def run(raw: Path, stereo: Path, out: Path, *overrides: str) -> None:
 def test_stage_outputs_and_report(street: dict[str, Path]) -> None:
     import open3d as o3d
 
-    from meshedup.kitti import read_image
+    from meshedup.io.kitti import read_image
 
     out = street["out"]
     assert sorted(p.name for p in out.iterdir()) == [
@@ -241,7 +242,7 @@ def test_camera_and_laser_meshes_coincide(street: dict[str, Path]) -> None:
 
 
 def test_real_data_skips_quality(street: dict[str, Path], tmp_path: Path) -> None:
-    from meshedup.kitti import open_raw
+    from meshedup.io.kitti import open_raw
 
     raw = tmp_path / "raw"
     raw.mkdir()
@@ -274,7 +275,7 @@ def no_output(out: Path) -> bool:
 def test_bad_camera_depth_is_a_clear_error(street: dict[str, Path], tmp_path: Path,
                                            fill: float, match: str,
                                            caplog: pytest.LogCaptureFixture) -> None:
-    from meshedup.kitti import open_raw
+    from meshedup.io.kitti import open_raw
 
     seq = open_raw(street["raw"])
     bad = write_depth_store(tmp_path / "bad.zarr",
@@ -290,7 +291,7 @@ def test_bad_camera_depth_is_a_clear_error(street: dict[str, Path], tmp_path: Pa
 def test_camera_and_laser_truncations_are_separate(street: dict[str, Path],
                                                    monkeypatch: pytest.MonkeyPatch) -> None:
     """The camera volume is built with fusion.camera_sdf_trunc, the laser's with sdf_trunc."""
-    from meshedup.kitti import open_raw
+    from meshedup.io.kitti import open_raw
 
     seen, real = [], fusion.new_volume
 
@@ -308,7 +309,7 @@ def test_camera_and_laser_truncations_are_separate(street: dict[str, Path],
 
 
 def test_laser_out_of_range_is_a_clear_error(street: dict[str, Path]) -> None:
-    from meshedup.kitti import open_raw
+    from meshedup.io.kitti import open_raw
 
     # Nearest ground return is ~4 m away: a 2-2.5 m window holds no return in any frame.
     with pytest.raises(fusion.FusionError, match="laser volume.*no frame has valid depth"):
@@ -316,7 +317,7 @@ def test_laser_out_of_range_is_a_clear_error(street: dict[str, Path]) -> None:
 
 
 def test_wrong_store_shape_names_the_store(street: dict[str, Path], tmp_path: Path) -> None:
-    from meshedup.kitti import open_raw
+    from meshedup.io.kitti import open_raw
 
     bad = write_depth_store(tmp_path / "short.zarr", np.ones((2, rf.HEIGHT, rf.WIDTH), np.float32))
     with pytest.raises(StoreError, match="short.zarr"):
@@ -325,7 +326,7 @@ def test_wrong_store_shape_names_the_store(street: dict[str, Path], tmp_path: Pa
 
 def test_failed_stage_leaves_no_output(street: dict[str, Path], tmp_path: Path,
                                        monkeypatch: pytest.MonkeyPatch) -> None:
-    import meshedup.preview
+    import meshedup.recon.preview
 
     platforms = []
 
@@ -333,7 +334,7 @@ def test_failed_stage_leaves_no_output(street: dict[str, Path], tmp_path: Path,
         platforms.append(platform)
         raise RuntimeError("renderer died")
 
-    monkeypatch.setattr(meshedup.preview, "write_preview", broken)
+    monkeypatch.setattr(meshedup.recon.preview, "write_preview", broken)
     out = tmp_path / "fused"
     # a RuntimeError is a bug, not bad input: it propagates with its traceback (not exit 2)
     with pytest.raises(RuntimeError, match="renderer died"):

@@ -9,9 +9,9 @@ import pytest
 import xarray as xr
 
 from fixtures_learning import plane_frames, write_feature_store
-from meshedup import store
-from meshedup.groundtruth import build_groundtruth, delta_gt
-from meshedup.render.features import CHANNELS
+from meshedup.core import store
+from meshedup.targets.groundtruth import build_groundtruth, delta_gt
+from meshedup.core.channels import CHANNELS
 from pipeline import groundtruth as stage
 
 H, W = 12, 16

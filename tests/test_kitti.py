@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from meshedup import kitti
-from meshedup.kitti import KittiFormatError, KittiSequence
+from meshedup.io import kitti
+from meshedup.io.kitti import KittiFormatError, KittiSequence
 
 from conftest import kitti00_calib, write_tiny_sequence
 

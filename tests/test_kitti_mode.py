@@ -15,7 +15,9 @@ import sys
 
 import pytest
 
-from meshedup import kitti, store
+from meshedup.io import kitti
+
+from meshedup.core import store
 from project_copy import ROOT, TINY, env, make_copy, run
 
 pytestmark = pytest.mark.slow

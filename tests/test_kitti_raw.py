@@ -1,4 +1,4 @@
-"""KITTI raw synced drives (issue 12, item 1): oxts -> poses, calibration, named errors, the
+"""KITTI raw synced drives: oxts -> poses, calibration, named errors, the
 conversion to the odometry layout (library, CLI, synthesize stage), and the shared real snippet
 read back against its odometry copy."""
 
@@ -12,10 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from meshedup import kitti, kitti_raw
-from meshedup.cli import main as cli
-from meshedup.config import ConfigError, load_params
-from meshedup.kitti_raw import EARTH_RADIUS, RawFormatError, read_drive
+from meshedup.io import kitti
+
+from meshedup.io import kitti_raw
+from meshedup.apps.cli import main as cli
+from meshedup.core.config import ConfigError, load_params
+from meshedup.io.kitti_raw import EARTH_RADIUS, RawFormatError, read_drive
 from kitti_raw_fixtures import (P_RECT, SHARED, SHARED_SEQ, VELO_T, oxts_packet, shared_to_raw,
                                 write_tiny_drive)
 from project_copy import ROOT
@@ -101,8 +103,8 @@ def _replace(old: str, new: str):
 
 @pytest.mark.parametrize("rel, edit, match", [
     ("oxts/data/0000000001.txt", _remove, r"oxts/data/0000000001\.txt: file not found"),
-    ("velodyne_points/timestamps.txt", _append_line,
-     r"velodyne_points/timestamps\.txt: 4 timestamps but 3 files in .*velodyne_points/data"),
+    ("velodyne_points/timestamps.txt", _drop_line,
+     r"velodyne_points/timestamps\.txt: 2 timestamps but 3 files in .*velodyne_points/data"),
     ("image_03/timestamps.txt", _drop_line, r"image_03/timestamps\.txt: 2 timestamps but 3 files"),
     ("oxts/timestamps.txt", _replace("13:10:51", "13:1O:51"), r"oxts/timestamps\.txt:1: not a timestamp"),
     ("oxts/data/0000000002.txt", _replace("0.0 0.0 0.0\n", "\n"), r"0000000002\.txt: 27 oxts values, expected 30"),
@@ -115,6 +117,29 @@ def test_bad_drive_is_a_named_error(tmp_path, rel, edit, match):
     edit(drive / rel)
     with pytest.raises(RawFormatError, match=match):
         read_drive(drive)
+
+
+def test_timestamps_of_a_longer_recording_are_allowed(tmp_path):
+    """A published drive may list the timestamps of the whole recording but hold the files of a
+    part, with sensors' counts a little apart (drive 0009: 447 image, 443 scan timestamps, 51
+    frames): the range is taken from the files."""
+    drive = _drive(tmp_path)
+    for _ in range(2):
+        _append_line(drive / "image_02" / "timestamps.txt")
+    _append_line(drive / "velodyne_points" / "timestamps.txt")
+    d = read_drive(drive)
+    assert (d.first, d.last, len(d)) == (0, 2, 3)
+
+
+def test_a_step_selects_every_other_frame(tmp_path):
+    drive = _drive(tmp_path)
+    full, sel = read_drive(drive), read_drive(drive, first=0, last=2, step=2)
+    assert list(sel.frames) == [0, 2] and len(sel) == 2
+    assert sel.image_path(2, 1) == full.image_path(2, 2)
+    np.testing.assert_allclose(sel.poses[1], full.poses[2], atol=1e-12)
+    np.testing.assert_allclose(sel.times, full.times[[0, 2]])
+    with pytest.raises(RawFormatError, match="step must be >= 1"):
+        read_drive(drive, step=0)
 
 
 def test_errors_are_kitti_format_errors_and_name_the_range(tmp_path):

@@ -1,11 +1,12 @@
-"""Real KITTI, end to end (issue 12, item 2): the in-repo raw snippet (``tests/data/kitti_raw``,
-three frames of drive 2011_09_26_0013) through the real ``dvc.yaml`` with
-``data.source=kitti_raw``: convert + validate -> stereo -> fuse -> render -> groundtruth ->
-train -> evaluate (-> finetune, report).
+"""Real KITTI, end to end: the in-repo raw snippet (``tests/data/kitti_raw``,
+three frames of drive 2011_09_26_0013) through the real ``dvc.yaml``, the two KITTI layouts in
+one run (per-sequence ``data.inputs``): convert + validate -> stereo -> fuse -> render ->
+groundtruth -> train -> evaluate (-> finetune, report).
 
-Two sequences cut from the one drive, disjoint: ``13a`` = frame 0 (training), ``13b`` = frames
-1..2 (held out, fold ``13b``). Full-resolution stereo (1242x375, the default 128 disparities:
-depth from 3 m), features at the default scales 0.25 and 0.5, a one-epoch network.
+Two sequences cut from the one drive, disjoint: ``13a`` = frame 0 read as a KITTI *raw* drive
+(training), ``13b`` = frames 1..2 of the same frames written first as a KITTI *odometry*
+sequence (held out, fold ``13b``). Full-resolution stereo (1242x375, the default 128
+disparities: depth from 3 m), features at the default scales 0.25 and 0.5, a one-epoch network.
 """
 
 from __future__ import annotations
@@ -17,7 +18,11 @@ import re
 import numpy as np
 import pytest
 
-from meshedup import kitti, store
+from pathlib import Path
+
+from meshedup.io import kitti, kitti_raw
+
+from meshedup.core import store
 from project_copy import ROOT, TINY, json_floats, make_copy, run
 
 pytestmark = pytest.mark.slow
@@ -26,17 +31,23 @@ SNIPPET = ROOT / "tests/data/kitti_raw/2011_09_26/2011_09_26_drive_0013_sync"
 DRIVE = SNIPPET.relative_to(ROOT).as_posix()   # relative: resolved in the project copy
 SEQS = {"13a": (0, 0), "13b": (1, 2)}
 KEEP = ("train.", "model.", "evaluate.finetune_epochs", "render.workers", "fusion.")
-REAL: dict[str, object] = {
-    **{k: v for k, v in TINY.items() if k.startswith(KEEP) and k != "train.scale"},
-    "data.source": "kitti_raw",
-    "data.sequences": list(SEQS),
-    "folds": ["13b"],
-    "data.kitti_raw": [{"drive": DRIVE, "first": a, "last": b} for a, b in SEQS.values()],
-}
+def real_params(odometry_root: Path) -> dict[str, object]:
+    """13a from the raw drive, 13b a frame selection of the odometry tree (the same frames)."""
+    return {
+        **{k: v for k, v in TINY.items() if k.startswith(KEEP) and k != "train.scale"},
+        "data.source": "synthetic",   # every sequence below names its own source
+        "data.sequences": list(SEQS),
+        "folds": ["13b"],
+        "data.inputs": {"13a": {"source": "kitti_raw", "drive": DRIVE, "first": 0, "last": 0},
+                        "13b": {"source": "kitti", "root": str(odometry_root), "seq": "13",
+                                "first": 1, "last": 2}},
+    }
 
 
 def test_real_snippet_runs_through_the_whole_pipeline(tmp_path):
-    proj = make_copy(tmp_path / "proj", REAL)
+    odo = tmp_path / "odometry"
+    kitti_raw.convert(SNIPPET, odo, "13")          # the snippet as a KITTI odometry sequence
+    proj = make_copy(tmp_path / "proj", real_params(odo))
     res = run(["dvc", "repro"], proj)
     ran = {s.split("@")[0] for s in re.findall(r"Running stage '([^']+)'", res.stdout)}
     assert ran >= {"synthesize", "stereo", "fuse", "render", "groundtruth", "train", "evaluate",
@@ -45,7 +56,11 @@ def test_real_snippet_runs_through_the_whole_pipeline(tmp_path):
     for seq, (first, last) in SEQS.items():
         n = last - first + 1
         meta = json.loads((proj / f"data/raw/{seq}/meta.json").read_text())
-        assert (meta["source"], meta["first"], meta["last"], meta["frames"]) == ("kitti_raw", first, last, n)
+        if seq == "13a":
+            assert (meta["source"], meta["first"], meta["last"], meta["frames"]) == ("kitti_raw", first, last, n)
+        else:
+            assert (meta["source"], meta["frames_of"], meta["frames"]) == (
+                "kitti", {"seq": "13", "first": first, "last": last, "step": 1}, n)
         s = kitti.open_raw(proj / f"data/raw/{seq}").validate()
         assert len(s) == n and s.image_size == (1242, 375)
         np.testing.assert_allclose(s.poses[0], np.eye(4), atol=1e-12)   # world = cam0 of `first`
@@ -80,4 +95,4 @@ def test_real_snippet_runs_through_the_whole_pipeline(tmp_path):
             assert 0 < pooled["delta1"] <= 1 and 0 < pooled["rmse"] < math.inf, (scale, model, pooled)
         # the camera mesh has holes under the laser surface (the network's job), so holes exist
         assert m["baseline"]["holes"]["delta1"] == 0 and m["corrected"]["holes"]["delta1"] > 0
-    assert "Data: `kitti_raw`" in (proj / "data/report/report.md").read_text()
+    assert "13b" in (proj / "data/report/report.md").read_text()

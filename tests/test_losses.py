@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from meshedup.losses import berhu
+from meshedup.learn.losses import berhu
 
 
 def test_berhu_hand_computed_with_mask() -> None:

@@ -1,4 +1,4 @@
-"""Mesh metrics (meshedup.mesh_metrics) on hand-made meshes with known answers."""
+"""Mesh metrics (meshedup.eval.mesh_metrics) on hand-made meshes with known answers."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from meshedup import mesh_metrics as mm
-from meshedup.quality import scene_of
+from meshedup.eval import mesh_metrics as mm
+from meshedup.recon.quality import scene_of
 
 SIDE = 10.0
 """Square planes of SIDE x SIDE metres in z = const."""

@@ -1,4 +1,4 @@
-"""The mesh section of report.md (meshedup.mesh_report) on hand-made remesh metrics."""
+"""The mesh section of report.md (meshedup.report.meshes) on hand-made remesh metrics."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from meshedup import mesh_report
-from meshedup.store import StoreError
+from meshedup.report import meshes as mesh_report
+from meshedup.core.store import StoreError
 
 
 def metrics(f_corr: float, acc_corr: float) -> dict:

@@ -1,4 +1,4 @@
-"""Metrics against hand-computed values (meshedup.metrics)."""
+"""Metrics against hand-computed values (meshedup.depth.metrics)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from meshedup.config import load_params
-from meshedup.metrics import MetricAccumulator, MetricsError, Reference, correct, median_reference, nan_to_none
+from meshedup.core.config import load_params
+from meshedup.depth.metrics import MetricAccumulator, MetricsError, Reference, correct, median_reference, nan_to_none
 
 THR = (1.25, 1.25 ** 2, 1.25 ** 3)
 

@@ -5,18 +5,18 @@ from __future__ import annotations
 import pytest
 import torch
 
-from meshedup.config import load_params
-from meshedup.model import (CReLU, FCRN, FCRNSpec, build_model, count_parameters, fast_unpool_conv5x5,
+from meshedup.core.config import load_params
+from meshedup.learn.model import (CReLU, FCRN, FCRNSpec, build_model, count_parameters, fast_unpool_conv5x5,
                             fold_batchnorm, model_from_config, pad_to_stride, unpool_conv5x5_reference,
                             unpool_phase_weights)
-from meshedup.render.features import channels_of
+from meshedup.core.channels import channels_of
 
 PAPER_F = 10  # rgb 3 + invdepth 1 + area 1 + normal 3 + edge_ratio 1 + view_angle 1
 
 
 def table3_parameter_count(F: int) -> int:
     """Parameters of the paper's network counted from Table III by hand (independent of
-    meshedup.model): ResNet-50 encoder, five up-projections with CReLU (half filters before
+    meshedup.learn.model): ResNet-50 encoder, five up-projections with CReLU (half filters before
     it), final 3x3 conv with bias. BN: scale + shift per channel."""
     def conv(k: int, cin: int, cout: int, bias: bool = False) -> int:
         return k * k * cin * cout + (cout if bias else 0)

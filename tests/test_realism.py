@@ -1,4 +1,4 @@
-"""Realism statistics (meshedup.realism) and the rectification error of the generator."""
+"""Realism statistics (meshedup.eval.realism) and the rectification error of the generator."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from meshedup import realism
-from meshedup.config import ConfigError, load_params
+from meshedup.eval import realism
+from meshedup.core.config import ConfigError, load_params
 from meshedup.synth.generate import rectification_error
 
 PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
@@ -93,7 +93,7 @@ def test_bad_realism_params_name_the_key(override: str, key: str) -> None:
 
 
 def test_real_params_change_only_the_camera_truncation_and_the_rendering(params) -> None:
-    from meshedup.real_drive import real_params
+    from meshedup.eval.real_drive import real_params
 
     rp = real_params(params)
     assert rp.fusion.camera_sdf_trunc == params.realism.camera_sdf_trunc

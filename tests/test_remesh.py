@@ -1,4 +1,4 @@
-"""Re-fusion (meshedup.remesh): an exact depth image of a plane re-fuses to that plane; which
+"""Re-fusion (meshedup.eval.remesh): an exact depth image of a plane re-fuses to that plane; which
 pixels are integrated; the named input errors."""
 
 from __future__ import annotations
@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from meshedup import mesh_metrics as mm
-from meshedup import remesh
-from meshedup.config import load_params
-from meshedup.quality import scene_of
+from meshedup.eval import mesh_metrics as mm
+from meshedup.eval import remesh
+from meshedup.core.config import load_params
+from meshedup.recon.quality import scene_of
 
 ROOT = Path(__file__).resolve().parents[1]
 W, H, F = 160, 120, 100.0
@@ -61,7 +61,7 @@ def test_exact_depth_of_a_plane_refuses_to_that_plane(params) -> None:
 
 
 def test_depth_beyond_depth_max_is_not_integrated(params) -> None:
-    from meshedup.fusion import FusionError
+    from meshedup.recon.fusion import FusionError
 
     far = np.full((H, W), params.fusion.depth_max * 2, np.float32)
     with pytest.raises(FusionError, match="no frame has valid depth"):
@@ -109,7 +109,7 @@ def test_strongest_reference_errors_name_the_file(tmp_path: Path) -> None:
 
 
 def test_views_of_names_missing_attributes(tmp_path: Path) -> None:
-    from meshedup import store
+    from meshedup.core import store
 
     path = tmp_path / "f.zarr"
     store.create_group(path, {"poses": np.eye(4)[None]})
@@ -142,7 +142,7 @@ def _fold_inputs(root: Path, params, n: int = 3, sky: bool = False) -> remesh.In
     corrector fills them with the wall's inverse depth, as a nearest filler does."""
     import open3d as o3d
 
-    from meshedup import store
+    from meshedup.core import store
 
     scale = params.train.scale
     v = views(n, 0.5)
@@ -160,7 +160,7 @@ def _fold_inputs(root: Path, params, n: int = 3, sky: bool = False) -> remesh.In
         w.append(np.stack([np.ones_like(inv), inv_c]))
     w.close()
     pred = root / "eval" / "pred.zarr"
-    store.create_group(pred, {})
+    store.create_group(pred, {"model_scale": scale})
     w = store.FrameWriter(store.create_group(pred, {}, group=store.scale_group(scale)), "invdepth", n, (H, W), 4)
     for _ in range(n):
         w.append(inv)

@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from meshedup.config import load_params
-from meshedup.kitti import KittiFormatError
-from meshedup.render import fixtures as fx
+from meshedup.core.config import load_params
+from meshedup.io.kitti import KittiFormatError
+import render_fixtures as fx
 from meshedup.render.backends import BackendUnavailable, open_backend
 from meshedup.render.camera import Camera, pixel_rays, scale_intrinsics
-from meshedup.render.features import CHANNELS, ID_CHANNELS
+from meshedup.core.channels import CHANNELS, ID_CHANNELS
 from meshedup.render.sequence import open_inputs, render_frame, render_sequence
 from meshedup.render.triangles import MeshError, load_mesh, mesh_from_arrays, surface_features
 
@@ -324,7 +324,7 @@ def test_cv_to_gl_is_one_axis_flip_shared_by_every_gl_user() -> None:
     """``T_world_cam @ CV_TO_GL`` is the same camera with OpenGL axes: it looks along its -z
     (OpenCV's +z) with its +y up (OpenCV's -y); the synthetic cameras and the previews use
     the same matrix as the feature renderer."""
-    from meshedup import preview
+    from meshedup.recon import preview
     from meshedup.render import gl, pyrender_backend
     from meshedup.synth import camera as synth_camera
 
@@ -368,7 +368,7 @@ def test_stage_writes_readable_store_and_exr(tmp_path: Path) -> None:
     import xarray as xr
     import zarr
 
-    from meshedup.exr import frame_path, read_frame
+    from meshedup.io.exr import frame_path, read_frame
 
     raw, fused = _sequence(tmp_path)
     out, exr = tmp_path / "features.zarr", tmp_path / "features" / "exr"
@@ -386,7 +386,9 @@ def test_stage_writes_readable_store_and_exr(tmp_path: Path) -> None:
         assert g.attrs["width"] == w and g.attrs["height"] == h and g.attrs["scale"] == scale
         np.testing.assert_allclose(g.attrs["K"], scale_intrinsics(inputs.K, 128, 96, scale)[0])
         np.testing.assert_allclose(g.attrs["poses"], inputs.poses)
-        assert g.attrs["gl_renderer"] and g.attrs["backend"] == "pyrender"
+        # no machine description in the cached store (the renderer string is logged instead)
+        assert "gl_renderer" not in g.attrs and "gl_renderer" not in root.attrs
+        assert g.attrs["backend"] == "pyrender"
         assert set(g.attrs["mesh_sha256"]) == {"camera", "laser"}
         assert g.attrs["params"]["render"]["shard_frames"] == 2
         data = np.asarray(feats[:])
@@ -515,7 +517,7 @@ def test_sigkill_leaves_only_a_temporary(tmp_path: Path) -> None:
 
 _OSMESA_SCRIPT = """
 import numpy as np
-from meshedup.render import fixtures as fx
+import render_fixtures as fx
 from meshedup.render.backends import open_backend
 from meshedup.render.camera import Camera
 from meshedup.render.triangles import mesh_from_arrays
@@ -538,7 +540,7 @@ def test_osmesa_platform_gives_the_same_ids() -> None:
     import sys
 
     res = subprocess.run([sys.executable, "-c", _OSMESA_SCRIPT], capture_output=True, text=True,
-                         timeout=300)
+                         timeout=300, cwd=Path(__file__).resolve().parent)
     assert res.returncode == 0, res.stderr[-2000:]
     platform, covered, agree = res.stdout.split()
     # one view of ~10k pixels: sub-pixel snapping (see the EGL cross-check) moves a few edges

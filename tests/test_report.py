@@ -1,4 +1,4 @@
-"""Report over folds (meshedup.report, stage report): tables equal the per-fold metrics and means."""
+"""Report over folds (meshedup.report.summary, stage report): tables equal the per-fold metrics and means."""
 
 from __future__ import annotations
 
@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from eval_fixtures import ConstantPredictor, OraclePredictor, write_fold
-from meshedup.config import load_params
-from meshedup.evaluate import Figures, InferenceTiming, evaluate_fold
-from meshedup.report import build_report
-from meshedup.store import StoreError
+from meshedup.core.config import load_params
+from meshedup.eval.evaluate import Figures, InferenceTiming, evaluate_fold
+from meshedup.report.summary import build_report
+from meshedup.core.store import StoreError
 
 PARAMS = load_params("params.yaml", ["evaluate.figure_frames=1", "evaluate.timing_repeats=1"])
 
@@ -129,8 +129,8 @@ def test_report_stage_publishes_atomically(eval_root, tmp_path, caplog):
 
 
 def test_per_range_rows_pool_by_pixel_count(tmp_path):
-    from meshedup.report import pooled_ranges
-    from meshedup.store import write_json
+    from meshedup.report.summary import pooled_ranges
+    from meshedup.core.store import write_json
 
     a, b = tmp_path / "a.json", tmp_path / "b.json"
     write_json(a, [{"depth_m": 2.5, "range": "0-5 m", "pixels": 1, "corrected_rmse": 0.2, "corrected_delta1": 0.0}])

@@ -1,4 +1,4 @@
-"""The split scoring (meshedup.scoring): sets partition X, known per-set errors, truth sets,
+"""The split scoring (meshedup.depth.scoring): sets partition X, known per-set errors, truth sets,
 fills where no reference surface exists."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from meshedup.scoring import Scoreboard
+from meshedup.depth.scoring import Scoreboard
 
 THR = (1.25, 1.25 ** 2, 1.25 ** 3)
 MIN_INV = 1.0 / 200.0

@@ -1,5 +1,5 @@
 """Stage command lines: options may come before or after the trailing key=value overrides; exit
-statuses: bad input 2, a missing platform 3, a bug its traceback and 1 (issue 14, item 2)."""
+statuses: bad input 2, a missing platform 3, a bug its traceback and 1."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from meshedup.errors import EnvironmentUnavailable, InputError
+from meshedup.core.errors import EnvironmentUnavailable, InputError
 from pipeline._stage import run_stage
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -88,7 +88,7 @@ def test_traceback_variable_shows_input_errors_traceback(caplog, monkeypatch) ->
 
 _SCRIPT = """
 import sys
-from meshedup.errors import InputError
+from meshedup.core.errors import InputError
 from pipeline._stage import run_stage
 exc = {"input": InputError("data/x.zarr: bad input"), "bug": ValueError("shape (3,) != (4,)")}[sys.argv[1]]
 def main(args, params):
@@ -126,7 +126,7 @@ def test_project_errors_have_one_base() -> None:
     found = _error_classes()
     names = {name for _, name in found}
     assert {"ConfigError", "KittiFormatError", "StoreError", "DataError", "MetricsError", "ExrError",
-            "FusionError", "QualityError", "MeshError", "ReferenceError", "RendererUnavailable",
+            "FusionError", "QualityError", "MeshError", "FillerError", "RendererUnavailable",
             "BackendUnavailable"} <= names
     for module, name in found:
         cls = getattr(importlib.import_module(module), name)

@@ -1,4 +1,4 @@
-"""Stereo matching (meshedup.stereo, stage pipeline.stereo): analytic planes, schema, bad input."""
+"""Stereo matching (meshedup.recon.stereo, stage pipeline.stereo): analytic planes, schema, bad input."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 import recon_fixtures as rf
-from meshedup import stereo
-from meshedup.config import load_params
-from meshedup.store import open_group
+from meshedup.recon import stereo
+from meshedup.core.config import load_params
+from meshedup.core.store import open_group
 from pipeline import stereo as stage
 
 PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"

@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from meshedup import store
-from meshedup.store import StoreError
+from meshedup.core import store
+from meshedup.core.store import StoreError
 
 
 def _write_store(path: Path, n: int = 5, shard: int = 2) -> np.ndarray:
@@ -75,7 +75,7 @@ def test_replaces_previous_output_only_when_complete(tmp_path):
 def test_sigkill_leaves_no_output_and_next_run_cleans(tmp_path):
     out = tmp_path / "out.zarr"
     code = (
-        "import time, sys\nfrom meshedup import store\n"
+        "import time, sys\nfrom meshedup.core import store\n"
         f"with store.atomic_dir(r'{out}') as tmp:\n"
         "    (tmp / 'zarr.json').write_text('{}')\n    print('ready', flush=True)\n    time.sleep(60)\n"
     )

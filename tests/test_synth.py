@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from meshedup import kitti
-from meshedup.config import load_params
-from meshedup.errors import InputError
+from meshedup.io import kitti
+from meshedup.core.config import load_params
+from meshedup.core.errors import InputError
 from meshedup.synth import primitives as prim
 from meshedup.synth import textures as tx
 from meshedup.synth.camera import CameraRig

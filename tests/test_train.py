@@ -14,13 +14,13 @@ import torch
 import torch.multiprocessing as mp
 
 from fixtures_learning import TINY_OVERRIDES, write_sequences
-from meshedup import store
-from meshedup.config import load_params
-from meshedup.data import CropDataset, DataError, SequenceFrames, compute_stats, expand_features
-from meshedup.losses import berhu
-from meshedup.model import build_model, model_from_config
-from meshedup.predict import Predictor
-from meshedup.train import CHECKPOINT_NAME, OnEpoch, ValDepth, train_fold, train_model, validate
+from meshedup.core import store
+from meshedup.core.config import load_params
+from meshedup.learn.data import CropDataset, DataError, SequenceFrames, compute_stats, expand_features
+from meshedup.learn.losses import berhu
+from meshedup.learn.model import build_model, model_from_config
+from meshedup.learn.predict import Predictor
+from meshedup.learn.train import CHECKPOINT_NAME, OnEpoch, ValDepth, train_fold, train_model, validate
 from pipeline import train as stage
 from pipeline._stage import run_stage
 from pipeline.train import LiveLogger
@@ -105,7 +105,7 @@ def test_checkpoint_of_other_code_is_ignored(stores: tuple[Path, Path], tmp_path
                                              monkeypatch: pytest.MonkeyPatch) -> None:
     """A checkpoint left by an interrupted run of other code (same config and data) starts a
     fresh run: resuming would carry the other code's numerics into this model.pt."""
-    import meshedup.train as mt
+    import meshedup.learn.train as mt
 
     fdir, gdir = stores
     ck = tmp_path / "ck"
@@ -227,7 +227,7 @@ def test_finetune_with_reduced_features(stores: tuple[Path, Path], tmp_path: Pat
                      init_from=base.model_path, epochs=1, epochs_low=0)
     assert ft.epochs_run == 1
     pr = Predictor.load(ft.model_path)
-    from meshedup.prior import Prior, input_channels
+    from meshedup.learn.prior import Prior, input_channels
 
     assert pr.features == reduced and pr.channels == input_channels(expand_features(reduced), Prior.from_params(p))
     old = base.model.state_dict()
@@ -273,8 +273,8 @@ def test_prior_network_with_zero_output_is_the_filler(stores: tuple[Path, Path],
                                                       relative: bool) -> None:
     # model.prior: the network learns the residual over the filler; with its last layer zeroed
     # the predictor's corrected inverse depth is exactly the filled image
-    from meshedup.prior import PRIOR_CHANNELS
-    from meshedup.references import fill
+    from meshedup.learn.prior import PRIOR_CHANNELS
+    from meshedup.depth.fillers import fill
 
     fdir, gdir = stores
     mdir = tmp_path / "m"
@@ -303,9 +303,9 @@ def test_prior_network_with_zero_output_is_the_filler(stores: tuple[Path, Path],
 
 def test_predictor_folds_batchnorm_and_fills_once_per_batch(stores: tuple[Path, Path], tmp_path: Path,
                                                             monkeypatch: pytest.MonkeyPatch) -> None:
-    from meshedup.model import FCRN, FCRNSpec, pad_to_stride
-    from meshedup.predict import load_checkpoint
-    from meshedup.prior import Prior
+    from meshedup.learn.model import FCRN, FCRNSpec, pad_to_stride
+    from meshedup.learn.predict import load_checkpoint
+    from meshedup.learn.prior import Prior
 
     fdir, gdir = stores
     mdir = tmp_path / "m"
@@ -346,8 +346,8 @@ def test_predictor_folds_batchnorm_and_fills_once_per_batch(stores: tuple[Path, 
 def test_pieces_alone(stores: tuple[Path, Path]) -> None:
     """The trainer's pieces without the loop: data set-up uses training frames only, the run
     fingerprint follows what changes results and ignores what does not, one epoch trains."""
-    from meshedup.prior import Prior, input_channels
-    from meshedup.train import _Dist, prepare_data, run_fingerprint, train_epoch
+    from meshedup.learn.prior import Prior, input_channels
+    from meshedup.learn.train import _Dist, prepare_data, run_fingerprint, train_epoch
 
     fdir, gdir = stores
     p = params()

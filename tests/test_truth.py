@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from meshedup.config import load_params
-from meshedup.kitti import KittiFormatError
-from meshedup.render import fixtures as fx
+from meshedup.core.config import load_params
+from meshedup.io.kitti import KittiFormatError
+import render_fixtures as fx
 from meshedup.render.camera import pixel_rays, scale_intrinsics
-from meshedup.store import StoreError
-from meshedup.truth import BOX_MARGIN, render_truth
+from meshedup.core.store import StoreError
+from meshedup.targets.truth import BOX_MARGIN, render_truth
 
 PARAMS = Path(__file__).resolve().parents[1] / "params.yaml"
 W, H = 64, 48

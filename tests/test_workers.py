@@ -1,4 +1,4 @@
-"""meshedup.workers.ordered_map: order, bounded look-ahead, errors, and stopping early.
+"""meshedup.core.workers.ordered_map: order, bounded look-ahead, errors, and stopping early.
 
 The worker states below live in this module so the spawned workers can import them (pytest puts
 ``tests/`` on ``sys.path`` and spawn passes ``sys.path`` on).
@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from meshedup.workers import WorkerDied, ordered_map
+from meshedup.core.workers import WorkerDied, ordered_map
 
 
 class Affine:

@@ -11,7 +11,7 @@ from typing import Mapping, Protocol
 
 import numpy as np
 
-from meshedup.errors import EnvironmentUnavailable
+from meshedup.core.errors import EnvironmentUnavailable
 from meshedup.render.camera import Camera
 from meshedup.render.triangles import TriangleMesh
 

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from meshedup.errors import InputError
+from meshedup.core.errors import InputError
 
 
 @dataclass(frozen=True)

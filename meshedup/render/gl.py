@@ -8,11 +8,23 @@ import cannot be undone in-process), the other is used. A ``PYOPENGL_PLATFORM`` 
 the preferred platform is trusted as it is (set it to skip the ~1 s probe). Used by the
 synthetic camera renderer, the feature renderer and the fused-mesh previews alike, all on
 ``render.platform``; :data:`CV_TO_GL`, the camera-axis change they all need, is defined here once.
+
+Same pixels on every x86-64 CPU: Mesa's llvmpipe compiles its shaders for the CPU it runs on, and
+its output depends on the instruction set: with AVX it draws a few edge pixels differently from an
+SSE4.1-only CPU (measured: 1-8 pixels of a 310x94 image, up to 14 grey levels), and without
+SSE4.1 most pixels move by up to 10 grey levels. :func:`pin_llvmpipe_isa` (run by
+:func:`select_platform`, before any GL context exists) therefore sets
+``GALLIUM_OVERRIDE_CPU_CAPS=sse4.1`` unless the user has set it: llvmpipe then uses the same
+SSE4.1, 128-bit code path on every x86-64 CPU that has SSE4.1 (all since about 2008), a few
+per cent slower than AVX2 on the development machine. It has no effect on GPU drivers'
+rendering nor off x86 (llvmpipe on ARM takes its own NEON path, which this cannot match). The
+SIMD width alone (``LP_NATIVE_VECTOR_WIDTH`` 128 vs 256) changed no pixel (tests/test_cross_isa.py).
 """
 
 from __future__ import annotations
 
 import os
+import platform as _platform
 import subprocess
 import sys
 from functools import lru_cache
@@ -20,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from meshedup.errors import EnvironmentUnavailable
+from meshedup.core.errors import EnvironmentUnavailable
 
 PLATFORMS = ("egl", "osmesa")
 
@@ -28,6 +40,27 @@ CV_TO_GL = np.diag([1.0, -1.0, -1.0, 1.0])
 """OpenCV/KITTI camera axes (x right, y down, z forward; :mod:`meshedup.render.camera`) ->
 OpenGL camera axes (x right, y up, z backward): ``T_world_cam @ CV_TO_GL`` is the same pose with
 OpenGL axes, as pyrender wants it (the matrix is its own inverse)."""
+
+
+LLVMPIPE_CPU_CAPS_ENV = "GALLIUM_OVERRIDE_CPU_CAPS"
+LLVMPIPE_CPU_CAPS = "sse4.1"
+"""The instruction set llvmpipe is pinned to on x86 (Mesa masks every feature above it: AVX, AVX2,
+FMA, F16C, AVX-512), unless ``GALLIUM_OVERRIDE_CPU_CAPS`` is already set."""
+
+_X86 = ("x86_64", "amd64", "i386", "i486", "i586", "i686", "x86")
+
+
+def pin_llvmpipe_isa() -> str | None:
+    """Set ``GALLIUM_OVERRIDE_CPU_CAPS`` to :data:`LLVMPIPE_CPU_CAPS` on x86 when the user has not
+    set it (Mesa reads it when the driver loads, so this must precede the first GL context);
+    return the value in effect (None off x86 with none set)."""
+    current = os.environ.get(LLVMPIPE_CPU_CAPS_ENV)
+    if current is not None:
+        return current
+    if _platform.machine().lower() not in _X86:
+        return None
+    os.environ[LLVMPIPE_CPU_CAPS_ENV] = LLVMPIPE_CPU_CAPS
+    return LLVMPIPE_CPU_CAPS
 
 
 class RendererUnavailable(EnvironmentUnavailable):
@@ -51,9 +84,11 @@ def _probe(platform: str) -> bool:
 
 @lru_cache(maxsize=1)
 def select_platform(preferred: str = "egl") -> str:
-    """Set ``PYOPENGL_PLATFORM`` (once per process) and return the platform in use."""
+    """Set ``PYOPENGL_PLATFORM`` (once per process) and return the platform in use; pins
+    llvmpipe's instruction set first (:func:`pin_llvmpipe_isa`)."""
     if preferred not in PLATFORMS:
         raise ValueError(f"render.platform must be one of {PLATFORMS}, got '{preferred}'")
+    pin_llvmpipe_isa()
     current = os.environ.get("PYOPENGL_PLATFORM")
     if "OpenGL" in sys.modules:
         if current not in PLATFORMS:

@@ -2,10 +2,10 @@
 
 :func:`render_sequence` reads the meshes and the sequence, and for every scale streams frames
 into group ``s<scale>`` of a zarr store (``features`` (frame, channel, y, x) float32 with
-channels :data:`~meshedup.render.features.CHANNELS`, ``ids`` (frame, id_channel, y, x) int32
-with channels :data:`~meshedup.render.features.ID_CHANNELS`) and, optionally, one EXR per frame
+channels :data:`~meshedup.core.channels.CHANNELS`, ``ids`` (frame, id_channel, y, x) int32
+with channels :data:`~meshedup.core.channels.ID_CHANNELS`) and, optionally, one EXR per frame
 (``<exr_dir>/s<scale>/NNNNNN.exr``). Writing into temporaries and publishing them is the caller's
-job (``pipeline/render.py`` uses :func:`meshedup.store.atomic_dir`).
+job (``pipeline/render.py`` uses :func:`meshedup.core.store.atomic_dir`).
 
 Per frame (:func:`render_frame`): triangle ids of both meshes from the backend, features from
 the ids (:mod:`.triangles`), and ``rgb`` = image_2 resampled to the scale (area interpolation of
@@ -25,12 +25,12 @@ from typing import Any, Callable, Iterator, Mapping, Optional, Sequence
 
 import numpy as np
 
-from meshedup import workers
-from meshedup.config import Params, to_dict
-from meshedup.errors import InputError
+from meshedup.core import workers
+from meshedup.core.config import Params, to_dict
+from meshedup.core.errors import InputError
 from meshedup.render.backends import Backend, open_backend
 from meshedup.render.camera import Camera, pixel_rays, scale_intrinsics
-from meshedup.render.features import CHANNELS, ID_CHANNELS, unit_of
+from meshedup.core.channels import CHANNELS, ID_CHANNELS, unit_of
 from meshedup.render.triangles import TriangleMesh, load_mesh, sha256, surface_features
 
 log = logging.getLogger("meshedup")
@@ -112,7 +112,7 @@ def open_inputs(raw_dir: Path, fused_dir: Path) -> SequenceInputs:
         KittiFormatError / FileNotFoundError naming the file: missing meshes, pose count that
         does not match the images, unreadable calibration.
     """
-    from meshedup.kitti import open_raw
+    from meshedup.io.kitti import open_raw
 
     seq = open_raw(Path(raw_dir)).validate(cameras=(2,), velodyne=False)
     camera_ply, laser_ply = Path(fused_dir) / "camera.ply", Path(fused_dir) / "laser.ply"
@@ -130,7 +130,7 @@ class _FrameSource:
 
     def __init__(self, inputs: SequenceInputs, params: Params,
                  exr_dir: Optional[Path]) -> None:
-        from meshedup.kitti import open_raw
+        from meshedup.io.kitti import open_raw
 
         r = params.render
         self.inputs, self.A, self.exr_dir = inputs, float(params.data.A), exr_dir
@@ -164,7 +164,7 @@ class _FrameSource:
         feats, ids = render_frame(self.backend, self.meshes, camera, self.image(i), self.A, rays,
                                   self.depth_range)
         if self.exr_dir is not None:
-            from meshedup.exr import frame_path, write_frame
+            from meshedup.io.exr import frame_path, write_frame
 
             write_frame(frame_path(self.exr_dir, scale, i), feats, CHANNELS, K=K,
                         pose=self.inputs.poses[i], A=self.A, scale=scale, frame=i)
@@ -172,7 +172,7 @@ class _FrameSource:
 
 
 def _pooled_source(inputs: SequenceInputs, params: Params, exr_dir: Optional[Path]) -> _FrameSource:
-    """A pool worker's renderer (see :mod:`meshedup.workers`), its BLAS single-threaded for good
+    """A pool worker's renderer (see :mod:`meshedup.core.workers`), its BLAS single-threaded for good
     (the reason is in :func:`_rendered`) and, unless ``LP_NUM_THREADS`` is set, Mesa's llvmpipe
     rasterising in the worker's own thread: the pool already keeps every core busy, and
     llvmpipe's own threads (one per core in every worker) would only add hand-offs. The ids do
@@ -220,8 +220,8 @@ def render_sequence(inputs: SequenceInputs, params: Params, store: Path,
     Returns:
         Summary: frames, scales, seconds and frames/s per scale, backend, GL renderer.
     """
-    from meshedup.progress import progress
-    from meshedup.store import FrameWriter, create_group, scale_group
+    from meshedup.core.progress import progress
+    from meshedup.core.store import FrameWriter, create_group, scale_group
 
     r = params.render
     n = len(inputs.poses)
@@ -277,9 +277,9 @@ def render_sequence(inputs: SequenceInputs, params: Params, store: Path,
     for name, dt in seconds.items():
         log.info("%s: %d frames in %.1f s (%.1f frames/s, first frame's setup included)",
                  name, n, dt, n / dt)
-    root.attrs.update({"gl_renderer": renderer})
-    for scale in writers:
-        create_group(store, {"gl_renderer": renderer}, group=scale_group(scale))
+    # the renderer (GPU, driver, LLVM and vector width) describes the machine: logged and
+    # returned, never stored, so the cached store's bytes do not depend on the machine
+    log.info("rendered with %s", renderer)
     return {"frames": n, "scales": scales, "seconds": seconds, "total_seconds": total,
             "fps": {k: n / v for k, v in seconds.items()}, "backend": r.backend,
             "gl_renderer": renderer}

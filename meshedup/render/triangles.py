@@ -30,7 +30,7 @@ from typing import Optional
 
 import numpy as np
 
-from meshedup.errors import InputError
+from meshedup.core.errors import InputError
 from meshedup.render.camera import Camera
 
 MAX_TRIANGLES = (1 << 24) - 1

@@ -19,9 +19,10 @@ from typing import Any
 
 import numpy as np
 
-from meshedup.config import SynthConfig
-from meshedup.kitti import Calib
+from meshedup.core.config import SynthConfig
+from meshedup.io.kitti import Calib
 from meshedup.render.gl import CV_TO_GL, import_pyrender
+from meshedup.synth.exact import mm, norm
 from meshedup.synth.primitives import Part
 from meshedup.synth.scene import Lighting, Scene
 
@@ -42,7 +43,7 @@ def projections(cfg: SynthConfig) -> dict[int, np.ndarray]:
     out = {}
     for cam, tx in camera_offsets(cfg).items():
         Rt = np.hstack([np.eye(3), np.array([[tx], [0.0], [0.0]])])
-        out[cam] = K @ Rt
+        out[cam] = mm(K, Rt)
     return out
 
 
@@ -52,8 +53,8 @@ def shade(normals: np.ndarray, lighting: Lighting) -> np.ndarray:
     Linear irradiance ambient + sun_intensity * max(0, n . -sun_direction), gamma-encoded
     (1/2.2) so that it multiplies sRGB texture colours.
     """
-    d = lighting.sun_direction / np.linalg.norm(lighting.sun_direction)
-    lin = lighting.ambient + lighting.sun_intensity * np.maximum(0.0, -(normals @ d))
+    d = lighting.sun_direction / norm(lighting.sun_direction)
+    lin = lighting.ambient + lighting.sun_intensity * np.maximum(0.0, -mm(normals, d))
     return lin ** (1.0 / 2.2)
 
 
@@ -73,7 +74,7 @@ def _primitive(pyrender: Any, part: "_Merged", scene: Scene, cache: dict,
         tex = pyrender.Texture(source=scene.textures[part.material], source_channels="RGB")
         cache[part.material] = pyrender.MetallicRoughnessMaterial(
             baseColorTexture=tex, metallicFactor=0.0, roughnessFactor=1.0)
-    normals = part.normals if R_light is None else part.normals @ R_light.T
+    normals = part.normals if R_light is None else mm(part.normals, R_light.T)
     mult = part.colours * shade(normals, scene.lighting)[:, None]
     color = np.hstack([mult, np.ones((len(mult), 1))]).astype(np.float32)
     return pyrender.Primitive(positions=part.vertices.astype(np.float32),
@@ -143,7 +144,7 @@ class CameraRig:
             rgb (H, W, 3) uint8 (noise-free) and depth (H, W) float32 metres along the optical
             axis (0 where no surface).
         """
-        self.scene.set_pose(self.cam_node, T_G_cam @ CV_TO_GL)
+        self.scene.set_pose(self.cam_node, mm(T_G_cam, CV_TO_GL))
         rgb, depth = self.renderer.render(self.scene, flags=self._pyrender.RenderFlags.FLAT)
         h, w = self.cfg.image_height, self.cfg.image_width
         if rgb.shape != (h, w, 3):

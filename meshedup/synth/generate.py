@@ -4,8 +4,11 @@
 ``out_dir/dataset/poses/<seq>.txt``, ``out_dir/truth.ply`` (the true static scene, world frame =
 cam0 of the first pose, vertex colours) and ``out_dir/meta.json``. Everything follows from
 ``params.synth`` and the sequence's seed (:func:`seed_of`: ``synth.seeds[seq]``, else
-``synth.seed_base + int(seq)``): same params and seed give byte-identical files (on the same
-OpenGL renderer).
+``synth.seed_base + int(seq)``): same params and seed give byte-identical files, on any x86-64
+CPU with SSE4.1 and the same libraries (Mesa/LLVM, numpy, open3d): the geometry is computed
+without BLAS (:mod:`meshedup.synth.exact`), llvmpipe is pinned to one instruction set
+(:func:`meshedup.render.gl.pin_llvmpipe_isa`), and meta.json describes no machine (the GL
+renderer string and the timings go to the log). tests/test_cross_isa.py checks it.
 
 Moving cars are rendered and scanned at their per-frame poses but are NOT in truth.ply (there is
 no single static pose for them); their per-frame world poses and sizes are in meta.json.
@@ -22,11 +25,12 @@ from typing import Any
 
 import numpy as np
 
-from meshedup import kitti
-from meshedup.config import Params, SynthConfig, to_dict
-from meshedup.errors import InputError
-from meshedup.store import write_json
+from meshedup.io import kitti
+from meshedup.core.config import Params, SynthConfig, to_dict
+from meshedup.core.errors import InputError
+from meshedup.core.store import write_json
 from meshedup.synth.camera import CameraRig, add_noise, make_calib, to_grey
+from meshedup.synth.exact import mm, rigid_inverse
 from meshedup.synth.lidar import Lidar, true_T_cam0_velo, written_T_cam0_velo
 from meshedup.synth.scene import Scene, build_scene, truth_mesh
 from meshedup.synth.trajectory import Trajectory, make_centreline, make_trajectory, rotation, travel
@@ -113,7 +117,7 @@ def write_truth_ply(path: Path, seqd: SynthPlan) -> None:
 
     v, f, c = truth_mesh(seqd.scene)
     T = seqd.trajectory.T_W_G
-    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v @ T[:3, :3].T + T[:3, 3]),
+    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(mm(v, T[:3, :3].T) + T[:3, 3]),
                                      o3d.utility.Vector3iVector(f.astype(np.int32)))
     mesh.vertex_colors = o3d.utility.Vector3dVector(c.astype(np.float64) / 255.0)
     if not o3d.io.write_triangle_mesh(str(path), mesh, write_ascii=False, compressed=False,
@@ -122,7 +126,7 @@ def write_truth_ply(path: Path, seqd: SynthPlan) -> None:
 
 
 def write_png(path: Path, image: np.ndarray, level: int) -> None:
-    """Like :func:`meshedup.kitti.write_image`, with the zlib level from ``synth.png_compression``."""
+    """Like :func:`meshedup.io.kitti.write_image`, with the zlib level from ``synth.png_compression``."""
     from PIL import Image
 
     if not 0 <= level <= 9:
@@ -155,7 +159,11 @@ def generate_sequence(params: Params, seq: str, out_dir: Path,
         wrap: wraps the frame iterator (e.g. a progress bar).
 
     Returns:
-        meta.json's content, plus ``timings`` (seconds per phase, not written to meta.json).
+        meta.json's content, plus ``timings`` (seconds per phase) and ``gl_renderer`` (the
+        OpenGL vendor / renderer string), neither written to meta.json: meta.json is part of
+        the stage's cached output, so it holds nothing that describes the machine (renderer,
+        CPU, timings), and the same params give the same bytes on any machine whose renderer
+        draws the same pixels.
     """
     cfg = params.synth
     check_seeds(cfg, [*params.data.sequences, seq])
@@ -174,8 +182,8 @@ def generate_sequence(params: Params, seq: str, out_dir: Path,
     rig = CameraRig(seqd.scene, cfg, params.render.platform)
     lidar = Lidar(seqd.scene, cfg)
     timer = FrameTimer()
-    T_cam0_cam = {cam: np.linalg.inv(seqd.calib.T_cam_cam0(cam)) for cam in range(4)}
-    T_cam0_cam[3] = T_cam0_cam[3] @ rectification_error(cfg.stereo_yaw_deg)
+    T_cam0_cam = {cam: rigid_inverse(seqd.calib.T_cam_cam0(cam)) for cam in range(4)}
+    T_cam0_cam[3] = mm(T_cam0_cam[3], rectification_error(cfg.stereo_yaw_deg))
     try:
         gl = rig.gl_renderer()
         for i in wrap(range(cfg.frames)):
@@ -184,10 +192,10 @@ def generate_sequence(params: Params, seq: str, out_dir: Path,
             T_G_cam0 = seqd.trajectory.T_G_cam0[i]
             images = {}
             for cam in (2, 3, 0, 1):
-                rgb, _ = rig.render(T_G_cam0 @ T_cam0_cam[cam])
+                rgb, _ = rig.render(mm(T_G_cam0, T_cam0_cam[cam]))
                 images[cam] = rgb if cam >= 2 else to_grey(rgb)
             t = timer.add("render", t)
-            scan = lidar.scan(T_G_cam0 @ seqd.T_cam0_velo_true, i,
+            scan = lidar.scan(mm(T_G_cam0, seqd.T_cam0_velo_true), i,
                               np.random.default_rng([seqd.seed, STREAM_LIDAR, i]))
             t = timer.add("lidar", t)
             for cam, img in images.items():
@@ -208,10 +216,9 @@ def generate_sequence(params: Params, seq: str, out_dir: Path,
         "truth": TRUTH_NOTE,
         "T_cam0_velo_true": seqd.T_cam0_velo_true.tolist(),
         "layout": seqd.scene.layout,
-        "moving_cars": [{"size_lwh": list(c.size), "poses_world": (T_W_G[None] @ c.poses).tolist()}
+        "moving_cars": [{"size_lwh": list(c.size), "poses_world": mm(T_W_G[None], c.poses).tolist()}
                         for c in seqd.scene.moving],
-        "gl_renderer": gl,
         "params": {"synth": to_dict(params)["synth"], "render": {"platform": params.render.platform}},
     }
     write_json(out_dir / kitti.META_FILE, meta)
-    return dict(meta, timings=dict(timer.total))
+    return dict(meta, timings=dict(timer.total), gl_renderer=gl)

@@ -16,8 +16,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from meshedup.config import SynthConfig
-from meshedup.errors import InputError
+from meshedup.core.config import SynthConfig
+from meshedup.core.errors import InputError
+from meshedup.synth.exact import mm
 from meshedup.synth.primitives import Part
 from meshedup.synth.scene import Scene
 from meshedup.synth.trajectory import R_BODY_CAM, rotation
@@ -43,7 +44,7 @@ def written_T_cam0_velo(cfg: SynthConfig, rng: np.random.Generator) -> np.ndarra
     axis = rng.standard_normal(3)
     E = np.eye(4)
     E[:3, :3] = rotation(axis, cfg.calib_error_deg)
-    return E @ T
+    return mm(E, T)
 
 
 def beam_directions(cfg: SynthConfig) -> np.ndarray:
@@ -66,7 +67,7 @@ def _albedo(scene: Scene, parts: list[Part]) -> np.ndarray:
 def _triangles(parts: list[Part], T: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     verts, faces, off = [], [], 0
     for p in parts:
-        v = p.vertices if T is None else p.vertices @ T[:3, :3].T + T[:3, 3]
+        v = p.vertices if T is None else mm(p.vertices, T[:3, :3].T) + T[:3, 3]
         verts.append(v)
         faces.append(p.faces + off)
         off += len(v)
@@ -102,7 +103,7 @@ class Lidar:
         """
         lc = self.cfg.lidar
         R, origin = T_G_velo[:3, :3], T_G_velo[:3, 3]
-        dirs_g = self.dirs @ R.T
+        dirs_g = mm(self.dirs, R.T)
         hit = self._cast(self.static, origin, dirs_g)
         t = hit["t_hit"].astype(np.float64)
         albedo = np.where(np.isfinite(t), self.static_albedo[np.minimum(hit["primitive_ids"],

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from meshedup.synth.exact import mm, norm
+
 UP = np.array([0.0, 0.0, 1.0])
 
 
@@ -38,7 +40,7 @@ class Part:
     def transformed(self, T: np.ndarray) -> "Part":
         """Copy moved by the rigid 4x4 ``T`` (uv unchanged)."""
         R, t = T[:3, :3], T[:3, 3]
-        return Part(self.vertices @ R.T + t, self.faces, self.normals @ R.T, self.uv,
+        return Part(mm(self.vertices, R.T) + t, self.faces, mm(self.normals, R.T), self.uv,
                     self.material, self.tint)
 
 
@@ -62,8 +64,8 @@ def quad(p0: np.ndarray, eu: np.ndarray, ev: np.ndarray, su: float, sv: float, m
     p0, eu, ev = (np.asarray(a, dtype=np.float64) for a in (p0, eu, ev))
     v = np.array([p0, p0 + su * eu, p0 + su * eu + sv * ev, p0 + sv * ev])
     n = np.cross(eu, ev)
-    n = n / np.linalg.norm(n)
-    uv = np.stack([v @ eu, v @ ev], axis=1)
+    n = n / norm(n)
+    uv = np.stack([mm(v, eu), mm(v, ev)], axis=1)
     return Part(v, np.array([[0, 1, 2], [0, 2, 3]]), np.tile(n, (4, 1)), uv, material, tint)
 
 
@@ -93,7 +95,7 @@ def box(origin: np.ndarray, R: np.ndarray, size: tuple[float, float, float], mat
 def frame_from_x(ex: np.ndarray) -> np.ndarray:
     """Right-handed rotation whose x axis is the horizontal unit vector ``ex`` and z is up."""
     ex = np.asarray(ex, dtype=np.float64)
-    ex = ex / np.linalg.norm(ex)
+    ex = ex / norm(ex)
     ey = np.cross(UP, ex)
     return np.stack([ex, ey, UP], axis=1)
 
@@ -103,10 +105,10 @@ def cylinder(base: np.ndarray, axis: np.ndarray, radius: float, height: float, s
     """Capped cylinder from ``base`` along unit ``axis`` (smooth side normals, flat top cap)."""
     base = np.asarray(base, dtype=np.float64)
     a = np.asarray(axis, dtype=np.float64)
-    a = a / np.linalg.norm(a)
+    a = a / norm(a)
     ref = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     u = np.cross(a, ref)
-    u /= np.linalg.norm(u)
+    u /= norm(u)
     w = np.cross(a, u)
     ang = np.linspace(0.0, 2.0 * np.pi, segments + 1)
     radial = np.cos(ang)[:, None] * u + np.sin(ang)[:, None] * w           # (S+1, 3)

@@ -13,9 +13,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from meshedup.config import SynthConfig
-from meshedup.errors import InputError
+from meshedup.core.config import SynthConfig
+from meshedup.core.errors import InputError
 from meshedup.synth import textures as tx
+from meshedup.synth.exact import mm, norm
 from meshedup.synth.primitives import UP, Part, blob, box, concat, cylinder, frame_from_x, quad
 from meshedup.synth.trajectory import Centreline, lane_centre, uniform
 
@@ -148,16 +149,16 @@ def _building(cfg: SynthConfig, rng: np.random.Generator, line: Centreline, s0: 
     pa, pb = line.offset(s0, side * d_front), line.offset(s1, side * d_front)
     out_dir = np.append(side * line.normal(0.5 * (s0 + s1)), 0.0)
     ex = pb - pa
-    if np.dot(np.cross(out_dir, UP), ex) < 0:
+    if mm(np.cross(out_dir, UP), ex) < 0:
         pa, pb, ex = pb, pa, -ex
-    L = float(np.linalg.norm(ex))
+    L = float(norm(ex))
     R = frame_from_x(ex)
     ey = R[:, 1]
-    if np.dot(ey, out_dir) < 0:
+    if mm(ey, out_dir) < 0:
         raise AssertionError("facade frame does not face the street")
     ss = np.linspace(s0, s1, FACADE_SAMPLES)
     q = line.offset(ss, side * d_front * np.ones_like(ss))
-    push = max(0.0, float(np.max((q - pa) @ ey)))
+    push = max(0.0, float(np.max(mm(q - pa, ey))))
     origin = pa + push * ey
     H = float(uniform(rng, sc.building_height))
     D = float(uniform(rng, sc.building_depth))
@@ -175,7 +176,7 @@ def _building(cfg: SynthConfig, rng: np.random.Generator, line: Centreline, s0: 
     door_col = int(rng.integers(cols))
 
     def at(x: float, y: float, z: float) -> np.ndarray:
-        return origin + R @ np.array([x, y, z])
+        return origin + mm(R, np.array([x, y, z]))
 
     walls: list[Part] = []
     glass: list[Part] = []
@@ -227,7 +228,7 @@ def _fence(cfg: SynthConfig, rng: np.random.Generator, line: Centreline, s0: flo
     for a, b in zip(ss[:-1], ss[1:]):
         pa, pb = line.offset(a, side * d, z0), line.offset(b, side * d, z0)
         ex = pb - pa
-        L = float(np.linalg.norm(ex))
+        L = float(norm(ex))
         R = frame_from_x(ex)
         parts.append(box(pa - 0.5 * post * (R[:, 0] + R[:, 1]), R, (post, post, h + 0.1), "wood", tint))
         for zr in sc.fence_rails:

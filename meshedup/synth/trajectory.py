@@ -12,8 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from meshedup.config import SynthConfig
-from meshedup.errors import InputError
+from meshedup.core.config import SynthConfig
+from meshedup.core.errors import InputError
+from meshedup.synth.exact import mm, norm, rigid_inverse
 
 R_BODY_CAM = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 """Camera axes (x right, y down, z forward) in the body frame (x forward, y left, z up)."""
@@ -78,15 +79,15 @@ def make_centreline(cfg: SynthConfig, rng: np.random.Generator, s_min: float, s_
     p0 = np.array([np.interp(0.0, s, xy[:, 0]), np.interp(0.0, s, xy[:, 1])])
     c, sn = np.cos(-h0), np.sin(-h0)
     Rz = np.array([[c, -sn], [sn, c]])
-    return Centreline(s=s, xy=(xy - p0) @ Rz.T, heading=heading - h0)
+    return Centreline(s=s, xy=mm(xy - p0, Rz.T), heading=heading - h0)
 
 
 def _rot(axis: np.ndarray, angle: float) -> np.ndarray:
     """Rodrigues rotation (3x3) about unit ``axis`` by ``angle`` radians."""
     a = np.asarray(axis, dtype=np.float64)
-    a = a / np.linalg.norm(a)
+    a = a / norm(a)
     K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * mm(K, K)
 
 
 @dataclass
@@ -100,11 +101,11 @@ class Trajectory:
     @property
     def T_W_G(self) -> np.ndarray:
         """4x4 from the ground frame to the KITTI world frame (cam0 of frame 0)."""
-        return np.linalg.inv(self.T_G_cam0[0])
+        return rigid_inverse(self.T_G_cam0[0])
 
     def poses_world(self) -> np.ndarray:
         """(F, 4, 4) cam0 -> world (KITTI poses file)."""
-        return self.T_W_G[None] @ self.T_G_cam0
+        return mm(self.T_W_G[None], self.T_G_cam0)
 
 
 def lane_centre(cfg: SynthConfig, lane: int) -> float:
@@ -136,8 +137,8 @@ def make_trajectory(cfg: SynthConfig, line: Centreline, s: np.ndarray, rng: np.r
     for i in range(n):
         c, sn = np.cos(heading[i]), np.sin(heading[i])
         R_body = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]])
-        R_body = R_body @ _rot(np.array([0.0, 1.0, 0.0]), pitch[i]) @ _rot(np.array([1.0, 0.0, 0.0]), roll[i])
-        T[i, :3, :3] = R_body @ R_BODY_CAM
+        R_body = mm(mm(R_body, _rot(np.array([0.0, 1.0, 0.0]), pitch[i])), _rot(np.array([1.0, 0.0, 0.0]), roll[i]))
+        T[i, :3, :3] = mm(R_body, R_BODY_CAM)
         T[i, :3, 3] = line.offset(s[i], d[i], v.cam0_height)
     return Trajectory(s=s, d=d, T_G_cam0=T)
 

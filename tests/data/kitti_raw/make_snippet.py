@@ -24,8 +24,8 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from meshedup import kitti
-from meshedup.kitti_raw import (OXTS, RAW_CAMERAS, SENSORS, VELODYNE, raw_frame_name,
+from meshedup.io import kitti
+from meshedup.io.kitti_raw import (OXTS, RAW_CAMERAS, SENSORS, VELODYNE, raw_frame_name,
                                 read_raw_calib)
 
 MARGIN_PX = 64

@@ -1,0 +1,1 @@
+"""The `meshedup` command: inspect, convert, correct."""

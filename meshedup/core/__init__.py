@@ -1,0 +1,1 @@
+"""Configuration, errors, the artefact store, channels, progress, worker pools, device."""

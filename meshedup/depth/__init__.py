@@ -1,0 +1,1 @@
+"""Depth-image metrics, the non-learnt references (fillers) and the scoreboard."""

@@ -1,0 +1,1 @@
+"""Evaluation: fold evaluation, re-fusion of corrected depth, mesh metrics, realism, figures."""

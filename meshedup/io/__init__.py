@@ -1,0 +1,1 @@
+"""Readers and writers: KITTI odometry and raw layouts, EXR."""

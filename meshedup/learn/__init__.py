@@ -1,0 +1,1 @@
+"""Learning: dataset, FCRN model, losses, prior, training, the predictor."""

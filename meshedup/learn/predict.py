@@ -1,0 +1,226 @@
+"""Inference with a trained model: ``model.pt`` -> Δ* for full feature-store frames.
+
+``model.pt`` (written by :mod:`meshedup.learn.train`) is a plain dict loadable with
+``torch.load(path, weights_only=True)``:
+
+- ``format``: ``"meshedup-fcrn/1"``;
+- ``state_dict``: FCRN weights; ``spec``: :class:`meshedup.learn.model.FCRNSpec` as a dict;
+- ``features``: feature groups (``data.features`` it was trained with); ``channels``: the
+  network's input channel names, in order (the features' channels, then with a prior
+  :data:`meshedup.learn.prior.PRIOR_CHANNELS`); ``norm``: :class:`meshedup.learn.data.NormStats` as a dict;
+- ``prior``: ``model.prior`` (a filler name or ``none``) and ``references``: the fillers'
+  settings; with a prior the network's output is the residual over the filler (Δ* = offset +
+  scale * output; ``relative``: ``model.relative``, scale = the filled inverse depth, else 1);
+- ``scale``: the feature scale it was trained on; ``A``: inverse-depth scale of its data;
+- ``train_sequences``, ``history`` (per-epoch metrics), ``params`` (model/train/data sections).
+
+Example::
+
+    p = Predictor.load(Path("data/models/06/model.pt"))
+    g = meshedup.core.store.open_group(features_zarr, "s0.5")
+    delta = p.predict(g["features"][:4], g["features"].attrs["channels"], disabled=["area"])
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Sequence
+
+import numpy as np
+import torch
+
+from meshedup.learn.data import DataError, NormStats, expand_features
+from meshedup.core.errors import InputError
+from meshedup.learn.prior import PRIOR_CHANNELS, Prior, input_channels
+from meshedup.learn.model import FCRN, FCRNSpec, STRIDE, fold_batchnorm
+from meshedup.core.channels import FEATURES
+
+if TYPE_CHECKING:
+    from meshedup.core.config import Params
+
+MODEL_FORMAT = "meshedup-fcrn/1"
+
+
+def load_checkpoint(path: Path) -> dict[str, Any]:
+    """Read ``model.pt``; DataError naming the file if it is missing or not a model."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: model file not found")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise DataError(f"{path}: cannot read model ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(ckpt, dict) or ckpt.get("format") != MODEL_FORMAT:
+        raise DataError(f"{path}: not a {MODEL_FORMAT} model file")
+    return ckpt
+
+
+def serving_model(model: FCRN, device: torch.device, channels_last: bool = False) -> FCRN:
+    """The network as :class:`Predictor` runs it: BatchNorm folded (:func:`fold_batchnorm`), in
+    eval mode on ``device``, in channels-last memory if ``channels_last`` (a copy; ``model``
+    is unchanged)."""
+    served = fold_batchnorm(model).to(device).eval()
+    return served.to(memory_format=torch.channels_last) if channels_last else served
+
+
+@dataclass
+class Predictor:
+    """A trained FCRN with its normalisation, in eval mode.
+
+    :meth:`load` folds every BatchNorm into its convolution (:func:`meshedup.learn.model.fold_batchnorm`:
+    the same function up to float rounding, about half the CPU time) and, with
+    ``channels_last``, serves the network in channels-last (NHWC) memory, which oneDNN runs
+    faster for the cpu profile's narrow layers (the same function up to float rounding; see
+    ``evaluate.channels_last``). The prior's channels of the last batch are kept, so the
+    feature ablation's passes over the same frames compute the filler once.
+
+    Attributes:
+        features: feature groups, in order. channels: their channel names (network input).
+        scale: feature scale the model was trained on. stats: normalisation.
+        batch: frames per forward pass. channels_last: the model and its inputs are NHWC.
+    """
+
+    model: FCRN
+    features: list[str]
+    channels: list[str]
+    scale: float
+    stats: NormStats
+    device: torch.device = field(default_factory=lambda: torch.device("cpu"))
+    batch: int = 4
+    meta: dict[str, Any] = field(default_factory=dict)
+    prior: Prior | None = None
+    channels_last: bool = False
+    _prior_memo: tuple[Any, Any] | None = field(default=None, repr=False, compare=False)
+
+    @classmethod
+    def load(cls, model_pt: Path, device: str | torch.device = "cpu", batch: int | None = None,
+             channels_last: bool = False) -> "Predictor":
+        """Load ``model_pt``; checks that features, channels and normalisation agree."""
+        ckpt = load_checkpoint(model_pt)
+        features = list(ckpt["features"])
+        channels = list(ckpt["channels"])
+        try:
+            prior = Prior.from_checkpoint(ckpt)
+        except InputError as exc:  # name the file
+            raise DataError(f"{model_pt}: {exc}") from exc
+        if input_channels(expand_features(features), prior) != channels:
+            raise DataError(f"{model_pt}: channels {channels} do not match features {features}")
+        stats = NormStats.from_dict(ckpt["norm"])
+        stats.check(channels, f"{model_pt} normalisation")
+        spec = FCRNSpec.from_dict(ckpt["spec"])
+        if spec.in_channels != len(channels):
+            raise DataError(f"{model_pt}: network has {spec.in_channels} inputs, {len(channels)} channels")
+        model = FCRN(spec)
+        model.load_state_dict(ckpt["state_dict"])
+        dev = torch.device(device)
+        model = serving_model(model, dev, channels_last)
+        meta = {k: ckpt.get(k) for k in ("train_sequences", "history", "params", "A", "surface_offset",
+                                         "fallback")}
+        return cls(model, features, channels, float(ckpt["scale"]), stats, dev,
+                   int(batch or ckpt.get("infer_batch", 4)), meta, prior, bool(channels_last))
+
+    def input_tensor(self, features: np.ndarray, channels: Sequence[str],
+                     disabled: Sequence[str] = ()) -> tuple[np.ndarray, tuple[int, int], Any]:
+        """The network's input for ``(N, C_store, H, W)`` store frames: the model's channels
+        selected (and with a prior, computed), normalised, channels of ``disabled`` groups set
+        to 0 (= their training mean), replicate-padded at the bottom/right to the stride.
+
+        Returns ``(x, (H, W), offset)``: ``x`` is ``(N, C, Hp, Wp)`` float32, laid out
+        channels-last in memory if :attr:`channels_last` (one buffer, written once: no
+        separate pad or layout copy); ``offset`` is the prior's ``(offset, scale)`` or None."""
+        if features.ndim != 4 or features.shape[1] != len(channels):
+            raise DataError(f"predict: features must be (N, {len(channels)}, H, W) matching "
+                            f"`channels`, got shape {features.shape}")
+        channels = list(channels)
+        own = [c for c in self.channels if c not in PRIOR_CHANNELS]
+        missing = [c for c in own + (["invdepth"] if self.prior is not None else []) if c not in channels]
+        if missing:
+            raise DataError(f"predict: store channels lack {missing} that the model was "
+                            f"trained on (model: {self.channels}; store: {channels})")
+        bad = [g for g in disabled if g not in FEATURES]
+        if bad:
+            raise DataError(f"predict: unknown feature group(s) to disable {bad}; known {sorted(FEATURES)}")
+        unused = [g for g in disabled if g not in self.features]
+        if unused:
+            raise DataError(f"predict: cannot disable {unused}: the model uses only {self.features}")
+        n, (h, w), c = features.shape[0], features.shape[2:], len(self.channels)
+        hp, wp = h + (-h) % STRIDE, w + (-w) % STRIDE
+        if self.channels_last:
+            x = np.empty((n, hp, wp, c), dtype=np.float32).transpose(0, 3, 1, 2)
+        else:
+            x = np.empty((n, c, hp, wp), dtype=np.float32)
+        inner = x[:, :, :h, :w]
+        for j, name in enumerate(own):
+            inner[:, j] = features[:, channels.index(name)]
+        offset = None
+        if self.prior is not None:
+            pri, off, scale = self._prior_inputs(features[:, channels.index("invdepth")])
+            offset = (off, scale)
+            inner[:, len(own):] = pri
+        # in place: the same float32 operations as NormStats.apply, without its temporaries
+        inner -= self.stats.mean[:, None, None]
+        inner /= self.stats.std[:, None, None]
+        off = set(expand_features(list(disabled))) if disabled else set()
+        for j, name in enumerate(self.channels):
+            if name in off:
+                inner[:, j] = 0.0
+        if not np.isfinite(inner).all():
+            raise DataError("predict: non-finite feature values")
+        x[:, :, h:, :w] = inner[:, :, h - 1:h]       # replicate padding, as pad_to_stride
+        x[:, :, :, w:] = x[:, :, :, w - 1:w]
+        return x, (h, w), offset
+
+    def _prior_inputs(self, inv_c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`Prior.inputs`, computed once for the same frames (keyed by their bytes)."""
+        assert self.prior is not None
+        inv_c = np.ascontiguousarray(inv_c, dtype=np.float32)
+        key = (inv_c.shape, hashlib.blake2b(inv_c.tobytes(), digest_size=16).digest())
+        if self._prior_memo is None or self._prior_memo[0] != key:
+            self._prior_memo = (key, self.prior.inputs(inv_c))
+        return self._prior_memo[1]
+
+    def predict(self, features: np.ndarray, channels: Sequence[str],
+                disabled: Sequence[str] = ()) -> np.ndarray:
+        """Δ* for full frames.
+
+        Args:
+            features: ``(N, C_store, H, W)`` float32, a feature store's ``features`` frames.
+            channels: the store's channel names (its ``channels`` attribute), ``C_store`` long.
+            disabled: feature groups to switch off (set to their training mean).
+        Returns:
+            ``(N, H, W)`` float32, predicted inverse-depth error Δ* (A/m, the model's A) on
+            every pixel (mask it yourself); corrected inverse depth = ``invdepth - Δ*``.
+        """
+        x, (h, w), offset = self.input_tensor(features, channels, disabled)
+        if self.meta.get("fallback"):  # the network did not beat its prior: the prior's Δ*
+            return (np.zeros((x.shape[0], h, w), np.float32) if offset is None
+                    else offset[0].astype(np.float32, copy=True))
+        out = np.empty((x.shape[0], h, w), dtype=np.float32)
+        with torch.inference_mode():
+            for s in range(0, x.shape[0], self.batch):
+                xb = torch.from_numpy(x[s:s + self.batch]).to(self.device)
+                out[s:s + self.batch] = self.model(xb)[:, 0, :h, :w].float().cpu().numpy()
+        return out if offset is None else offset[0] + offset[1] * out
+
+
+def load_fold_predictor(model_pt: Path, fold: str, params: "Params") -> Predictor:
+    """Load a fold's ``model.pt`` on ``train.device`` for scoring held-out sequence ``fold``;
+    refuses a model trained on that sequence or with another ``data.A`` (DataError naming
+    the file)."""
+    from meshedup.core.device import select_device
+
+    model_pt = Path(model_pt)
+    device = select_device(params.train.device, params.train.threads)
+    p = Predictor.load(model_pt, device=device, batch=params.evaluate.batch_frames,
+                       channels_last=params.evaluate.channels_last)
+    # train_sequences holds sequence names or their feature-store paths (<seq>.zarr)
+    trained_on = [Path(str(s)).name.removesuffix(".zarr") for s in (p.meta.get("train_sequences") or [])]
+    if fold in trained_on:
+        raise DataError(f"{model_pt}: trained on {trained_on}, which includes the held-out "
+                        f"sequence {fold}: its scores would not be honest")
+    model_A = p.meta.get("A")
+    if model_A is not None and abs(float(model_A) - params.data.A) > 1e-9 * params.data.A:
+        raise DataError(f"{model_pt}: trained with A={model_A}, params data.A={params.data.A}")
+    return p

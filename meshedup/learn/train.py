@@ -1,0 +1,624 @@
+"""Training loop: Adam + step-down learning rate, BerHu, atomic resumable checkpoints, callbacks for logging.
+
+Entry points (the pieces — data set-up, resume, one epoch, the model.pt payload — are
+functions of their own, testable alone):
+
+- :func:`train_fold` — one leave-one-out fold: trains on ``data.sequences`` minus the fold,
+  reading ``<features_dir>/<seq>.zarr`` and ``<gt_dir>/<seq>.zarr`` (the held-out sequence's
+  stores are never opened), writes ``<model_dir>/model.pt``.
+- :func:`train_model` — the same on explicit store lists; also for fine-tuning (``init_from``).
+
+Schedule: ``epochs`` epochs at ``lr`` then ``epochs_low`` at ``lr_low`` (MultiStepLR, stepped
+per epoch), Adam with ``weight_decay`` (L2), global batch ``batch_size``. Validation: the last
+``val_fraction`` of each *training* sequence's frames, full frames, every epoch; logged:
+``train/loss``, ``val/loss``, ``val/rmse`` (RMSE of Δ* - Δgt over valid pixels, pooled),
+``val/rmse_zero`` (the same for Δ* = 0, the uncorrected mesh), ``val/delta1`` and
+``val/delta1_zero`` (δ1 of the corrected and of the uncorrected inverse depth, when the
+features include ``invdepth``), ``lr``. Hyper-parameters are chosen on these, never on the
+held-out sequence.
+
+Checkpoints: after every epoch ``<checkpoint_dir>/last.pt`` is replaced atomically (temp file +
+``os.replace``) with model, optimizer, scheduler, completed epochs, RNG states, history and a
+fingerprint of the run (config, features, stores' metadata, init model). A run finding a
+checkpoint with the same fingerprint resumes after its last epoch (crop offsets and shuffles are
+functions of seed and epoch, so a resumed run sees exactly the data of an uninterrupted one); a
+different fingerprint starts afresh. The fingerprint includes the code (:func:`code_identity`),
+so a checkpoint left behind by an interrupted run of other code is never resumed: its epochs
+would carry that code's numerics into this run's ``model.pt``. The checkpoint directory is
+*not* a DVC output (DVC deletes outputs before rerunning a stage), default ``<model_dir>/checkpoints``; it is removed
+when ``model.pt`` has been published.
+
+Distributed: under ``torchrun`` (``WORLD_SIZE > 1``) the process group is initialised from the
+environment (``nccl`` on CUDA, ``gloo`` on CPU), the model is wrapped in
+DistributedDataParallel, each rank takes an equal share of each epoch's shuffled crops with a
+per-rank batch of ``batch_size // WORLD_SIZE``, BN buffers are broadcast from rank 0 before
+every checkpoint, and only rank 0 validates, logs and writes files.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import random
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch.utils.data import DataLoader
+
+from meshedup.core import store
+from meshedup.core.config import Params, to_dict
+from meshedup.core.device import select_device
+from meshedup.learn.data import (CropDataset, DataError, FrameDataset, SequenceFrames, collate, compute_stats,
+                           expand_features, split_frames)
+from meshedup.depth.shift import surface_offsets
+from meshedup.learn.losses import berhu
+from meshedup.depth.metrics import correct, depth_ratio
+from meshedup.learn.model import FCRN, INPUT_CONVS, count_parameters, model_from_config
+from meshedup.learn.prior import PRIOR_CHANNELS, Prior, input_channels
+from meshedup.learn.predict import MODEL_FORMAT, load_checkpoint
+
+log = logging.getLogger("meshedup.learn.train")
+
+CHECKPOINT_NAME = "last.pt"
+
+
+@dataclass
+class TrainResult:
+    """What :func:`train_model` returns (on every rank)."""
+
+    model: FCRN
+    """The trained network (unwrapped, eval mode, on CPU)."""
+    history: list[dict[str, float]] = field(default_factory=list)
+    """Per-epoch metrics, as logged."""
+    model_path: Path | None = None
+    """``<out_dir>/model.pt`` (None on ranks > 0 and for runs stopped early)."""
+    epochs_run: int = 0
+    """Epochs run by this invocation (after a resume: fewer than the schedule)."""
+    finished: bool = False
+    """True when the whole schedule is complete."""
+
+
+# ----------------------------------------------------------------------------- distributed
+@dataclass
+class _Dist:
+    rank: int = 0
+    world: int = 1
+    created: bool = False
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+def _init_dist(device: torch.device) -> _Dist:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return _Dist()
+    created = False
+    if device.type == "cuda":
+        torch.cuda.set_device(device)
+    if not dist.is_initialized():
+        dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
+        created = True
+    return _Dist(dist.get_rank(), dist.get_world_size(), created)
+
+
+# ----------------------------------------------------------------------------- helpers
+def _rng_state() -> dict[str, Any]:
+    np_state = np.random.get_state(legacy=False)
+    state = {"torch": torch.get_rng_state(), "python": list(random.getstate()[1]),
+             "python_version": random.getstate()[0], "python_gauss": random.getstate()[2],
+             "numpy": {"key": torch.from_numpy(np_state["state"]["key"].astype(np.int64)),
+                       "pos": int(np_state["state"]["pos"]),
+                       "has_gauss": int(np_state["has_gauss"]), "gauss": float(np_state["gauss"])}}
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def _set_rng_state(state: dict[str, Any]) -> None:
+    torch.set_rng_state(state["torch"])
+    random.setstate((state["python_version"], tuple(state["python"]), state["python_gauss"]))
+    n = state["numpy"]
+    np.random.set_state({"bit_generator": "MT19937",
+                         "state": {"key": n["key"].numpy().astype(np.uint32), "pos": n["pos"]},
+                         "has_gauss": n["has_gauss"], "gauss": n["gauss"]})
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def _tree_sha(root: Path, pattern: str, prefix: str = "") -> str:
+    """sha256 of ``prefix`` and every file under ``root`` matching ``pattern`` (relative paths
+    and contents, in sorted order)."""
+    root = Path(root)
+    h = hashlib.sha256(prefix.encode())
+    for f in sorted(root.rglob(pattern)):
+        h.update(str(f.relative_to(root)).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+def _store_identity(path: Path) -> str:
+    """sha256 of a store's metadata documents (attributes carry the inputs' hashes)."""
+    return _tree_sha(path, "zarr.json")
+
+
+def code_identity() -> str:
+    """sha256 of this package's Python sources and the numeric libraries' versions: what a
+    resumed run must share with the run that wrote the checkpoint besides config and data."""
+    import meshedup
+
+    return _tree_sha(Path(meshedup.__file__).resolve().parent, "*.py",
+                     f"torch {torch.__version__} numpy {np.__version__}")
+
+
+def _file_sha(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _save_atomic(obj: Any, path: Path) -> None:
+    with store.atomic_file(path) as tmp:
+        torch.save(obj, tmp)
+
+
+def _broadcast_buffers(model: torch.nn.Module, d: _Dist) -> None:
+    if d.world > 1:
+        for b in model.buffers():
+            dist.broadcast(b, src=0)
+
+
+def _reduce_mean(value: float, d: _Dist, device: torch.device) -> float:
+    if d.world == 1:
+        return value
+    t = torch.tensor([value], dtype=torch.float64, device=device)
+    dist.all_reduce(t)
+    return float(t.item()) / d.world
+
+
+@dataclass(frozen=True)
+class ValDepth:
+    """What validation needs to score corrected inverse depth (δ1) besides Δ: where the camera
+    inverse depth sits in the normalised input and how to undo the normalisation."""
+
+    channel: int
+    mean: float
+    std: float
+    min_invdepth: float
+    """A / render.zfar: the clamp of meshedup.depth.metrics.correct."""
+    threshold: float
+    """δ1's ratio threshold (evaluate.thresholds[0])."""
+    hole_channel: int | None = None
+    """Where ``prior.hole`` sits (with a prior), with its normalisation; else holes are base <= 0."""
+    hole_mean: float = 0.0
+    hole_std: float = 1.0
+    relative: bool = False
+    """``model.relative``: outputs and targets are relative to ``base`` (scaled back for scoring)."""
+
+
+@torch.no_grad()
+def validate(model: FCRN, loader: DataLoader, device: torch.device, c_fraction: float,
+             depth: ValDepth | None = None) -> dict[str, float]:
+    """BerHu (mean over batches) and pooled RMSE of the network output and of an output of 0 on
+    full frames; with ``depth``, also δ1 of the corrected inverse depth ``base - out`` (clamped
+    as in evaluation) against the laser's ``base - target``, where ``base`` is the camera inverse
+    depth (or, with a prior, the filled one, so "0" is the filler), and both split into
+    camera-surface pixels (``_surface``) and camera holes (``_hole``). These are the numbers
+    hyper-parameters are chosen on: validation frames come from training sequences."""
+    was_training = model.training
+    model.eval()
+    losses = []
+    # per set: squared error of the output, of 0; δ1 hits of the output, of 0; pixels
+    acc = {k: np.zeros(5) for k in ("", "_surface", "_hole")}
+    for x, delta, mask in loader:
+        x, delta, mask = x.to(device), delta.to(device), mask.to(device)
+        pred = model(x)[:, 0]
+        if not mask.any():
+            continue
+        losses.append(float(berhu(pred, delta, mask, c_fraction)))
+        p, t = pred[mask].cpu().numpy().astype(np.float64), delta[mask].cpu().numpy().astype(np.float64)
+        if depth is None:
+            a = acc[""]
+            a += [((p - t) ** 2).sum(), (t ** 2).sum(), 0, 0, p.size]
+            continue
+        base = (x[:, depth.channel] * depth.std + depth.mean)[mask].cpu().numpy()
+        if depth.relative:
+            scale = np.where(base > 0, base, 1.0)
+            p, t = p * scale, t * scale
+        if depth.hole_channel is not None:
+            hole = (x[:, depth.hole_channel] * depth.hole_std + depth.hole_mean)[mask].cpu().numpy() > 0.5
+        else:
+            hole = base <= 1e-6  # no surface: inverse depth 0 (up to normalisation round-off)
+        inv_l = base - t
+        keep = inv_l > 0
+        hit = []
+        for d in (p, np.zeros_like(p)):
+            v, _ = correct(base[keep], d[keep], depth.min_invdepth)
+            hit.append(depth_ratio(v, inv_l[keep]) < depth.threshold)
+        for key, sel in (("", np.ones_like(hole)), ("_surface", ~hole), ("_hole", hole)):
+            k = sel[keep]
+            acc[key] += [((p - t)[keep][k] ** 2).sum(), (t[keep][k] ** 2).sum(),
+                         hit[0][k].sum(), hit[1][k].sum(), k.sum()]
+    model.train(was_training)
+    if not losses:
+        return {}
+    out = {"val/loss": float(np.mean(losses))}
+    for key, (se, se0, h, h0, n) in acc.items():
+        if n:
+            out[f"val/rmse{key}"], out[f"val/rmse{key}_zero"] = float(np.sqrt(se / n)), float(np.sqrt(se0 / n))
+            if depth is not None:  # plain floats: the history goes into weights-only checkpoints
+                out[f"val/delta1{key}"], out[f"val/delta1{key}_zero"] = float(h / n), float(h0 / n)
+    return out
+
+
+def _init_from(model: FCRN, path: Path, channels: Sequence[str]) -> None:
+    """Copy weights from another model.pt. The convolutions that read the network input
+    (:data:`meshedup.learn.model.INPUT_CONVS`, whose last input channels are the features) have
+    those channels mapped by name; a channel the old model lacks starts at zero weight."""
+    ckpt = load_checkpoint(path)
+    old = ckpt["state_dict"]
+    old_channels = list(ckpt["channels"])
+    own = model.state_dict()
+    for k, v in old.items():
+        if k not in own:
+            raise DataError(f"{path}: parameter '{k}' does not exist in the new network "
+                            "(model config differs)")
+        if k in INPUT_CONVS:
+            lead = v.shape[1] - len(old_channels)  # decoder channels before the input's
+            w = torch.zeros_like(own[k])
+            w[:, :lead] = v[:, :lead]
+            for j, c in enumerate(channels):
+                if c in old_channels:
+                    w[:, lead + j] = v[:, lead + old_channels.index(c)]
+            own[k] = w
+        elif own[k].shape != v.shape:
+            raise DataError(f"{path}: parameter '{k}' has shape {tuple(v.shape)}, new network "
+                            f"{tuple(own[k].shape)} (model config differs)")
+        else:
+            own[k] = v
+    model.load_state_dict(own)
+
+
+# ----------------------------------------------------------------------------- callbacks
+class TrainCallback:
+    """Hooks a caller passes to :func:`train_model` (rank 0 only), e.g. the train stage's
+    DVCLive logger; this module knows nothing of DVC. Override what you need."""
+
+    def on_start(self, history: Sequence[dict[str, float]]) -> None:
+        """Before the first epoch of this invocation; ``history``: a resumed run's epochs."""
+
+    def on_epoch(self, epoch: int, metrics: dict[str, float]) -> None:
+        """After each epoch (0-based ``epoch``), with that epoch's metrics."""
+
+    def on_end(self) -> None:
+        """After the last epoch of this invocation."""
+
+
+@dataclass
+class OnEpoch(TrainCallback):
+    """A plain function as a callback: ``fn(epoch, metrics)`` after every epoch."""
+
+    fn: Callable[[int, dict[str, float]], None]
+
+    def on_epoch(self, epoch: int, metrics: dict[str, float]) -> None:
+        self.fn(epoch, metrics)
+
+
+# ----------------------------------------------------------------------------- pieces
+@dataclass
+class TrainData:
+    """Everything the loop reads, from the training sequences only."""
+
+    sources: list[SequenceFrames]
+    train_frames: list[list[int]]
+    val_frames: list[list[int]]
+    stats: Any
+    """:class:`meshedup.learn.data.NormStats` of the training frames."""
+    crops: CropDataset
+    val_loader: DataLoader
+    val_depth: ValDepth | None
+
+
+def prepare_data(params: Params, feature_stores: Sequence[Path], gt_stores: Sequence[Path],
+                 channels: Sequence[str], prior: Prior | None) -> TrainData:
+    """Open the stores, split frames into training and validation (the last
+    ``train.val_fraction`` of each sequence), normalise on the training frames, and build the
+    epoch's random crops and the full-frame validation loader."""
+    tp = params.train
+    t0 = time.perf_counter()
+    sources = [SequenceFrames(f, g, tp.scale, list(channels), tp.cache_mb, prior)
+               for f, g in zip(feature_stores, gt_stores)]
+    for s in sources:
+        if s.A is not None and not np.isclose(float(s.A), params.data.A):
+            raise DataError(f"{s.features_path}: rendered with A={s.A}, params data.A={params.data.A}")
+    splits = [split_frames(s.n_frames, tp.val_fraction) for s in sources]
+    train_frames = [tr for tr, _ in splits]
+    val_frames = [va for _, va in splits]
+    if sum(len(t) for t in train_frames) == 0:
+        raise DataError(f"train: no training frames in {[str(p) for p in feature_stores]}")
+    stats = compute_stats(sources, train_frames)
+    val_depth = None
+    # the inverse depth the network's Δ* is relative to: the camera's, or the filled prior
+    base = PRIOR_CHANNELS[0] if prior is not None else "invdepth"
+    if base in stats.channels:
+        i = stats.channels.index(base)
+        j = stats.channels.index(PRIOR_CHANNELS[1]) if prior is not None else None
+        val_depth = ValDepth(i, float(stats.mean[i]), float(stats.std[i]),
+                             params.data.A / params.render.zfar, params.evaluate.thresholds[0],
+                             j, float(stats.mean[j]) if j is not None else 0.0,
+                             float(stats.std[j]) if j is not None else 1.0, params.model.relative)
+    crops = CropDataset(sources, train_frames, stats, tp.crop_height, tp.crop_width,
+                        tp.crops_per_frame, tp.seed, tp.hflip)
+    val_loader = DataLoader(FrameDataset(sources, val_frames, stats), batch_size=tp.infer_batch,
+                            collate_fn=collate)
+    log.info("data: %d training crops/epoch from %d frames, %d validation frames, %s (%.1f s)",
+             len(crops), sum(map(len, train_frames)), sum(map(len, val_frames)),
+             "cached" if all(s.cached for s in sources) else "lazy", time.perf_counter() - t0)
+    return TrainData(sources, train_frames, val_frames, stats, crops, val_loader, val_depth)
+
+
+def run_fingerprint(params: Params, features: Sequence[str], schedule: tuple[int, int, float],
+                    feature_stores: Sequence[Path], gt_stores: Sequence[Path],
+                    init_from: Path | None, world: int) -> str:
+    """sha256 of what decides a run's result: a checkpoint resumes only a run with the same one."""
+    pdict = to_dict(params)
+    return hashlib.sha256(json.dumps({
+        "model": pdict["model"], "A": params.data.A,
+        "references": pdict["references"] if Prior.from_params(params) is not None else None,
+        # settings that do not change the result may differ between a run and its resume
+        "train": {k: v for k, v in pdict["train"].items() if k not in ("cache_mb", "num_workers", "infer_batch")},
+        "features": list(features), "epochs": list(schedule),
+        "stores": [[str(f), _store_identity(f), str(g), _store_identity(g)]
+                   for f, g in zip(feature_stores, gt_stores)],
+        "init_from": _file_sha(Path(init_from)) if init_from else None,
+        "code": code_identity(), "world": world}, sort_keys=True).encode()).hexdigest()
+
+
+def resume(ckpt_path: Path, fingerprint: str, model: FCRN, optim: torch.optim.Optimizer,
+           sched: Any, announce: bool = True) -> tuple[int, list[dict[str, float]]]:
+    """Load ``ckpt_path`` into model, optimiser, scheduler and the RNGs when it belongs to this
+    run (same fingerprint); returns (completed epochs, history), ``(0, [])`` otherwise."""
+    if not ckpt_path.is_file():
+        return 0, []
+    ck = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+    if ck.get("fingerprint") != fingerprint:
+        if announce:
+            log.info("ignoring %s: it belongs to a different run (config or data changed)", ckpt_path)
+        return 0, []
+    model.load_state_dict(ck["model"])
+    optim.load_state_dict(ck["optimizer"])
+    sched.load_state_dict(ck["scheduler"])
+    _set_rng_state(ck["rng"])
+    log.info("resumed from %s after epoch %d", ckpt_path, int(ck["epoch"]))
+    return int(ck["epoch"]), list(ck["history"])
+
+
+def train_epoch(net: torch.nn.Module, crops: CropDataset, epoch: int, params: Params, d: _Dist,
+                optim: torch.optim.Optimizer, device: torch.device) -> float:
+    """One pass over the epoch's crops (shuffled by seed and epoch, this rank's share); returns
+    the mean BerHu loss of this rank's batches."""
+    tp = params.train
+    crops.set_epoch(epoch)
+    g = torch.Generator().manual_seed(tp.seed * 1_000_003 + epoch)
+    n_per = len(crops) // d.world
+    order = torch.randperm(len(crops), generator=g)[d.rank::d.world][:n_per].tolist()
+    per_rank = tp.batch_size // d.world
+    batches = [order[i:i + per_rank] for i in range(0, len(order), per_rank)]
+    if len(batches) > 1 and len(batches[-1]) == 1:
+        batches.pop()  # BatchNorm cannot train on one sample with a 1x1 bottleneck
+    loader = DataLoader(crops, batch_sampler=batches, num_workers=tp.num_workers, collate_fn=collate)
+    net.train()
+    losses = []
+    for x, delta, mask in loader:
+        x, delta, mask = x.to(device), delta.to(device), mask.to(device)
+        loss = berhu(net(x)[:, 0], delta, mask, tp.berhu_c)
+        optim.zero_grad(set_to_none=True)
+        loss.backward()
+        optim.step()
+        losses.append(loss.item())
+    return float(np.mean(losses)) if losses else 0.0
+
+
+FALLBACK_CHECKS = (("val/rmse", "lower"), ("val/delta1", "not lower"), ("val/delta1_surface", "not lower"))
+"""What a network must do on the validation frames, against its prior (``_zero``), to ship."""
+
+
+def fallback_reason(metrics: dict[str, float]) -> str | None:
+    """Why the network of the last epoch's validation ``metrics`` does not beat its prior (the
+    filler, or with no prior the uncorrected mesh): the failed checks of :data:`FALLBACK_CHECKS`
+    as one line, or None when it beats it (checks without a validation value are skipped)."""
+    failed = []
+    for key, need in FALLBACK_CHECKS:
+        v, v0 = metrics.get(key), metrics.get(f"{key}_zero")
+        if v is None or v0 is None:
+            continue
+        ok = v < v0 if need == "lower" else v >= v0
+        if not ok:
+            failed.append(f"{key} {v:.5g} vs the prior's {v0:.5g} (must be {need})")
+    return "; ".join(failed) or None
+
+
+def model_payload(model: FCRN, params: Params, features: Sequence[str], channels: Sequence[str],
+                  stats: Any, history: Sequence[dict[str, float]], feature_stores: Sequence[Path],
+                  init_from: Path | None, world: int,
+                  surface_offset: dict[str, float] | None = None,
+                  fallback: str | None = None) -> dict[str, Any]:
+    """``model.pt``'s contents (format: :mod:`meshedup.learn.predict`). No wall-clock times, and JSON
+    round trips so that pickle's memo (shared key strings) is the same whether or not the run
+    was resumed: same params and data give the same bytes. ``surface_offset``: per scale group,
+    the training sequences' median camera-surface Δgt (:func:`meshedup.depth.shift.surface_offset`),
+    the one number the ``shifted`` and ``guided`` references learn. ``fallback``: why the network
+    ships as its prior (:func:`fallback_reason`), or None."""
+    pdict = to_dict(params)
+    return {
+        "format": MODEL_FORMAT, "state_dict": model.state_dict(), "spec": model.spec.to_dict(),
+        "features": list(features), "channels": list(channels), "norm": stats.to_dict(),
+        "prior": params.model.prior, "references": pdict["references"],
+        "relative": bool(params.model.relative),
+        "scale": float(params.train.scale), "A": float(params.data.A), "infer_batch": int(params.train.infer_batch),
+        "train_sequences": [str(p) for p in feature_stores],
+        "history": json.loads(json.dumps([{k: v for k, v in h.items() if k != "epoch_s"} for h in history])),
+        "params": json.loads(json.dumps({k: pdict[k] for k in ("data", "model", "train", "profile")})),
+        "init_from": str(init_from) if init_from else None,
+        "world_size": world,
+        "surface_offset": {k: float(v) for k, v in (surface_offset or {}).items()},
+        "fallback": fallback,
+    }
+
+
+# ----------------------------------------------------------------------------- training
+def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Sequence[Path],
+                out_dir: Path, features: Sequence[str] | None = None,
+                init_from: Path | None = None, epochs: int | None = None,
+                epochs_low: int | None = None, lr: float | None = None,
+                checkpoint_dir: Path | None = None, stop_after: int | None = None,
+                callbacks: Sequence[TrainCallback] = ()) -> TrainResult:
+    """Train an FCRN on the given sequences; publish ``<out_dir>/model.pt``.
+
+    Args:
+        params: composed params (uses ``data.A``, ``model``, ``train``).
+        feature_stores: ``data/features/<seq>.zarr`` of the *training* sequences only.
+        gt_stores: the matching ``data/gt/<seq>.zarr``, same order.
+        out_dir: receives ``model.pt`` (atomically).
+        features: feature groups (default: ``init_from``'s, else ``params.data.features``).
+        init_from: a ``model.pt`` to start from (fine-tuning); weights are copied by name, the
+            first convolution's inputs by channel name (so a reduced feature set works).
+        epochs: epochs at the high learning rate (default ``train.epochs``).
+        epochs_low: epochs at ``train.lr_low`` (default ``train.epochs_low``).
+        lr: learning rate of the first phase (default ``train.lr``).
+        checkpoint_dir: where ``last.pt`` lives (default ``<out_dir>/checkpoints``); not a DVC out.
+        stop_after: stop after this many epochs *of this invocation*, leaving the checkpoint
+            and no model.pt (a planned interruption; the next call resumes).
+        callbacks: :class:`TrainCallback` s, called on rank 0 (logging, tests).
+    Returns:
+        :class:`TrainResult`.
+    Raises:
+        DataError: empty training set, unknown feature, mismatched stores.
+        StoreError: a store that is missing or lacks a channel (names the file).
+    """
+    tp = params.train
+    out_dir = Path(out_dir)
+    checkpoint_dir = Path(checkpoint_dir) if checkpoint_dir else out_dir / "checkpoints"
+    feature_stores, gt_stores = [Path(p) for p in feature_stores], [Path(p) for p in gt_stores]
+    if not feature_stores:
+        raise DataError("train_model: the training set is empty (no feature stores)")
+    if len(feature_stores) != len(gt_stores):
+        raise DataError(f"train_model: {len(feature_stores)} feature stores but {len(gt_stores)} gt stores")
+    init_ckpt = load_checkpoint(init_from) if init_from else None
+    if features is None:
+        features = list(init_ckpt["features"]) if init_ckpt else list(params.data.features)
+    features = list(features)
+    prior = Prior.from_params(params)
+    channels = input_channels(expand_features(features), prior)
+    n_epochs = tp.epochs if epochs is None else int(epochs)
+    n_low = tp.epochs_low if epochs_low is None else int(epochs_low)
+    lr0 = tp.lr if lr is None else float(lr)
+    total = n_epochs + n_low
+    if n_epochs < 0 or n_low < 0 or total < 1:
+        raise DataError(f"train: need at least one epoch (epochs={n_epochs}, epochs_low={n_low})")
+
+    device = select_device(tp.device, tp.threads)
+    d = _init_dist(device)
+    if tp.batch_size % d.world:
+        raise DataError(f"train.batch_size={tp.batch_size} is not divisible by WORLD_SIZE={d.world}")
+    try:
+        data = prepare_data(params, feature_stores, gt_stores, channels, prior)
+        torch.manual_seed(tp.seed)
+        model = model_from_config(params.model, len(channels))
+        if init_from:
+            _init_from(model, Path(init_from), channels)
+        model.to(device)
+        log.info("model: %d parameters (width %g, blocks %s)", count_parameters(model),
+                 params.model.width, list(params.model.blocks))
+        optim = torch.optim.Adam(model.parameters(), lr=lr0, weight_decay=tp.weight_decay)
+        gamma = tp.lr_low / lr0 if lr0 > 0 else 1.0
+        sched = torch.optim.lr_scheduler.MultiStepLR(optim, milestones=[n_epochs], gamma=gamma)
+        fingerprint = run_fingerprint(params, features, (n_epochs, n_low, lr0), feature_stores, gt_stores,
+                                      init_from, d.world)
+        ckpt_path = checkpoint_dir / CHECKPOINT_NAME
+        start, history = resume(ckpt_path, fingerprint, model, optim, sched, announce=d.main)
+
+        net: torch.nn.Module = model
+        if d.world > 1:
+            net = torch.nn.parallel.DistributedDataParallel(
+                model, device_ids=[device.index] if device.type == "cuda" else None)
+        cbs = list(callbacks) if d.main else []
+        for cb in cbs:
+            cb.on_start(history)
+        run = 0
+        for epoch in range(start, total):
+            if stop_after is not None and run >= stop_after:
+                break
+            te = time.perf_counter()
+            loss = train_epoch(net, data.crops, epoch, params, d, optim, device)
+            metrics = {"train/loss": _reduce_mean(loss, d, device), "lr": float(optim.param_groups[0]["lr"])}
+            sched.step()
+            _broadcast_buffers(model, d)
+            if d.main:
+                metrics.update(validate(model, data.val_loader, device, tp.berhu_c, data.val_depth))
+                metrics["epoch_s"] = time.perf_counter() - te
+                history.append(metrics)
+                _save_atomic({"model": model.state_dict(), "optimizer": optim.state_dict(),
+                              "scheduler": sched.state_dict(), "epoch": epoch + 1, "rng": _rng_state(),
+                              "history": history, "fingerprint": fingerprint}, ckpt_path)
+                log.info("epoch %d/%d: %s", epoch + 1, total,
+                         ", ".join(f"{k} {v:.4g}" for k, v in metrics.items()))
+                for cb in cbs:
+                    cb.on_epoch(epoch, metrics)
+            if d.world > 1:
+                dist.barrier()
+            run += 1
+        finished = (start + run) >= total
+        if d.world > 1:
+            history = _broadcast_object(history, d)
+        result = TrainResult(model.cpu().eval(), history, None, run, finished)
+        for cb in cbs:
+            cb.on_end()
+        if finished and d.main:
+            result.model_path = out_dir / "model.pt"
+            offsets = surface_offsets(feature_stores, gt_stores, params.evaluate.scales)
+            why = fallback_reason(history[-1]) if tp.fallback and history else None
+            if why:
+                log.warning("the network does not beat its prior on the validation frames (%s): "
+                            "model.pt ships the prior (train.fallback)", why)
+            _save_atomic(model_payload(model, params, features, channels, data.stats, history,
+                                       feature_stores, init_from, d.world, offsets, why),
+                         result.model_path)
+            shutil.rmtree(checkpoint_dir, ignore_errors=True)
+        if d.world > 1:
+            dist.barrier()
+        return result
+    finally:
+        if d.created:
+            dist.destroy_process_group()
+
+
+def _broadcast_object(obj: Any, d: _Dist) -> Any:
+    box = [obj if d.main else None]
+    dist.broadcast_object_list(box, src=0)
+    return box[0]
+
+
+def fold_stores(params: Params, fold: str, features_dir: Path, gt_dir: Path) -> tuple[list[Path], list[Path]]:
+    """Feature and gt store paths of the training sequences of ``fold`` (all but the fold)."""
+    seqs = list(params.data.sequences)
+    if fold not in seqs:
+        raise DataError(f"fold '{fold}' is not one of data.sequences {seqs}")
+    train = [s for s in seqs if s != fold]
+    if not train:
+        raise DataError(f"fold '{fold}': the training set is empty (data.sequences = {seqs})")
+    return ([Path(features_dir) / f"{s}.zarr" for s in train], [Path(gt_dir) / f"{s}.zarr" for s in train])
+
+
+def train_fold(params: Params, fold: str, features_dir: Path, gt_dir: Path, model_dir: Path,
+               checkpoint_dir: Path | None = None, **kwargs: Any) -> TrainResult:
+    """Train the model of one leave-one-out fold (see :func:`train_model` for ``kwargs``)."""
+    feats, gts = fold_stores(params, fold, features_dir, gt_dir)
+    return train_model(params, feats, gts, Path(model_dir), checkpoint_dir=checkpoint_dir, **kwargs)

@@ -1,0 +1,1 @@
+"""Reconstruction: stereo matching, TSDF fusion, mesh quality, previews."""

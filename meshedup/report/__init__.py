@@ -1,0 +1,1 @@
+"""The report: tables and figures from every fold's evaluation."""
