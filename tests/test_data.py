@@ -182,3 +182,19 @@ def test_prior_channels_and_residual_target(tmp_path: Path) -> None:
         assert np.allclose(t[m & (f[0] > 0)], -0.1, atol=1e-6)          # surface: Δgt unchanged
     with pytest.raises(DataError, match="must end with the prior"):
         SequenceFrames(fs, tmp_path / "g.zarr", 0.25, expand_features(["invdepth"]), 0.0, prior=Prior("nearest", load_params("params.yaml").references))
+
+
+def test_collate_pads_frames_of_different_sizes():
+    """Validation batches may mix sequences of different image sizes (odometry vs raw drives)."""
+    import torch
+
+    from meshedup.learn.data import collate
+
+    a = (torch.ones(2, 3, 4), torch.ones(3, 4), torch.ones(3, 4, dtype=torch.bool))
+    b = (torch.full((2, 2, 5), 2.0), torch.full((2, 5), 2.0), torch.ones(2, 5, dtype=torch.bool))
+    x, d, m = collate([a, b])
+    assert x.shape == (2, 2, 3, 5) and d.shape == (2, 3, 5) and m.shape == (2, 3, 5)
+    assert (x[0, :, :, 4] == 1).all() and (x[1, :, 2] == 2).all()      # inputs edge-padded
+    assert d[0, :, 4].eq(0).all() and not m[1, 2].any()                 # targets, masks: zeros
+    same = collate([a, a])
+    assert torch.equal(same[0][0], a[0]) and torch.equal(same[1][1], a[1])

@@ -336,6 +336,19 @@ class FrameDataset(Dataset):
 
 def collate(batch: Sequence[tuple[torch.Tensor, ...]]) -> tuple[torch.Tensor, ...]:
     """Stack items with numpy (single-threaded): torch's default collate runs ``torch.stack``
-    on the intra-op thread pool, which is many times slower on a busy 2-core machine."""
-    return tuple(torch.from_numpy(np.stack([item[k].numpy() for item in batch]))
+    on the intra-op thread pool, which is many times slower on a busy 2-core machine. Frames of
+    sequences of different image sizes (KITTI odometry 04 is 1226x370, the raw drives 1242x375)
+    are padded to the batch's largest: the input edge-padded, targets and masks with zeros
+    (padding never counts), as :func:`pad_frame` pads to the stride."""
+    h = max(item[0].shape[-2] for item in batch)
+    w = max(item[0].shape[-1] for item in batch)
+
+    def grown(a: np.ndarray, k: int) -> np.ndarray:
+        ph, pw = h - a.shape[-2], w - a.shape[-1]
+        if not (ph or pw):
+            return a
+        widths = [(0, 0)] * (a.ndim - 2) + [(0, ph), (0, pw)]
+        return np.pad(a, widths, mode="edge") if k == 0 else np.pad(a, widths)
+
+    return tuple(torch.from_numpy(np.stack([grown(item[k].numpy(), k) for item in batch]))
                  for k in range(len(batch[0])))
