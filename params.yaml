@@ -405,6 +405,8 @@ model:
 
 train:
   scale: 0.25
+  # leave camera-surface pixels off by more than this depth factor out of training (0 = none)
+  outlier_ratio: 0
   # ship the prior, not a network that does not beat it on validation frames
   fallback: true
   epochs: 5   # 5 + 2 at 12 crops per frame: the time budget (README, validation table)

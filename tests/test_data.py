@@ -198,3 +198,22 @@ def test_collate_pads_frames_of_different_sizes():
     assert d[0, :, 4].eq(0).all() and not m[1, 2].any()                 # targets, masks: zeros
     same = collate([a, a])
     assert torch.equal(same[0][0], a[0]) and torch.equal(same[1][1], a[1])
+
+
+def test_outlier_ratio_leaves_gross_surface_disagreements_out_of_the_targets(tmp_path: Path) -> None:
+    # camera plane at inverse depth 0.4 against a laser plane at 0.5 (ratio 1.25), but a patch of
+    # the camera surface at 1.2 (ratio 2.4: a moving car, or a laser seeing through a fence)
+    from fixtures_learning import plane_frames
+
+    x = plane_frames(2, 36, 44, 0.4, 0.5, camera_hole=(slice(2, 6), slice(2, 6)))
+    x[:, CHANNELS.index("invdepth"), 20:24, 20:24] = 1.2
+    fs = write_feature_store(tmp_path / "f.zarr", {0.25: x})
+    build_groundtruth(fs, tmp_path / "g.zarr", 1.0)
+    ch = expand_features(["invdepth"])
+    for cache_mb in (100.0, 0.0):
+        _, all_px = SequenceFrames(fs, tmp_path / "g.zarr", 0.25, ch, cache_mb).target(1)
+        _, kept = SequenceFrames(fs, tmp_path / "g.zarr", 0.25, ch, cache_mb, outlier_ratio=1.953125).target(1)
+        assert all_px[20:24, 20:24].all() and not kept[20:24, 20:24].any()   # the outlier patch
+        assert np.array_equal(kept | (all_px & ~kept), all_px)
+        assert (all_px & ~kept).sum() == 16                                   # nothing else
+        assert kept[2:6, 2:6].all()                                           # holes always kept

@@ -95,17 +95,17 @@ def test_depth_image_inverts_only_kept_pixels() -> None:
     np.testing.assert_allclose(remesh.depth_image(inv, keep, 2.0), [[4.0, 0.0], [0.0, 20.0]], rtol=1e-6)
 
 
-def test_strongest_reference_errors_name_the_file(tmp_path: Path) -> None:
+def test_strongest_filler_errors_name_the_file(tmp_path: Path) -> None:
     p = tmp_path / "details.json"
     with pytest.raises(remesh.RemeshError, match=f"{p}: not found"):
-        remesh.strongest_reference(p, 0.25)
+        remesh.strongest_filler(p, 0.25)
     p.write_text("{")
     with pytest.raises(remesh.RemeshError, match=f"{p}: not valid JSON"):
-        remesh.strongest_reference(p, 0.25)
-    p.write_text(json.dumps({"s0.5": {"strongest_reference": "inpaint"}}))
-    with pytest.raises(remesh.RemeshError, match="s0.25.strongest_reference"):
-        remesh.strongest_reference(p, 0.25)
-    assert remesh.strongest_reference(p, 0.5) == "inpaint"
+        remesh.strongest_filler(p, 0.25)
+    p.write_text(json.dumps({"s0.5": {"strongest_filler": "inpaint"}}))
+    with pytest.raises(remesh.RemeshError, match="s0.25.strongest_filler"):
+        remesh.strongest_filler(p, 0.25)
+    assert remesh.strongest_filler(p, 0.5) == "inpaint"
 
 
 def test_views_of_names_missing_attributes(tmp_path: Path) -> None:
@@ -165,7 +165,7 @@ def _fold_inputs(root: Path, params, n: int = 3, sky: bool = False) -> remesh.In
     for _ in range(n):
         w.append(inv)
     w.close()
-    (root / "eval" / "details.json").write_text(json.dumps({store.scale_group(scale): {"strongest_reference": "nearest"}}))
+    (root / "eval" / "details.json").write_text(json.dumps({store.scale_group(scale): {"strongest_filler": "nearest"}}))
     (root / "fused").mkdir()
     (root / "raw").mkdir()
     wall = _plane_mesh(-30, 30, -30, 30, WALL)

@@ -552,6 +552,10 @@ class TrainConfig:
 
     scale: float
     """Which feature scale the network is trained on."""
+    outlier_ratio: float
+    """Training targets (and the validation score) leave out camera-surface pixels whose camera
+    and laser depths differ by more than this factor (1.953125 = the δ3 threshold); 0 = none.
+    Evaluation always scores every valid pixel (meshedup.learn.data.SequenceFrames)."""
     fallback: bool
     """A trained network that does not beat its prior on the validation frames (RMSE lower, δ1
     and camera-surface δ1 not lower than the prior's, last epoch) ships as its prior instead:
@@ -905,6 +909,8 @@ def _check(p: Params, path: Path) -> None:
         raise ConfigError(f"{path}: realism.delta_edges must be at least two increasing bin edges")
     if p.model.relative and p.model.prior == "none":
         raise ConfigError(f"{path}: model.relative needs a model.prior (a filler), got 'none'")
+    if p.train.outlier_ratio != 0 and not p.train.outlier_ratio > 1:
+        raise ConfigError(f"{path}: train.outlier_ratio must be 0 (off) or > 1, got {p.train.outlier_ratio}")
     if p.evaluate.bootstrap_samples < 100 or not 0 < p.evaluate.bootstrap_level < 1:
         raise ConfigError(f"{path}: evaluate.bootstrap_samples must be >= 100 and bootstrap_level "
                           f"in (0, 1), got {p.evaluate.bootstrap_samples}, {p.evaluate.bootstrap_level}")

@@ -487,6 +487,9 @@ def scale_result(scored: dict[str, Any], names: Sequence[str], params: Params,
     b, c = res["baseline"]["pooled"], res["corrected"]["pooled"]
     res["rmse_gain"] = (b["rmse"] - c["rmse"]) / b["rmse"] if b["rmse"] > 0 else float("nan")
     res["delta1_gain"] = c["delta1"] - b["delta1"]
+    fillers = [k for k in params.references.fillers if k in names]
+    if fillers:  # the strongest hole filler alone (remesh re-fuses its fills)
+        res["strongest_filler"] = min(fillers, key=lambda k: res[k]["pooled"]["rmse"])
     refs = reference_names(names)
     if refs:
         best = min(refs, key=lambda k: res[k]["pooled"]["rmse"])

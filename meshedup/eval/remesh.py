@@ -8,7 +8,7 @@ settings (``fusion.voxel_length``, ``camera_sdf_trunc``, ``depth_max``). Three r
 
 - ``control``: the camera mesh's own rendered inverse depth (features channel ``invdepth``),
   uncorrected: what re-fusion alone does to the camera mesh;
-- ``reference``: the strongest non-learnt filler of the fold (``strongest_reference`` at the
+- ``reference``: the strongest non-learnt filler of the fold (``strongest_filler`` at the
   training scale in ``details.json``) applied to the same images;
 - ``corrected``: the network's corrected inverse depth (``pred.zarr``, ``invdepth``).
 
@@ -155,7 +155,7 @@ def _array(path: Path, group: str, name: str) -> Any:
     return store.open_array(g, name, path)
 
 
-def strongest_reference(details: Path, scale: float) -> str:
+def strongest_filler(details: Path, scale: float) -> str:
     """The fold's strongest non-learnt filler at ``scale`` (``details.json`` of evaluate)."""
     try:
         d = json.loads(Path(details).read_text())
@@ -163,9 +163,9 @@ def strongest_reference(details: Path, scale: float) -> str:
         raise RemeshError(f"{details}: not found (the evaluate stage's details.json)") from exc
     except json.JSONDecodeError as exc:
         raise RemeshError(f"{details}: not valid JSON ({exc})") from exc
-    name = (d.get(store.scale_group(scale)) or {}).get("strongest_reference")
+    name = (d.get(store.scale_group(scale)) or {}).get("strongest_filler")
     if not name:
-        raise RemeshError(f"{details}: no '{store.scale_group(scale)}.strongest_reference' "
+        raise RemeshError(f"{details}: no '{store.scale_group(scale)}.strongest_filler' "
                           "(references.fillers empty, or scale not evaluated)")
     return str(name)
 
@@ -209,7 +209,7 @@ def refuse(inp: Inputs, params: Params) -> tuple[dict[str, Any], dict[str, Any],
                           f"{inp.features}/{grp} ({n} frames of {views.width}x{views.height})")
     ta = open_truth(inp.truth_store, scale, (n, views.height, views.width))
     truth = None if ta is None else ta[0]
-    ref_name = strongest_reference(inp.details, scale)
+    ref_name = strongest_filler(inp.details, scale)
     max_px = float(params.remesh.fill_max_px)
     counts = {k: {"surface_pixels": 0, "hole_pixels_integrated": 0, "hole_pixels": 0,
                   "hole_pixels_integrated_no_true_surface": 0 if truth is not None else None}

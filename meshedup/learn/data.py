@@ -102,13 +102,19 @@ class SequenceFrames:
         prior: the network's prior (:class:`meshedup.learn.prior.Prior`, None: the paper's
             formulation); with one, :meth:`target` returns the residual target
             ``(delta - offset) / scale``.
+        outlier_ratio: with a value > 1, training targets leave out the camera-surface pixels
+            whose camera and laser depths differ by more than this factor (``train.outlier_ratio``:
+            on real drives mostly moving cars and surfaces the laser sees through, which the
+            camera mesh cannot be corrected to); 0: every valid pixel.
     """
 
     def __init__(self, features_path: Path, gt_path: Path | None, scale: float,
-                 channels: Sequence[str], cache_mb: float = 0.0, prior: Prior | None = None) -> None:
+                 channels: Sequence[str], cache_mb: float = 0.0, prior: Prior | None = None,
+                 outlier_ratio: float = 0.0) -> None:
         self.features_path, self.gt_path = Path(features_path), gt_path and Path(gt_path)
         self.channels = list(channels)
         self.prior = prior
+        self.outlier_ratio = float(outlier_ratio)
         n_prior = len(PRIOR_CHANNELS) if prior is not None else 0
         if n_prior and list(self.channels[-n_prior:]) != list(PRIOR_CHANNELS):
             raise DataError(f"channels {self.channels} must end with the prior's {list(PRIOR_CHANNELS)}")
@@ -124,6 +130,7 @@ class SequenceFrames:
         self._idx = store.channel_index(self._feat, store_channels, self.features_path)
         self._inv_idx = store.channel_index(self._feat, ["invdepth"], self.features_path)[0] if n_prior else None
         self._valid_idx = store.channel_index(self._feat, ["valid"], self.features_path)[0]
+        self._cam_idx = store.channel_index(self._feat, ["invdepth"], self.features_path)[0]
         self.n_frames, _, self.height, self.width = (int(s) for s in self._feat.shape)
         self.A = fg.attrs.get("A")
         self._delta = self._mask = None
@@ -160,7 +167,7 @@ class SequenceFrames:
         return np.concatenate([x, pri], axis=1), (offset, scale)
 
     def _load_all(self) -> None:
-        feats, valid, offsets = [], [], []
+        feats, valid, offsets, inv_c = [], [], [], []
         step = int(self._feat.shards[0]) if self._feat.shards else 16
         for start in range(0, self.n_frames, step):
             block = store.read_frames(self._feat, slice(start, min(self.n_frames, start + step)),
@@ -169,11 +176,13 @@ class SequenceFrames:
             feats.append(x)
             offsets.append(off)
             valid.append(block[:, self._valid_idx] > 0.5)
+            inv_c.append(block[:, self._cam_idx])
             del block
         cache = {"features": np.concatenate(feats), "valid": np.concatenate(valid)}
         if self._delta is not None:
             cache["delta"] = store.read_frames(self._delta, slice(None), self.gt_path).astype(np.float32)
-            cache["mask"] = store.read_frames(self._mask, slice(None), self.gt_path) > 0
+            cache["mask"] = self._kept(store.read_frames(self._mask, slice(None), self.gt_path) > 0,
+                                       cache["delta"], np.concatenate(inv_c))
             if self.prior is not None:
                 cache["delta"] = ((cache["delta"] - np.concatenate([o for o, _ in offsets]))
                                   / np.concatenate([sc for _, sc in offsets]))
@@ -206,11 +215,22 @@ class SequenceFrames:
         if self.cache is not None:
             return self.cache["delta"][i], self.cache["mask"][i]
         delta = store.read_frames(self._delta, i, self.gt_path).astype(np.float32)
+        block = store.read_frames(self._feat, slice(i, i + 1), self.features_path)
+        mask = self._kept(store.read_frames(self._mask, i, self.gt_path) > 0, delta, block[0, self._cam_idx])
         if self.prior is not None:
-            block = store.read_frames(self._feat, slice(i, i + 1), self.features_path)
             offset, scale = self._inputs(block)[1]
             delta = (delta - offset[0]) / scale[0]
-        return delta, store.read_frames(self._mask, i, self.gt_path) > 0
+        return delta, mask
+
+    def _kept(self, mask: np.ndarray, delta_gt: np.ndarray, inv_c: np.ndarray) -> np.ndarray:
+        """``mask`` without the camera-surface outliers of ``outlier_ratio`` (Δgt = A/d_c - A/d_l,
+        so the laser's inverse depth is ``inv_c - delta_gt``)."""
+        if self.outlier_ratio <= 1:
+            return mask
+        inv_l = inv_c - delta_gt
+        surf = mask & (inv_c > 0) & (inv_l > 0)
+        ratio = np.maximum(inv_c, inv_l) / np.where(surf, np.minimum(inv_c, inv_l), 1)
+        return mask & ~(surf & (ratio > self.outlier_ratio))
 
 
 def split_frames(n_frames: int, val_fraction: float) -> tuple[list[int], list[int]]:

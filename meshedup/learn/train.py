@@ -333,7 +333,7 @@ def prepare_data(params: Params, feature_stores: Sequence[Path], gt_stores: Sequ
     epoch's random crops and the full-frame validation loader."""
     tp = params.train
     t0 = time.perf_counter()
-    sources = [SequenceFrames(f, g, tp.scale, list(channels), tp.cache_mb, prior)
+    sources = [SequenceFrames(f, g, tp.scale, list(channels), tp.cache_mb, prior, tp.outlier_ratio)
                for f, g in zip(feature_stores, gt_stores)]
     for s in sources:
         if s.A is not None and not np.isclose(float(s.A), params.data.A):
