@@ -133,6 +133,7 @@ def test_unknown_feature_name(tmp_path):
     assert_no_output(out / "model.pt")
 
 
+@pytest.mark.slow
 def test_corrupt_feature_shard_found_by_groundtruth(raw, tmp_path):
     """A corrupt shard in an upstream store is reported by the stage that reads it."""
     fused = tmp_path / "fused"

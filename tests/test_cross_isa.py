@@ -111,6 +111,7 @@ def test_numpy_accepts_the_disabled_features() -> None:
     assert not any(json.loads(res.stdout).values()), res.stdout
 
 
+@pytest.mark.slow
 def test_synthesize_is_byte_identical_across_instruction_sets(two_isas: dict[str, tuple[Path, str]]) -> None:
     (wide, log_wide), (narrow, log_narrow) = two_isas["wide"], two_isas["narrow"]
     gl = {n: _renderer(log) for n, log in (("wide", log_wide), ("narrow", log_narrow))}

@@ -408,6 +408,7 @@ def test_stage_writes_readable_store_and_exr(tmp_path: Path) -> None:
             np.testing.assert_allclose(header["K"], g.attrs["K"])
 
 
+@pytest.mark.slow
 def test_stage_is_deterministic_across_workers_and_backends_match(tmp_path: Path) -> None:
     import zarr
 
@@ -482,6 +483,7 @@ def test_interrupted_render_leaves_no_complete_looking_output(tmp_path: Path,
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fused", "raw"]
 
 
+@pytest.mark.slow
 def test_sigkill_leaves_only_a_temporary(tmp_path: Path) -> None:
     """A hard kill mid-run leaves a hidden ``.f.zarr.tmp-<pid>`` only; the next run cleans it."""
     import os

@@ -131,6 +131,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.slow
 def test_ddp_two_cpu_processes_agree(stores: tuple[Path, Path], tmp_path: Path) -> None:
     fdir, gdir = stores
     # fork: the workers inherit the imported modules (spawn would re-import torch twice)
@@ -151,6 +152,7 @@ def test_ddp_two_cpu_processes_agree(stores: tuple[Path, Path], tmp_path: Path) 
     assert (tmp_path / "model" / "model.pt").is_file()
 
 
+@pytest.mark.slow
 def test_torchrun_two_processes(stores: tuple[Path, Path], tmp_path: Path) -> None:
     # The README's multi-GPU command, on CPU (gloo): torchrun -> pipeline.train with 2 ranks.
     fdir, gdir = stores

@@ -3,6 +3,8 @@ model an uninterrupted run writes (README, "Design decisions": checkpoints). Run
 
 from __future__ import annotations
 
+import pytest
+
 import os
 import signal
 import subprocess
@@ -24,6 +26,7 @@ def _train(fdir: Path, gdir: Path, out: Path, ck: Path) -> subprocess.Popen:
                             stderr=subprocess.PIPE, text=True)
 
 
+@pytest.mark.slow
 def test_sigkilled_training_resumes_to_the_same_model(tmp_path):
     fdir, gdir = write_sequences(tmp_path / "stores", n=4, h=36, w=44)
     ref = _train(fdir, gdir, tmp_path / "ref", tmp_path / "ck_ref")

@@ -21,7 +21,7 @@ import numpy as np
 from meshedup.core import store
 
 from meshedup.eval import figures as viz
-from meshedup.core.config import Params
+from meshedup.core.config import Params, sequence_input
 from meshedup.eval.evaluate import correctors, headline
 from meshedup.depth.scoring import LASER_NAME
 from meshedup.depth.shift import LEARNT_REFERENCES
@@ -228,6 +228,16 @@ def _metric_cells(m: Mapping[str, Any]) -> list[str]:
     return [_f(m.get("rmse"), 4)] + [_f(m.get(k)) for k in TABLE_KEYS[1:]]
 
 
+def data_sources(params: Params) -> str:
+    """Where the sequences come from, e.g. ```synthetic``` or ```13a, 13b, 09: kitti_raw; 04: kitti```."""
+    by: dict[str, list[str]] = {}
+    for seq in params.data.sequences:
+        by.setdefault(sequence_input(params, seq).source, []).append(seq)
+    if len(by) == 1:
+        return f"`{next(iter(by))}`"
+    return "; ".join(f"{', '.join(seqs)}: `{src}`" for src, seqs in by.items())
+
+
 def _interval(v: Mapping[str, Any] | None, m: str, nd: int) -> str:
     if not v:
         return "—"
@@ -267,7 +277,7 @@ def markdown(summary: Mapping[str, Any], params: Params, figures: Mapping[str, A
     scales = list(summary["mean"])
     ts = summary["checks"]["scale"]
     L: list[str] = ["# Meshed Up — evaluation report", ""]
-    L += [f"Data: `{params.data.source}`; folds (held-out sequence) {', '.join(folds)}; "
+    L += [f"Data: {data_sources(params)}; folds (held-out sequence) {', '.join(folds)}; "
           f"features {', '.join(params.data.features)}; A = {params.data.A:g}. "
           "RMSE is of inverse depth in 1/m; δk = fraction of valid pixels with "
           "max(d_l/d*, d*/d_l) < 1.25^k. Corrected inverse depth = A/d_c − Δ* (the paper's printed "
