@@ -1,0 +1,58 @@
+"""Training regimes on the real leave-one-out folds: an experiment run by hand, not a stage.
+
+Run from a project checkout whose data/ holds the real leave-one-out's data stages (the
+`dvc exp run -n real-loo ...` of docs/kitti.md), with the default run's synthetic models in
+SYN (edit the paths below):  python docs/scripts/real_regimes.py synthetic|pretrained [overrides]
+
+Regimes:
+synthetic only (the default run's three fold models, trained on synthetic streets) and
+synthetic pre-training then real fine-tuning (a synthetic model as the start of the real
+fold's training, the real-only schedule). Writes data/regimes/<regime>/<fold>/..."""
+import sys, json, time
+from pathlib import Path
+from meshedup.core.config import load_params
+from meshedup.eval.evaluate import evaluate_fold
+from meshedup.learn.predict import load_fold_predictor
+from meshedup.learn.train import fold_stores, train_model
+from meshedup.core import store
+
+OV = ["data.sequences=[13a,13b,'09','04']", "folds=[13a,13b,'09','04']", "data.real_root=/abs/path/to/realkitti",
+      "fusion.camera_sdf_trunc=1.5"] + sys.argv[2:]
+p = load_params("params.yaml", OV)
+SYN = Path("../main/data/models")   # the synthetic default run's data/models
+what = sys.argv[1]
+feats_dir, gt_dir = Path("data/features"), Path("data/gt")
+out = {}
+for fold in ["13a", "13b", "09", "04"]:
+    fs, gs = feats_dir / f"{fold}.zarr", gt_dir / f"{fold}.zarr"
+    t0 = time.perf_counter()
+    if what == "synthetic":
+        for m in ("06", "05", "00"):
+            pred = load_fold_predictor(SYN / m / "model.pt", fold, p)
+            d = Path(f"data/regimes/synthetic/{fold}_{m}")
+            with store.atomic_dir(d) as tmp:
+                r = evaluate_fold(pred, fold, fs, gs, p, tmp, ablation=False, outputs=[])
+            out[f"{fold}_{m}"] = r
+    else:
+        tf, tg = fold_stores(p, fold, feats_dir, gt_dir)
+        mdir = Path(f"data/regimes/pretrained/{fold}/model")
+        with store.atomic_dir(mdir) as tmp:
+            train_model(p, tf, tg, tmp, init_from=SYN / "06" / "model.pt", checkpoint_dir=Path(f"data/regimes/ck/{fold}"))
+        pred = load_fold_predictor(mdir / "model.pt", fold, p)
+        d = Path(f"data/regimes/pretrained/{fold}/eval")
+        with store.atomic_dir(d) as tmp:
+            r = evaluate_fold(pred, fold, fs, gs, p, tmp, ablation=False, outputs=[])
+        out[fold] = r
+    print(fold, f"{time.perf_counter() - t0:.0f} s", flush=True)
+rows = []
+for k, r in out.items():
+    for s in ("s0.25", "s0.5"):
+        x = r[s]
+        rows.append(f"| {k} | {s[1:]} | {x['corrected']['pooled']['rmse']:.4f} / {x['corrected']['pooled']['delta1']:.3f} | "
+                    f"{x['sets']['corrected']['surface']['rmse']:.4f} / {x['sets']['corrected']['surface']['delta1']:.3f} | "
+                    f"{x['strongest_reference']} {x[x['strongest_reference']]['pooled']['rmse']:.4f} / {x[x['strongest_reference']]['pooled']['delta1']:.3f} | "
+                    f"{x['baseline']['pooled']['rmse']:.4f} / {x['baseline']['pooled']['delta1']:.3f} | "
+                    f"{x['sets']['baseline']['surface']['rmse']:.4f} / {x['sets']['baseline']['surface']['delta1']:.3f} | "
+                    f"{(r['model'].get('fallback') or 'no')[:60]} |")
+Path(f"data/regimes/{what}.md").write_text("\n".join(rows) + "\n")
+print("\n".join(rows))
