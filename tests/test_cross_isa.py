@@ -124,6 +124,7 @@ def test_synthesize_is_byte_identical_across_instruction_sets(two_isas: dict[str
                            f"256 and 128 (+ numpy SIMD off, OpenBLAS Nehalem, Mesa without AVX); first: {differing[0]}")
 
 
+@pytest.mark.slow
 def test_meta_describes_no_machine(two_isas: dict[str, tuple[Path, str]]) -> None:
     """meta.json (cached, hashed by DVC) holds no renderer, CPU, host name or timing."""
     out, log = two_isas["wide"]

@@ -452,6 +452,7 @@ def test_missing_or_empty_mesh_names_the_file(tmp_path: Path) -> None:
     assert not (tmp_path / "o.zarr").exists() and not (tmp_path / "exr").exists()
 
 
+@pytest.mark.slow
 def test_interrupted_render_leaves_no_complete_looking_output(tmp_path: Path,
                                                               monkeypatch: pytest.MonkeyPatch,
                                                               caplog: pytest.LogCaptureFixture) -> None:
@@ -535,6 +536,7 @@ print(os.environ["PYOPENGL_PLATFORM"], both.sum(), (a[both] == b[both]).mean())
 """
 
 
+@pytest.mark.slow
 def test_osmesa_platform_gives_the_same_ids() -> None:
     """The OSMesa fallback rasterises ids as exactly as EGL (own process: the platform is
     chosen once per process)."""
