@@ -59,17 +59,16 @@ def _kitti(seq: str, out: Path, spec: SequenceInput) -> str:
     elif len(src.poses) != len(src):  # a selection: only its frames' files must exist
         raise kitti.KittiFormatError(f"{src.poses_path}: {len(src.poses)} poses but {len(src)} "
                                      f"frames in {src.seq_dir / 'times.txt'}")
-    meta = {"source": "kitti", "root": str(root), "seq": src.seq}
+    meta = {"source": "kitti", "root": str(root), "seq": src.seq, "frames": len(src)}
+    what = "validated"
     with atomic_dir(out) as tmp:
-        if whole:
-            meta["frames"] = len(src)
-        else:
+        if not whole:
             last = len(src) - 1 if spec.last is None else spec.last
             sel = kitti.write_subset(src, tmp / "dataset", seq, range(spec.first, last + 1, spec.step))
             meta.update(seq=seq, frames_of={"seq": src.seq, "first": spec.first, "last": last,
                                             "step": spec.step}, frames=len(sel))
+            what = f"frames {spec.first}..{last} step {spec.step} linked"
         write_json(tmp / kitti.META_FILE, meta)
-    what = "validated" if whole else f"frames {spec.first}..{meta.get('frames_of', {}).get('last')} step {spec.step} linked"
     return f"kitti {seq}: {meta['frames']} frames of {root} sequence {src.seq} {what}"
 
 

@@ -38,7 +38,7 @@ from typing import Optional
 import numpy as np
 
 from meshedup.io import kitti
-from meshedup.io.kitti import Calib, KittiFormatError
+from meshedup.io.kitti import Calib, KittiFormatError, link_or_copy  # noqa: F401 (tests use it from here)
 
 RAW_CAMERAS = {2: "image_02", 3: "image_03"}
 """Raw folder of each odometry colour camera (odometry ``image_2`` = raw ``image_02``)."""
@@ -318,7 +318,6 @@ def read_drive(drive_dir: Path, calib_dir: Optional[Path] = None, first: int = 0
 
 
 # ----------------------------------------------------------------------------- conversion
-link_or_copy = kitti.link_or_copy
 
 
 def write_odometry(drive: RawDrive, root: Path, seq: str) -> kitti.KittiSequence:

@@ -186,9 +186,8 @@ def correction_bar(r: Mapping[str, Any], corrs: Sequence[str]) -> dict[str, Any]
     c = r["corrected"]["pooled"]
     sets = r.get("sets", {})
     out: dict[str, Any] = {}
-    x_refs = [k for k in refs if k != "baseline" and k in r]
-    if x_refs:
-        best = min(x_refs, key=lambda k: r[k]["pooled"]["rmse"])
+    best = r.get("strongest_reference")  # chosen by the evaluation (evaluate.reference_names)
+    if best:
         out["X_beats_strongest_reference"] = (c["rmse"] < r[best]["pooled"]["rmse"]
                                               and c["delta1"] >= r[best]["pooled"]["delta1"])
     if fillers:
