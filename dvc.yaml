@@ -245,6 +245,7 @@ stages:
         - meshedup/depth/metrics.py
         - meshedup/depth/scoring.py
         - meshedup/depth/shift.py
+        - meshedup/depth/sparsification.py
         - meshedup/eval/__init__.py
         - meshedup/eval/evaluate.py
         - meshedup/eval/figures.py
@@ -310,6 +311,7 @@ stages:
         - meshedup/depth/metrics.py
         - meshedup/depth/scoring.py
         - meshedup/depth/shift.py
+        - meshedup/depth/sparsification.py
         - meshedup/eval/__init__.py
         - meshedup/eval/evaluate.py
         - meshedup/eval/figures.py
@@ -360,6 +362,7 @@ stages:
         - meshedup/depth/metrics.py
         - meshedup/depth/scoring.py
         - meshedup/depth/shift.py
+        - meshedup/depth/sparsification.py
         - meshedup/eval/__init__.py
         - meshedup/eval/evaluate.py
         - meshedup/eval/figures.py
@@ -412,6 +415,7 @@ stages:
       - meshedup/depth/metrics.py
       - meshedup/depth/scoring.py
       - meshedup/depth/shift.py
+      - meshedup/depth/sparsification.py
       - meshedup/eval/__init__.py
       - meshedup/eval/evaluate.py
       - meshedup/eval/figures.py
@@ -478,6 +482,7 @@ stages:
       - meshedup/depth/metrics.py
       - meshedup/depth/scoring.py
       - meshedup/depth/shift.py
+      - meshedup/depth/sparsification.py
       - meshedup/eval/__init__.py
       - meshedup/eval/evaluate.py
       - meshedup/eval/figures.py

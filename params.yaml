@@ -21,6 +21,7 @@ profiles:
       skips: false
       prior: none
       relative: false
+      confidence: false   # the paper's network exactly (the gate then has only k = 0)
     train:
       epochs: 250
       epochs_low: 50
@@ -402,13 +403,23 @@ model:
   skips: true      # encoder-decoder skips (meshedup/model.py); chosen on training-data validation (README)
   prior: nearest   # a references.fillers name: the network corrects that filler's output (README)
   relative: true   # the residual is relative to the filled inverse depth (README)
+  confidence: true   # per-pixel confidence channel (Laplace scale of the residual); gates the correction
 
 train:
   scale: 0.25
   # leave camera-surface pixels off by more than this depth factor out of training (0 = none)
   outlier_ratio: 0
-  # ship the prior, not a network that does not beat it on validation frames
+  # ship the prior, not a network that does not beat it on validation frames with any gate
   fallback: true
+  # apply the correction where |r| > k b (b: its confidence's expected error); k chosen on
+  # validation frames among these (0 = everywhere)
+  gate:
+  - 0.0
+  - 0.5
+  - 1.0
+  - 1.5
+  - 2.0
+  - 3.0
   epochs: 5   # 5 + 2 at 12 crops per frame: the time budget (README, validation table)
   epochs_low: 2
   lr: 0.001
@@ -467,8 +478,18 @@ evaluate:
   - 0.70
   - 0.90
   target_rmse_gain: 0.10
-  # paired bootstrap over frames, network against the strongest reference (meshedup/depth/bootstrap.py)
-  bootstrap_samples: 2000
+  sparsification:   # shares of X removed, least confident first (the confidence's sparsification curve)
+  - 0.0
+  - 0.1
+  - 0.2
+  - 0.3
+  - 0.4
+  - 0.5
+  - 0.6
+  - 0.7
+  - 0.8
+  - 0.9
+  bootstrap_samples: 2000   # paired bootstrap over frames, network against the strongest reference (meshedup/depth/bootstrap.py)
   bootstrap_seed: 0
   bootstrap_level: 0.95
 

@@ -23,8 +23,8 @@ NET_WINS = {"val/loss": 1.0, "val/rmse": 0.03, "val/rmse_zero": 0.04, "val/delta
 
 def test_reason_names_every_failed_check():
     why = mt.fallback_reason(PRIOR_WINS)
-    assert "val/rmse 0.05 vs the prior's 0.04 (must be lower)" in why
-    assert "val/delta1 0.8 vs the prior's 0.85" in why
+    assert "rmse 0.05 vs the prior's 0.04 (must be lower)" in why
+    assert "delta1 0.8 vs the prior's 0.85" in why
     assert "delta1_surface" not in why          # equal surface δ1 is "not lower": passes
     assert mt.fallback_reason(NET_WINS) is None
     # an equal RMSE does not beat the prior; checks without a value are skipped
@@ -57,7 +57,7 @@ def _frames(stores):
 
 def test_a_network_that_loses_to_its_prior_ships_the_prior(stores, tmp_path, monkeypatch):
     pred = _train(stores, tmp_path, monkeypatch, PRIOR_WINS)
-    assert "val/rmse" in pred.meta["fallback"]
+    assert "rmse 0.05" in pred.meta["fallback"]
     frames, channels, inv_c = _frames(stores)
     delta = pred.predict(frames, channels)
     # exactly the filler's correction: Δ* = A/d_c - filled

@@ -544,6 +544,12 @@ class ModelConfig:
     relative: bool
     """With a prior: the residual is relative to the filled inverse depth, r = filled * output
     (meshedup.learn.prior); needs ``prior`` other than ``none``."""
+    confidence: bool
+    """A second output channel, the per-pixel confidence: log b of a Laplace distribution of the
+    residual's error, trained by its likelihood on the detached residual and decoder features
+    (the correction itself is trained as without it; meshedup.learn.model). It gates the
+    correction (``train.gate``) and gives the sparsification curve and ``meshedup correct``'s
+    confidence."""
 
 
 @dataclass
@@ -558,8 +564,16 @@ class TrainConfig:
     Evaluation always scores every valid pixel (meshedup.learn.data.SequenceFrames)."""
     fallback: bool
     """A trained network that does not beat its prior on the validation frames (RMSE lower, δ1
-    and camera-surface δ1 not lower than the prior's, last epoch) ships as its prior instead:
-    ``model.pt`` says so and predicts the prior's correction (meshedup.learn.train.fallback_reason)."""
+    and camera-surface δ1 not lower than the prior's) with any gate of ``gate`` ships as its
+    prior instead: ``model.pt`` says so and predicts the prior's correction
+    (meshedup.learn.train.choose_gate)."""
+    gate: list[float]
+    """With ``model.confidence``: candidate k of the gate that applies the correction only where
+    it is larger than k times its expected error, |r| > k b (elsewhere the prior's correction
+    stands: the camera surface as it is, holes as the filler fills them). The k with the lowest
+    validation RMSE among those that beat the prior is chosen on the validation frames of the
+    training sequences and stored in ``model.pt`` (0 = the network everywhere;
+    meshedup.learn.predict.gate)."""
     epochs: int
     """Epochs at learning rate ``lr``."""
     epochs_low: int
@@ -648,6 +662,9 @@ class EvaluateConfig:
     """Seed of the bootstrap's resampling (the intervals are reproducible)."""
     bootstrap_level: float
     """Confidence level of the bootstrap's percentile intervals (0.95: 95 %)."""
+    sparsification: list[float]
+    """Shares of X removed, least-confident first, for the confidence's sparsification curve
+    (meshedup.depth.sparsification; increasing, in [0, 1))."""
 
 
 @dataclass
@@ -909,8 +926,14 @@ def _check(p: Params, path: Path) -> None:
         raise ConfigError(f"{path}: realism.delta_edges must be at least two increasing bin edges")
     if p.model.relative and p.model.prior == "none":
         raise ConfigError(f"{path}: model.relative needs a model.prior (a filler), got 'none'")
+    if not p.train.gate or any(not (k >= 0) for k in p.train.gate):
+        raise ConfigError(f"{path}: train.gate must be a non-empty list of k >= 0 (0 = the network "
+                          f"everywhere), got {p.train.gate}")
     if p.train.outlier_ratio != 0 and not p.train.outlier_ratio > 1:
         raise ConfigError(f"{path}: train.outlier_ratio must be 0 (off) or > 1, got {p.train.outlier_ratio}")
+    sp = p.evaluate.sparsification
+    if not sp or any(not 0 <= f < 1 for f in sp) or any(b <= a for a, b in zip(sp, sp[1:])):
+        raise ConfigError(f"{path}: evaluate.sparsification must be increasing shares in [0, 1), got {sp}")
     if p.evaluate.bootstrap_samples < 100 or not 0 < p.evaluate.bootstrap_level < 1:
         raise ConfigError(f"{path}: evaluate.bootstrap_samples must be >= 100 and bootstrap_level "
                           f"in (0, 1), got {p.evaluate.bootstrap_samples}, {p.evaluate.bootstrap_level}")

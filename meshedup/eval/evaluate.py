@@ -44,6 +44,7 @@ from meshedup.core.progress import progress
 from meshedup.depth.fillers import fill
 from meshedup.depth.bootstrap import BootstrapError, paired_bootstrap
 from meshedup.depth.scoring import Scoreboard
+from meshedup.depth.sparsification import sparsification
 from meshedup.depth.shift import LEARNT_REFERENCES, guided_smooth, shifted_fill
 from meshedup.core.channels import channels_of
 from meshedup.core.store import StoreError
@@ -501,6 +502,34 @@ def scale_result(scored: dict[str, Any], names: Sequence[str], params: Params,
     return res, per_range
 
 
+class ConfidenceTally:
+    """The network's confidence on X over a scale's frames: its errors and scales for the
+    sparsification curve, and how much of X the gate corrects."""
+
+    def __init__(self) -> None:
+        self.err: list[np.ndarray] = []
+        self.scale: list[np.ndarray] = []
+        self.applied = 0
+
+    def add(self, pred: Any, delta_gt: np.ndarray, mask: np.ndarray) -> None:
+        """``pred``: a :class:`meshedup.learn.predict.Prediction` of frames with Δgt ``delta_gt``
+        on valid pixels ``mask`` (X)."""
+        m = np.asarray(mask, bool)
+        self.err.append((pred.raw - delta_gt)[m].astype(np.float32))
+        self.scale.append(pred.scale[m])
+        self.applied += int(pred.applied[m].sum())
+
+    def result(self, fractions: Sequence[float], gate_k: float | None) -> dict[str, Any]:
+        """Sparsification of the ungated network's error on X by its Laplace scale
+        (:func:`meshedup.depth.sparsification.sparsification`), the gate's k (None: the prior
+        everywhere) and ``applied``, the share of X it corrects."""
+        err, scale = np.concatenate(self.err), np.concatenate(self.scale)
+        if err.size == 0:
+            return {"gate_k": gate_k, "applied": None, "sparsification": None}
+        return {"gate_k": gate_k, "applied": self.applied / err.size,
+                "mean_scale": float(scale.mean()), "sparsification": sparsification(err, scale, fractions)}
+
+
 BOOTSTRAP_SETS = ("all", "surface", "holes", "truth")
 """Pixel sets of the paired bootstrap (meshedup.depth.scoring): X, camera surface, camera holes, truth."""
 
@@ -573,12 +602,18 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
         for o in outputs:
             o.begin_scale(scale, inp)
         clamped_total = 0
+        conf = ConfidenceTally() if getattr(predictor, "has_confidence", False) else None
         for start in progress(range(0, inp.n, ev.batch_frames), desc=f"evaluate {fold} s{scale:g}",
                               total=-(-inp.n // ev.batch_frames), unit="batch"):
             b = read_batch(inp, slice(start, min(start + ev.batch_frames, inp.n)), features_store, gt_store,
                            truth, truth_store)
-            b.delta_pred = _check_delta(predictor.predict(b.features, inp.channels), b.inv_c.shape,
-                                        f"fold {fold} s{scale:g}")
+            if conf is not None:
+                pr = predictor.predict_all(b.features, inp.channels)
+                conf.add(pr, b.delta_gt, b.mask)
+                b.delta_pred = _check_delta(pr.delta, b.inv_c.shape, f"fold {fold} s{scale:g}")
+            else:
+                b.delta_pred = _check_delta(predictor.predict(b.features, inp.channels), b.inv_c.shape,
+                                            f"fold {fold} s{scale:g}")
             preds = {name: fn(b) for name, fn in fns}
             clamped_total += int(preds["corrected"][1].sum())
             abl_pred = {key: fn(b) for key, _, fn in abl}
@@ -595,6 +630,8 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
         scored = board.result()
         scored["truth"] = truth is not None
         res, per_range = scale_result(scored, names, params, inp)
+        if conf is not None:
+            res["confidence"] = conf.result(ev.sparsification, predictor.gate_k)
         if res.get("strongest_reference"):
             res["bootstrap"] = bootstrap_vs_reference(board, res["strongest_reference"], ev)
         metrics[store.scale_group(scale)] = res
@@ -683,6 +720,11 @@ def compact(metrics: dict[str, Any]) -> dict[str, Any]:
             if k in res:
                 out[key][k] = res[k]
         out[key]["pixels_clamped"] = res["corrected"]["pixels_clamped"]
+        cf = res.get("confidence")
+        if cf:
+            sp = cf.get("sparsification") or {}
+            out[key]["confidence"] = {"gate_k": cf["gate_k"], "applied": cf["applied"],
+                                      "ause": sp.get("ause"), "aurg": sp.get("aurg")}
         bs = res.get("bootstrap")
         if bs:
             out[key]["bootstrap"] = {"reference": bs["reference"], **{

@@ -81,16 +81,18 @@ class FCRNSpec:
     crelu: bool = True
     refine: int = 0
     skips: bool = False
+    confidence: bool = False
 
     def to_dict(self) -> dict:
         return {"in_channels": self.in_channels, "width": self.width,
                 "blocks": list(self.blocks), "crelu": self.crelu, "refine": self.refine,
-                "skips": self.skips}
+                "skips": self.skips, "confidence": self.confidence}
 
     @staticmethod
     def from_dict(d: dict) -> "FCRNSpec":
         return FCRNSpec(int(d["in_channels"]), float(d["width"]), tuple(int(b) for b in d["blocks"]),
-                        bool(d["crelu"]), int(d["refine"]), bool(d.get("skips", False)))
+                        bool(d["crelu"]), int(d["refine"]), bool(d.get("skips", False)),
+                        bool(d.get("confidence", False)))
 
 
 def scaled(channels: int, width: float, even: bool = False) -> int:
@@ -207,8 +209,17 @@ class UpProjection(nn.Module):
         return F.relu(upper + self.bn_proj(lower))
 
 
+CONFIDENCE_INIT_LOG_SCALE = -3.0
+"""Initial log Laplace scale of the confidence head (b = 0.05 in the network's output units)."""
+
+
 class FCRN(nn.Module):
     """Fully convolutional residual network, ``(N, F, H, W) -> (N, 1, H, W)``.
+
+    With ``spec.confidence`` the output has a second channel, ``log b``: the log scale of a
+    Laplace distribution of the first channel's residual (a per-pixel confidence, trained by
+    :func:`meshedup.learn.losses.laplace_nll` on the residual and the decoder features, both
+    detached, so that the first channel is the same function, trained the same way, as without it).
 
     ``H`` and ``W`` must be multiples of :data:`STRIDE` (use :func:`pad_to_stride`).
     """
@@ -256,6 +267,12 @@ class FCRN(nn.Module):
             inplanes = spec.refine
         self.final = nn.Conv2d(inplanes, 1, 3, padding=1, bias=True)
         self._init_weights()
+        if spec.confidence:
+            # initialised without drawing random numbers, so that the rest of the network starts
+            # (and, its input detached, trains) exactly as without it
+            self.confidence = nn.Conv2d(inplanes, 1, 3, padding=1, bias=True)
+            nn.init.zeros_(self.confidence.weight)
+            nn.init.constant_(self.confidence.bias, CONFIDENCE_INIT_LOG_SCALE)
 
     def _init_weights(self) -> None:
         for m in self.modules():
@@ -290,6 +307,8 @@ class FCRN(nn.Module):
             y = self.up5(self.up4(self.up3(self.up2(self.up1(y)))))
         if self.spec.refine:
             y = self.refine(torch.cat([y, x], dim=1))
+        if self.spec.confidence:
+            return torch.cat([self.final(y), self.confidence(y.detach())], dim=1)
         return self.final(y)
 
 
@@ -306,15 +325,15 @@ def pad_to_stride(x: torch.Tensor, stride: int = STRIDE) -> tuple[torch.Tensor, 
 
 
 def build_model(in_channels: int, width: float, blocks: Sequence[int], crelu: bool, refine: int = 0,
-                skips: bool = False) -> FCRN:
+                skips: bool = False, confidence: bool = False) -> FCRN:
     """An FCRN from params (``model`` section) and the number of input channels."""
     return FCRN(FCRNSpec(int(in_channels), float(width), tuple(int(b) for b in blocks), bool(crelu),
-                         int(refine), bool(skips)))
+                         int(refine), bool(skips), bool(confidence)))
 
 
 def model_from_config(cfg: "ModelConfig", in_channels: int) -> FCRN:
     """The FCRN of a params ``model`` section (meshedup.core.config.ModelConfig) for ``in_channels``."""
-    return build_model(in_channels, cfg.width, cfg.blocks, cfg.crelu, cfg.refine, cfg.skips)
+    return build_model(in_channels, cfg.width, cfg.blocks, cfg.crelu, cfg.refine, cfg.skips, cfg.confidence)
 
 
 def count_parameters(model: nn.Module) -> int:

@@ -12,7 +12,11 @@
   settings; with a prior the network's output is the residual over the filler (Δ* = offset +
   scale * output; ``relative``: ``model.relative``, scale = the filled inverse depth, else 1);
 - ``scale``: the feature scale it was trained on; ``A``: inverse-depth scale of its data;
-- ``train_sequences``, ``history`` (per-epoch metrics), ``params`` (model/train/data sections).
+- ``train_sequences``, ``history`` (per-epoch metrics), ``params`` (model/train/data sections);
+- ``gate``: with a confidence channel (``spec.confidence``), ``{"k": k, "rows": [...]}``: the
+  correction is applied where ``|r| > k * b`` (:func:`gate`), ``k`` chosen on the validation
+  frames of the training sequences (``rows``; meshedup.learn.train.choose_gate); ``k`` None
+  with ``fallback`` (why, one line): the network did not beat its prior and ships as the prior.
 
 Example::
 
@@ -55,6 +59,15 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     if not isinstance(ckpt, dict) or ckpt.get("format") != MODEL_FORMAT:
         raise DataError(f"{path}: not a {MODEL_FORMAT} model file")
     return ckpt
+
+
+def gate(out: Any, scale: Any, k: float | None) -> Any:
+    """The gated network output: ``out`` where ``|out| > k * scale``, else 0 (the prior's
+    correction); ``k`` None (or infinite) gives 0 everywhere, ``k`` 0 the output as it is.
+    ``out`` and ``scale`` (the Laplace scale b of its residual, same units) are numpy arrays."""
+    if k is None or not np.isfinite(k):
+        return np.zeros_like(out)
+    return np.where(np.abs(out) > k * scale, out, np.zeros_like(out))
 
 
 def serving_model(model: FCRN, device: torch.device, channels_last: bool = False) -> FCRN:
@@ -117,7 +130,7 @@ class Predictor:
         dev = torch.device(device)
         model = serving_model(model, dev, channels_last)
         meta = {k: ckpt.get(k) for k in ("train_sequences", "history", "params", "A", "surface_offset",
-                                         "fallback")}
+                                         "fallback", "gate")}
         return cls(model, features, channels, float(ckpt["scale"]), stats, dev,
                    int(batch or ckpt.get("infer_batch", 4)), meta, prior, bool(channels_last))
 
@@ -181,9 +194,21 @@ class Predictor:
             self._prior_memo = (key, self.prior.inputs(inv_c))
         return self._prior_memo[1]
 
+    @property
+    def gate_k(self) -> float | None:
+        """The shipped gate's k (None: the prior everywhere; 0: the network everywhere)."""
+        if self.meta.get("fallback"):
+            return None
+        g = self.meta.get("gate") or {}
+        return float(g["k"]) if g.get("k") is not None else 0.0
+
+    @property
+    def has_confidence(self) -> bool:
+        return bool(self.model.spec.confidence)
+
     def predict(self, features: np.ndarray, channels: Sequence[str],
                 disabled: Sequence[str] = ()) -> np.ndarray:
-        """Δ* for full frames.
+        """Δ* for full frames, as the model ships: gated (:meth:`predict_all`).
 
         Args:
             features: ``(N, C_store, H, W)`` float32, a feature store's ``features`` frames.
@@ -193,16 +218,54 @@ class Predictor:
             ``(N, H, W)`` float32, predicted inverse-depth error Δ* (A/m, the model's A) on
             every pixel (mask it yourself); corrected inverse depth = ``invdepth - Δ*``.
         """
+        return self.predict_all(features, channels, disabled).delta
+
+    def predict_all(self, features: np.ndarray, channels: Sequence[str],
+                    disabled: Sequence[str] = ()) -> "Prediction":
+        """Every output for full frames (:class:`Prediction`, each ``(N, H, W)``, A/m): Δ* as it
+        ships (gated), the network's Δ* everywhere, its confidence and where it is applied.
+
+        Gated: the prior's Δ where the network abstains (:func:`gate` with :attr:`gate_k`), the
+        network's elsewhere; with a fallback model, the prior's everywhere."""
         x, (h, w), offset = self.input_tensor(features, channels, disabled)
-        if self.meta.get("fallback"):  # the network did not beat its prior: the prior's Δ*
-            return (np.zeros((x.shape[0], h, w), np.float32) if offset is None
-                    else offset[0].astype(np.float32, copy=True))
-        out = np.empty((x.shape[0], h, w), dtype=np.float32)
+        n = x.shape[0]
+        out = np.empty((n, h, w), dtype=np.float32)
+        b = np.empty((n, h, w), dtype=np.float32) if self.has_confidence else None
         with torch.inference_mode():
-            for s in range(0, x.shape[0], self.batch):
-                xb = torch.from_numpy(x[s:s + self.batch]).to(self.device)
-                out[s:s + self.batch] = self.model(xb)[:, 0, :h, :w].float().cpu().numpy()
-        return out if offset is None else offset[0] + offset[1] * out
+            for s in range(0, n, self.batch):
+                y = self.model(torch.from_numpy(x[s:s + self.batch]).to(self.device))[:, :, :h, :w]
+                out[s:s + self.batch] = y[:, 0].float().cpu().numpy()
+                if b is not None:
+                    b[s:s + self.batch] = torch.exp(y[:, 1]).float().cpu().numpy()
+        k = self.gate_k
+        if k == 0.0:
+            gated, applied = out, np.ones(out.shape, bool)
+        else:
+            gated = gate(out, b, k) if b is not None else np.zeros_like(out)
+            applied = gated != 0
+        if offset is None:
+            return Prediction(gated, out, b, applied)
+        off, scale = offset
+        return Prediction((off + scale * gated).astype(np.float32), (off + scale * out).astype(np.float32),
+                          None if b is None else (np.abs(scale) * b).astype(np.float32), applied)
+
+
+@dataclass
+class Prediction:
+    """:meth:`Predictor.predict_all`'s outputs, each ``(N, H, W)``.
+
+    Attributes:
+        delta: Δ* as the model ships it (gated; the prior's where it abstains), float32 A/m.
+        raw: the network's Δ* on every pixel (ungated), float32 A/m.
+        scale: the Laplace scale b of ``raw``'s error (its expected absolute error, A/m), or None
+            for a network without a confidence channel.
+        applied: bool, where ``delta`` is the network's (elsewhere: the prior's).
+    """
+
+    delta: np.ndarray
+    raw: np.ndarray
+    scale: np.ndarray | None
+    applied: np.ndarray
 
 
 def load_fold_predictor(model_pt: Path, fold: str, params: "Params") -> Predictor:

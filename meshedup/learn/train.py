@@ -59,7 +59,7 @@ from meshedup.core.device import select_device
 from meshedup.learn.data import (CropDataset, DataError, FrameDataset, SequenceFrames, collate, compute_stats,
                            expand_features, split_frames)
 from meshedup.depth.shift import surface_offsets
-from meshedup.learn.losses import berhu
+from meshedup.learn.losses import berhu, laplace_nll
 from meshedup.depth.metrics import correct, depth_ratio
 from meshedup.learn.model import FCRN, INPUT_CONVS, count_parameters, model_from_config
 from meshedup.learn.prior import PRIOR_CHANNELS, Prior, input_channels
@@ -205,56 +205,85 @@ class ValDepth:
 
 @torch.no_grad()
 def validate(model: FCRN, loader: DataLoader, device: torch.device, c_fraction: float,
-             depth: ValDepth | None = None) -> dict[str, float]:
+             depth: ValDepth | None = None, gates: Sequence[float] = ()) -> dict[str, Any]:
     """BerHu (mean over batches) and pooled RMSE of the network output and of an output of 0 on
     full frames; with ``depth``, also δ1 of the corrected inverse depth ``base - out`` (clamped
     as in evaluation) against the laser's ``base - target``, where ``base`` is the camera inverse
     depth (or, with a prior, the filled one, so "0" is the filler), and both split into
     camera-surface pixels (``_surface``) and camera holes (``_hole``). These are the numbers
-    hyper-parameters are chosen on: validation frames come from training sequences."""
+    hyper-parameters are chosen on: validation frames come from training sequences.
+
+    ``gates`` (a network with a confidence channel): the same scores of the gated output
+    (:func:`meshedup.learn.predict.gate`: the output where ``|out| > k * b``, else 0 = the prior)
+    for each ``k``, under ``"gates"`` as a list of rows (``k``, ``rmse``, ``delta1``,
+    ``delta1_surface``, ``applied``: the share of valid pixels corrected)."""
+    from meshedup.learn.predict import gate as gate_fn
+
     was_training = model.training
     model.eval()
     losses = []
-    # per set: squared error of the output, of 0; δ1 hits of the output, of 0; pixels
-    acc = {k: np.zeros(5) for k in ("", "_surface", "_hole")}
+    # per output (the network's, 0, each gate) and set: squared error, δ1 hits, pixels, applied
+    outs = ["net", "zero", *[f"k{i}" for i in range(len(gates))]]
+    acc = {o: {k: np.zeros(4) for k in ("", "_surface", "_hole")} for o in outs}
     for x, delta, mask in loader:
         x, delta, mask = x.to(device), delta.to(device), mask.to(device)
-        pred = model(x)[:, 0]
+        y = model(x)
+        pred = y[:, 0]
         if not mask.any():
             continue
         losses.append(float(berhu(pred, delta, mask, c_fraction)))
         p, t = pred[mask].cpu().numpy().astype(np.float64), delta[mask].cpu().numpy().astype(np.float64)
+        cand = {"net": p, "zero": np.zeros_like(p)}
+        if gates:
+            if y.shape[1] < 2:
+                raise ValueError("validate: gates need a network with a confidence channel (model.confidence)")
+            b = torch.exp(y[:, 1])[mask].cpu().numpy().astype(np.float64)
+            cand.update({f"k{i}": gate_fn(p, b, k) for i, k in enumerate(gates)})
         if depth is None:
-            a = acc[""]
-            a += [((p - t) ** 2).sum(), (t ** 2).sum(), 0, 0, p.size]
+            for o, v in cand.items():
+                acc[o][""] += [((v - t) ** 2).sum(), 0, v.size, (v != 0).sum()]
             continue
         base = (x[:, depth.channel] * depth.std + depth.mean)[mask].cpu().numpy()
-        if depth.relative:
-            scale = np.where(base > 0, base, 1.0)
-            p, t = p * scale, t * scale
+        scale = np.where(base > 0, base, 1.0) if depth.relative else 1.0
+        t = t * scale
         if depth.hole_channel is not None:
             hole = (x[:, depth.hole_channel] * depth.hole_std + depth.hole_mean)[mask].cpu().numpy() > 0.5
         else:
             hole = base <= 1e-6  # no surface: inverse depth 0 (up to normalisation round-off)
         inv_l = base - t
         keep = inv_l > 0
-        hit = []
-        for d in (p, np.zeros_like(p)):
-            v, _ = correct(base[keep], d[keep], depth.min_invdepth)
-            hit.append(depth_ratio(v, inv_l[keep]) < depth.threshold)
-        for key, sel in (("", np.ones_like(hole)), ("_surface", ~hole), ("_hole", hole)):
-            k = sel[keep]
-            acc[key] += [((p - t)[keep][k] ** 2).sum(), (t[keep][k] ** 2).sum(),
-                         hit[0][k].sum(), hit[1][k].sum(), k.sum()]
+        for o, v in cand.items():
+            applied = v != 0
+            v = v * scale
+            cv, _ = correct(base[keep], v[keep], depth.min_invdepth)
+            hit = depth_ratio(cv, inv_l[keep]) < depth.threshold
+            for key, sel in (("", np.ones_like(hole)), ("_surface", ~hole), ("_hole", hole)):
+                k = sel[keep]
+                acc[o][key] += [((v - t)[keep][k] ** 2).sum(), hit[k].sum(), k.sum(), applied[keep][k].sum()]
     model.train(was_training)
     if not losses:
         return {}
-    out = {"val/loss": float(np.mean(losses))}
-    for key, (se, se0, h, h0, n) in acc.items():
+    out: dict[str, Any] = {"val/loss": float(np.mean(losses))}
+    for key in ("", "_surface", "_hole"):
+        (se, h, n, _), (se0, h0, _, _) = acc["net"][key], acc["zero"][key]
         if n:
             out[f"val/rmse{key}"], out[f"val/rmse{key}_zero"] = float(np.sqrt(se / n)), float(np.sqrt(se0 / n))
             if depth is not None:  # plain floats: the history goes into weights-only checkpoints
                 out[f"val/delta1{key}"], out[f"val/delta1{key}_zero"] = float(h / n), float(h0 / n)
+    if gates:
+        rows = []
+        for i, k in enumerate(gates):
+            row: dict[str, Any] = {"k": float(k)}
+            for key in ("", "_surface"):
+                se, h, n, ap = acc[f"k{i}"][key]
+                if n:
+                    row[f"rmse{key}"] = float(np.sqrt(se / n))
+                    if depth is not None:
+                        row[f"delta1{key}"] = float(h / n)
+                    if key == "":
+                        row["applied"] = float(ap / n)
+            rows.append(row)
+        out["gates"] = rows
     return out
 
 
@@ -403,7 +432,8 @@ def resume(ckpt_path: Path, fingerprint: str, model: FCRN, optim: torch.optim.Op
 def train_epoch(net: torch.nn.Module, crops: CropDataset, epoch: int, params: Params, d: _Dist,
                 optim: torch.optim.Optimizer, device: torch.device) -> float:
     """One pass over the epoch's crops (shuffled by seed and epoch, this rank's share); returns
-    the mean BerHu loss of this rank's batches."""
+    the mean BerHu loss of this rank's batches (the confidence's likelihood, trained with it,
+    is not in it)."""
     tp = params.train
     crops.set_epoch(epoch)
     g = torch.Generator().manual_seed(tp.seed * 1_000_003 + epoch)
@@ -418,25 +448,31 @@ def train_epoch(net: torch.nn.Module, crops: CropDataset, epoch: int, params: Pa
     losses = []
     for x, delta, mask in loader:
         x, delta, mask = x.to(device), delta.to(device), mask.to(device)
-        loss = berhu(net(x)[:, 0], delta, mask, tp.berhu_c)
+        y = net(x)
+        loss = berhu(y[:, 0], delta, mask, tp.berhu_c)
+        total = loss
+        if y.shape[1] > 1:  # the confidence: its own loss on the detached residual
+            total = loss + laplace_nll(y[:, 1], (y[:, 0] - delta).detach(), mask)
         optim.zero_grad(set_to_none=True)
-        loss.backward()
+        total.backward()
         optim.step()
         losses.append(loss.item())
     return float(np.mean(losses)) if losses else 0.0
 
 
-FALLBACK_CHECKS = (("val/rmse", "lower"), ("val/delta1", "not lower"), ("val/delta1_surface", "not lower"))
+FALLBACK_CHECKS = (("rmse", "lower"), ("delta1", "not lower"), ("delta1_surface", "not lower"))
 """What a network must do on the validation frames, against its prior (``_zero``), to ship."""
 
 
-def fallback_reason(metrics: dict[str, float]) -> str | None:
-    """Why the network of the last epoch's validation ``metrics`` does not beat its prior (the
-    filler, or with no prior the uncorrected mesh): the failed checks of :data:`FALLBACK_CHECKS`
-    as one line, or None when it beats it (checks without a validation value are skipped)."""
+def fallback_reason(metrics: dict[str, Any], row: dict[str, Any] | None = None) -> str | None:
+    """Why a network output does not beat its prior on the validation frames: the failed checks
+    of :data:`FALLBACK_CHECKS` as one line, or None when it beats it (checks without a value are
+    skipped). ``metrics``: the last epoch's :func:`validate` result (its ``val/<key>_zero`` are
+    the prior's); ``row``: one gate's row of it (default: the ungated network, ``val/<key>``)."""
     failed = []
     for key, need in FALLBACK_CHECKS:
-        v, v0 = metrics.get(key), metrics.get(f"{key}_zero")
+        v = metrics.get(f"val/{key}") if row is None else row.get(key)
+        v0 = metrics.get(f"val/{key}_zero")
         if v is None or v0 is None:
             continue
         ok = v < v0 if need == "lower" else v >= v0
@@ -445,17 +481,35 @@ def fallback_reason(metrics: dict[str, float]) -> str | None:
     return "; ".join(failed) or None
 
 
+def choose_gate(metrics: dict[str, Any], fallback: bool) -> tuple[float | None, str | None]:
+    """The gate ``k`` a model ships with, from the validation ``metrics`` of :func:`validate`
+    (with its ``gates`` rows; without them, the ungated network is the one candidate, k = 0):
+    the lowest validation RMSE among the candidates that beat the prior (:func:`fallback_reason`).
+    When none does: with ``fallback``, ``(None, why)`` — the prior everywhere, k = infinity —
+    else the lowest-RMSE candidate. Returns ``(k, why the network falls back or None)``."""
+    rows = metrics.get("gates") or [{"k": 0.0, **{key: metrics[f"val/{key}"] for key, _ in FALLBACK_CHECKS
+                                                  if f"val/{key}" in metrics}}]
+    good = [r for r in rows if fallback_reason(metrics, r) is None]
+    if good:
+        return float(min(good, key=lambda r: r["rmse"])["k"]), None
+    if fallback:
+        ungated = fallback_reason(metrics) or "the ungated network passes, no gate does"
+        return None, f"{ungated}; no gate k in {[r['k'] for r in rows]} beats the prior either"
+    return float(min(rows, key=lambda r: r.get("rmse", np.inf))["k"]), None
+
+
 def model_payload(model: FCRN, params: Params, features: Sequence[str], channels: Sequence[str],
                   stats: Any, history: Sequence[dict[str, float]], feature_stores: Sequence[Path],
                   init_from: Path | None, world: int,
                   surface_offset: dict[str, float] | None = None,
-                  fallback: str | None = None) -> dict[str, Any]:
+                  fallback: str | None = None, gate: dict[str, Any] | None = None) -> dict[str, Any]:
     """``model.pt``'s contents (format: :mod:`meshedup.learn.predict`). No wall-clock times, and JSON
     round trips so that pickle's memo (shared key strings) is the same whether or not the run
     was resumed: same params and data give the same bytes. ``surface_offset``: per scale group,
     the training sequences' median camera-surface Δgt (:func:`meshedup.depth.shift.surface_offset`),
     the one number the ``shifted`` and ``guided`` references learn. ``fallback``: why the network
-    ships as its prior (:func:`fallback_reason`), or None."""
+    ships as its prior (:func:`choose_gate`), or None. ``gate``: ``{"k": the chosen k or None,
+    "rows": the validation scores of every candidate}`` (:func:`meshedup.learn.predict.gate`)."""
     pdict = to_dict(params)
     return {
         "format": MODEL_FORMAT, "state_dict": model.state_dict(), "spec": model.spec.to_dict(),
@@ -470,6 +524,7 @@ def model_payload(model: FCRN, params: Params, features: Sequence[str], channels
         "world_size": world,
         "surface_offset": {k: float(v) for k, v in (surface_offset or {}).items()},
         "fallback": fallback,
+        "gate": json.loads(json.dumps(gate or {"k": None if fallback else 0.0, "rows": []})),
     }
 
 
@@ -584,12 +639,18 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
         if finished and d.main:
             result.model_path = out_dir / "model.pt"
             offsets = surface_offsets(feature_stores, gt_stores, params.evaluate.scales)
-            why = fallback_reason(history[-1]) if tp.fallback and history else None
+            ks = list(tp.gate) if model.spec.confidence else []
+            val = (validate(model, data.val_loader, device, tp.berhu_c, data.val_depth, ks) if ks
+                   else (history[-1] if history else {}))
+            k, why = choose_gate(val, tp.fallback) if val else (0.0, None)
             if why:
                 log.warning("the network does not beat its prior on the validation frames (%s): "
                             "model.pt ships the prior (train.fallback)", why)
+            else:
+                log.info("gate: the correction is applied where |Δ*| > %g b (train.gate, on validation frames)", k)
             _save_atomic(model_payload(model, params, features, channels, data.stats, history,
-                                       feature_stores, init_from, d.world, offsets, why),
+                                       feature_stores, init_from, d.world, offsets, why,
+                                       {"k": k, "rows": val.get("gates", [])}),
                          result.model_path)
             shutil.rmtree(checkpoint_dir, ignore_errors=True)
         if d.world > 1:

@@ -96,7 +96,7 @@ def summarise(folds: Mapping[str, Mapping[str, Any]], reduced: Mapping[str, Mapp
             r = folds[f][s]
             o = out["folds"][f][s]
             for k in ("rmse_gain", "sets", "fill_no_reference", "shares", "truth", "strongest_reference",
-                      "rmse_gain_vs_strongest_reference", "bootstrap"):
+                      "rmse_gain_vs_strongest_reference", "bootstrap", "confidence"):
                 if k in r:
                     o[k] = r[k]
             o["bar"] = correction_bar(r, corrs)
@@ -270,6 +270,39 @@ def bootstrap_lines(summary: Mapping[str, Any], folds: Sequence[str], scales: Se
     return L + [""]
 
 
+def confidence_lines(summary: Mapping[str, Any], folds: Sequence[str], scales: Sequence[str]) -> list[str]:
+    """The confidence table: the gate each model ships with, how much of X it corrects, and the
+    sparsification of the ungated network's error by its confidence (AUSE, AURG, the curve's
+    RMSE with half of X removed against the oracle's). Empty without a confidence channel."""
+    rows = []
+    for s in scales:
+        for f in folds:
+            cf = summary["folds"][f][s].get("confidence")
+            if not cf:
+                continue
+            sp = cf.get("sparsification") or {}
+            fr = sp.get("fractions") or []
+            half = fr.index(0.5) if 0.5 in fr else None
+            k = cf.get("gate_k")
+            rows.append(_row([f, s[1:], "prior everywhere" if k is None else f"{k:g}", _pct(cf.get("applied")),
+                              _f(sp.get("curve", [None])[0], 4),
+                              "—" if half is None else _f(sp["curve"][half], 4),
+                              "—" if half is None else _f(sp["oracle"][half], 4),
+                              _f(sp.get("ause"), 4), _f(sp.get("aurg"), 4)]))
+    if not rows:
+        return []
+    return ["### Confidence and gate", "",
+            "The network's second output is the Laplace scale b of its error (its expected absolute error), "
+            "trained by likelihood beside the correction. The gate applies the correction only where it is "
+            "larger than k·b (elsewhere the camera surface stays as it is and holes keep the filler's fill); "
+            "k is chosen on validation frames of the training sequences (train.gate). *Applied*: share of X "
+            "the shipped model corrects. Sparsification (ungated network on X): RMSE of the pixels kept when "
+            "the least confident are removed, against the oracle that removes the largest errors; AUSE = mean "
+            "gap to the oracle (0 = perfect order), AURG = mean gain over a random order (> 0 = informative).",
+            "", _row(["Fold", "Scale", "gate k", "applied", "RMSE, all of X", "RMSE, 50 % kept",
+                      "oracle, 50 % kept", "AUSE", "AURG"]), _row(["---"] * 9), *rows, ""]
+
+
 def markdown(summary: Mapping[str, Any], params: Params, figures: Mapping[str, Any]) -> str:
     """``report.md`` text from :func:`summarise` output and the figure paths (relative)."""
     folds = list(summary["folds"])
@@ -332,6 +365,7 @@ def markdown(summary: Mapping[str, Any], params: Params, figures: Mapping[str, A
                            _pct(r.get("shares", {}).get("holes", {}).get("baseline_sq_error_share"))]))
     L.append("")
     L += bootstrap_lines(summary, folds, scales, params)
+    L += confidence_lines(summary, folds, scales)
     c = summary["checks"]
     verdict = "yes" if c["corrected_beats_baseline_every_fold"] else "**no**"
     fails = [f"{f} ({', '.join(k for k, ok in v.items() if not ok)})" for f, v in c["per_fold"].items()

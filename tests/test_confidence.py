@@ -1,0 +1,143 @@
+"""The per-pixel confidence and the gate: the Laplace likelihood, a confidence head that leaves
+the correction as it was, the gate chosen on validation frames, and sparsification curves
+(meshedup.learn.losses.laplace_nll, meshedup.learn.predict.gate, meshedup.learn.train.choose_gate,
+meshedup.depth.sparsification)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from fixtures_learning import TINY_OVERRIDES, write_sequences
+from meshedup.core import store
+from meshedup.core.config import load_params
+from meshedup.depth.fillers import fill
+from meshedup.depth.sparsification import SparsificationError, sparsification
+from meshedup.learn import train as mt
+from meshedup.learn.losses import laplace_nll
+from meshedup.learn.predict import Predictor, gate
+
+
+def test_laplace_nll_is_minimal_at_the_absolute_residual():
+    r = torch.tensor([[[0.3, -0.05]]])
+    mask = torch.ones_like(r, dtype=torch.bool)
+    log_b = torch.log(r.abs()).requires_grad_(True)
+    loss = laplace_nll(log_b, r, mask)
+    # |r|/b + log b at b = |r|: 1 + log|r|, mean over the two pixels
+    assert loss.item() == pytest.approx(1 + np.mean(np.log([0.3, 0.05])), rel=1e-6)
+    loss.backward()
+    np.testing.assert_allclose(log_b.grad.numpy(), 0.0, atol=1e-6)
+    for off in (-0.2, 0.2):  # any other scale is worse
+        assert laplace_nll(torch.log(r.abs()) + off, r, mask).item() > loss.item()
+    empty = laplace_nll(log_b, r, torch.zeros_like(mask))
+    assert empty.item() == 0.0 and empty.requires_grad
+    with pytest.raises(ValueError, match="shapes differ"):
+        laplace_nll(log_b, r[..., :1], mask)
+
+
+def test_gate_applies_the_output_only_where_it_exceeds_k_times_its_scale():
+    out = np.array([0.1, -0.3, 0.05, 0.0], np.float32)
+    b = np.array([0.2, 0.1, 0.01, 0.1], np.float32)
+    np.testing.assert_array_equal(gate(out, b, 0.0), out)
+    np.testing.assert_array_equal(gate(out, b, 1.0), np.array([0.0, -0.3, 0.05, 0.0], np.float32))
+    np.testing.assert_array_equal(gate(out, b, None), 0.0)
+    np.testing.assert_array_equal(gate(out, b, float("inf")), 0.0)
+
+
+ZERO = {"val/rmse_zero": 0.040, "val/delta1_zero": 0.85, "val/delta1_surface_zero": 0.90}
+
+
+def _rows(*rows):
+    return [dict(zip(("k", "rmse", "delta1", "delta1_surface"), r)) for r in rows]
+
+
+def test_choose_gate_takes_the_best_gate_that_beats_the_prior():
+    # ungated: lower RMSE but lower surface δ1; k = 1 beats the prior; k = 2 too, less so
+    m = {**ZERO, "val/rmse": 0.035, "val/delta1": 0.86, "val/delta1_surface": 0.88,
+         "gates": _rows((0.0, 0.035, 0.86, 0.88), (1.0, 0.037, 0.86, 0.905), (2.0, 0.039, 0.855, 0.90))}
+    assert mt.choose_gate(m, fallback=True) == (1.0, None)
+    # no gate beats the prior: the prior everywhere, with the reason; without fallback the best RMSE
+    bad = {**ZERO, "val/rmse": 0.05, "val/delta1": 0.8, "val/delta1_surface": 0.8,
+           "gates": _rows((0.0, 0.05, 0.8, 0.8), (1.0, 0.041, 0.86, 0.9))}
+    k, why = mt.choose_gate(bad, fallback=True)
+    assert k is None and "rmse 0.05 vs the prior's 0.04" in why and "no gate k in [0.0, 1.0]" in why
+    assert mt.choose_gate(bad, fallback=False) == (1.0, None)
+    # a network without a confidence channel: the ungated network is the one candidate
+    assert mt.choose_gate({k: v for k, v in m.items() if k != "gates"}, fallback=True)[0] is None
+    assert mt.choose_gate({**ZERO, "val/rmse": 0.03, "val/delta1": 0.9, "val/delta1_surface": 0.95},
+                          fallback=True) == (0.0, None)
+
+
+@pytest.fixture(scope="module")
+def stores(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    return write_sequences(tmp_path_factory.mktemp("stores"), n=4, h=36, w=44)
+
+
+def _train(stores, tmp: Path, *extra):
+    fdir, gdir = stores
+    p = load_params("params.yaml", TINY_OVERRIDES + ["model.prior=nearest", *extra])
+    feats, gts = mt.fold_stores(p, "06", fdir, gdir)
+    return mt.train_model(p, feats, gts, tmp / "m", checkpoint_dir=tmp / "ck").model_path
+
+
+def test_the_confidence_head_leaves_the_correction_as_it_was(stores, tmp_path):
+    """Trained with and without the confidence channel, every other weight is the same bit for bit
+    (its input and residual are detached, it draws no random number), so the gate is the only
+    thing the confidence changes."""
+    with_c = torch.load(_train(stores, tmp_path / "a", "model.confidence=true"), weights_only=True)
+    without = torch.load(_train(stores, tmp_path / "b", "model.confidence=false"), weights_only=True)
+    assert set(with_c["state_dict"]) - set(without["state_dict"]) == {"confidence.weight", "confidence.bias"}
+    for k, v in without["state_dict"].items():
+        assert torch.equal(with_c["state_dict"][k], v), k
+    assert not torch.equal(with_c["state_dict"]["confidence.weight"], torch.zeros(1))  # it trained
+    rows = with_c["gate"]["rows"]
+    assert [r["k"] for r in rows] == load_params("params.yaml").train.gate
+    # k = 0 is the ungated network: the same validation score as the history's last epoch
+    assert rows[0]["rmse"] == pytest.approx(with_c["history"][-1]["val/rmse"], rel=1e-6)
+    assert rows[0]["applied"] == 1.0 and all(r["applied"] <= 1.0 for r in rows)
+    assert without["gate"]["rows"] == [] and without["gate"]["k"] in (0.0, None)
+
+
+def test_the_shipped_gate_keeps_the_prior_where_the_network_abstains(stores, tmp_path, monkeypatch):
+    path = _train(stores, tmp_path, "model.confidence=true", "train.fallback=false")
+    ck = torch.load(path, weights_only=True)
+    ck["gate"]["k"], ck["fallback"] = 1.0, None
+    torch.save(ck, path)
+    p = Predictor.load(path)
+    assert p.gate_k == 1.0
+    arr = store.open_group(stores[0] / "06.zarr", "s0.25")["features"]
+    frames, channels = np.asarray(arr[:2]), list(arr.attrs["channels"])
+    inv_c = frames[:, channels.index("invdepth")]
+    inv_c[:, 5:9, 5:9] = 0
+    pr = p.predict_all(frames, channels)
+    prior = inv_c - fill("nearest", inv_c, p.prior.references)
+    scale = np.where(inv_c - prior > 0, inv_c - prior, 1.0)  # the relative residual's scale (filled)
+    r = (pr.raw - prior) / scale
+    b = pr.scale / scale
+    np.testing.assert_array_equal(pr.applied, np.abs(r) > b)
+    np.testing.assert_allclose(pr.delta[~pr.applied], prior[~pr.applied], atol=1e-7)
+    np.testing.assert_array_equal(pr.delta[pr.applied], pr.raw[pr.applied])
+    np.testing.assert_array_equal(p.predict(frames, channels), pr.delta)
+
+
+def test_sparsification_of_a_perfect_and_of_an_uninformative_confidence():
+    rng = np.random.default_rng(0)
+    err = rng.normal(0, 1, 10_000)
+    fr = [0.0, 0.25, 0.5, 0.75]
+    perfect = sparsification(err, np.abs(err), fr)
+    assert perfect["ause"] == pytest.approx(0.0, abs=1e-12)
+    assert perfect["curve"][0] == pytest.approx(np.sqrt(np.mean(err ** 2)))
+    assert perfect["aurg"] > 0 and perfect["curve"] == sorted(perfect["curve"], reverse=True)
+    blind = sparsification(err, np.zeros_like(err), fr)  # every pixel tied: removal in pixel order
+    assert abs(blind["aurg"]) < 0.05 and blind["ause"] > perfect["ause"] + 0.3
+    # known answer: errors 1, 2, 3, 4; removing the largest half leaves RMSE sqrt((1 + 4) / 2)
+    small = sparsification([1, 2, 3, 4], [0.1, 0.2, 0.3, 0.4], [0.0, 0.5])
+    assert small["curve"] == pytest.approx([np.sqrt(30 / 4), np.sqrt(5 / 2)])
+    inverted = sparsification([1, 2, 3, 4], [0.4, 0.3, 0.2, 0.1], [0.0, 0.5])
+    assert inverted["curve"][1] == pytest.approx(np.sqrt(25 / 2)) and inverted["ause"] > 0
+    for bad in (([1.0], [1.0, 2.0], fr), ([], [], fr), ([np.nan], [1.0], fr), ([1.0], [1.0], [0.5, 0.2])):
+        with pytest.raises(SparsificationError):
+            sparsification(*bad)
