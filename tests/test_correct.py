@@ -94,7 +94,7 @@ def test_correct_writes_corrected_depth_and_mesh(project: dict, tmp_path: Path, 
     p = Predictor.load(project["model"])
     assert "06" not in [Path(str(s)).stem for s in p.meta["train_sequences"]]
     g = store.open_group(out / "pred.zarr", "s0.25")
-    arrays = {k: np.asarray(g[k]) for k in ("invdepth", "delta", "camera_invdepth")}
+    arrays = {k: np.asarray(g[k]) for k in ("invdepth", "delta", "camera_invdepth", "confidence", "applied")}
     for a in arrays.values():
         assert a.shape == (N, 36, 48) and a.dtype == np.float32
     assert (arrays["camera_invdepth"] > 0).mean() > 0.15
@@ -113,10 +113,16 @@ def test_correct_writes_corrected_depth_and_mesh(project: dict, tmp_path: Path, 
         feats[[CHANNELS.index("laser_invdepth"), CHANNELS.index("laser_valid")]] = 0.0  # no laser
         inv_c = feats[CHANNELS.index("invdepth")]
         np.testing.assert_allclose(arrays["camera_invdepth"][i], inv_c, atol=1e-6)
-        np.testing.assert_allclose(arrays["delta"][i], p.predict(feats[None], CHANNELS)[0], atol=1e-5)
+        pr = p.predict_all(feats[None], CHANNELS)
+        np.testing.assert_allclose(arrays["delta"][i], pr.raw[0], atol=1e-5)
+        np.testing.assert_allclose(arrays["confidence"][i], pr.scale[0], rtol=1e-4, atol=1e-7)
+        applied = arrays["applied"][i] > 0
+        np.testing.assert_array_equal(applied, pr.applied[0])
         corr, clamped = correct(inv_c, arrays["delta"][i], min_inv)
-        np.testing.assert_allclose(arrays["invdepth"][i], np.where(clamped, 0.0, corr), atol=1e-6)
-        ys, xs = np.nonzero(inv_c > 0)
+        np.testing.assert_allclose(arrays["invdepth"][i][applied], np.where(clamped, 0.0, corr)[applied], atol=1e-6)
+        # where the gate abstains nothing changes: the surface as it was, holes still holes
+        np.testing.assert_array_equal(arrays["invdepth"][i][~applied], inv_c[~applied])
+        ys, xs = np.nonzero((inv_c > 0) & applied)
         for y, x in list(zip(ys, xs))[:: max(1, len(ys) // 5)]:  # a few surface pixels, by hand
             expect = inv_c[y, x] - arrays["delta"][i][y, x]
             assert arrays["invdepth"][i][y, x] == pytest.approx(expect if expect >= min_inv else 0.0, abs=1e-6)
@@ -132,6 +138,18 @@ def test_correct_writes_corrected_depth_and_mesh(project: dict, tmp_path: Path, 
     summary = json.loads((out / "correct.json").read_text())
     assert summary["frames"] == N and summary["warning"] is None
     assert summary["mesh"]["triangles"] == len(m.triangles)
+    # the model card: what it was trained on, at which scale, with which gate
+    assert summary["model"]["train_sequences"] == ["00", "05"] and summary["model"]["scale"] == 0.25
+    assert summary["model"]["gate_k"] == p.gate_k and "val/rmse" in summary["model"]["validation"]
+    assert summary["view_check"]["frames_in_view"] == N
+    # per-vertex confidence in the PLY, beside the geometry open3d reads
+    from meshedup.apps.correct import read_vertex_attributes
+
+    attrs = read_vertex_attributes(out / "corrected.ply")
+    err_m = attrs["expected_error_m"]
+    assert 0 <= np.nanmin(attrs["corrected"]) and np.nanmax(attrs["corrected"]) <= 1
+    assert len(err_m) == len(m.vertices) and np.isfinite(err_m).mean() > 0.5 and np.nanmin(err_m) > 0
+    assert summary["mesh"]["vertices_with_confidence"] == int(np.isfinite(err_m).sum())
 
 
 def test_warns_when_features_lie_outside_the_training_normalisation(project: dict, tmp_path: Path, capsys) -> None:
@@ -189,5 +207,5 @@ def test_a_mesh_out_of_view_is_an_error(project: dict, tmp_path: Path, capsys) -
     out = tmp_path / "out"
     assert main(_argv(project, out, poses=tmp_path / "poses.txt")) == 2
     err = capsys.readouterr().err
-    assert f"{project['mesh']}: no surface in view in any of the {N} frames" in err
+    assert "check in-view failed" in err and "in only 0 of 5 frames" in err and str(project["mesh"]) in err
     assert not out.exists() and not list(tmp_path.glob(".out.tmp-*"))

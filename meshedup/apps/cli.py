@@ -13,10 +13,11 @@ Subcommands (argparse; add one with a ``_add_<name>`` function registered in :da
   write frames N..M of a KITTI raw synced drive as odometry sequence NAME under the odometry
   root OUT (``OUT/sequences/NAME``, ``OUT/poses/NAME.txt``; meshedup.io.kitti_raw): calib, times and
   poses computed, images and scans hard-linked (copied where linking is impossible).
-- ``meshedup correct MODEL.pt --mesh M.ply --calib calib.txt --poses poses.txt --images DIR
-  --out DIR [--scale S] [--params params.yaml] [-S key=value ...] [--warn-sigma K]``: correct a
-  camera reconstruction of one's own with a trained model (meshedup.apps.correct): the mesh's
-  features rendered along the cam2 trajectory, Δ* predicted, corrected inverse depth written
+- ``meshedup correct MODEL.pt --mesh M.ply (--calib calib.txt --poses poses.txt | --trajectory
+  T.json | --colmap DIR) --images DIR --out DIR [--scale S] [--params params.yaml] [-S key=value ...]
+  [--warn-sigma K]``: correct a camera reconstruction of one's own with a trained model
+  (meshedup.apps.correct): the mesh's features rendered along the camera trajectory (KITTI,
+  Open3D or COLMAP), Δ* and its confidence predicted, corrected inverse depth written
   (``pred.zarr``, ``exr/``) and re-fused into ``corrected.ply``; no laser, no truth.
 
 Errors the user can fix (a missing or inconsistent input, named in the message) print one line
@@ -253,12 +254,19 @@ def _add_correct(sub: Any) -> None:
         "fusion voxel size, remesh.fill_max_px, device) come from --params; A from the model.")
     p.add_argument("model", type=Path, help="model.pt of the train stage (data/models/<fold>/model.pt)")
     p.add_argument("--mesh", type=Path, required=True, help="the camera mesh to correct (PLY)")
-    p.add_argument("--calib", type=Path, required=True,
-                   help="KITTI odometry calib.txt (P0..P3, Tr; cam2 is the colour camera)")
-    p.add_argument("--poses", type=Path, required=True,
-                   help="KITTI poses file: one cam0 -> world row of 12 numbers per frame")
+    cams = p.add_argument_group("cameras, in one of three formats (meshedup/io/cameras.py)")
+    cams.add_argument("--calib", type=Path, default=None,
+                      help="KITTI: odometry calib.txt (P0..P3, Tr; cam2 is the colour camera), with --poses")
+    cams.add_argument("--poses", type=Path, default=None,
+                      help="KITTI: poses file, one cam0 -> world row of 12 numbers per frame")
+    cams.add_argument("--trajectory", type=Path, default=None,
+                      help="Open3D PinholeCameraTrajectory JSON (world -> camera extrinsics); frames "
+                      "match the images in name order")
+    cams.add_argument("--colmap", type=Path, default=None,
+                      help="COLMAP text model folder (cameras.txt, images.txt; PINHOLE, SIMPLE_PINHOLE "
+                      "or undistorted OPENCV)")
     p.add_argument("--images", type=Path, required=True,
-                   help="folder of the cam2 colour images 000000.png.. (image_2), one per pose")
+                   help="folder of the colour images (KITTI: image_2 with 000000.png.., one per pose)")
     p.add_argument("--out", type=Path, required=True, help="output folder (must not exist)")
     p.add_argument("--scale", type=float, default=None,
                    help="image scale of the virtual views (default: the model's training scale)")
@@ -282,8 +290,9 @@ def _correct(args: argparse.Namespace) -> int:
     def warn(text: str) -> None:
         print(f"meshedup correct: warning: {text}", file=sys.stderr)
 
-    summary = correct_main(args.model, args.mesh, args.calib, args.poses, args.images, args.out,
-                           params, args.scale, args.warn_sigma, args.overwrite, warn)
+    summary = correct_main(args.model, args.mesh, args.images, args.out, params, calib=args.calib,
+                           poses=args.poses, trajectory=args.trajectory, colmap=args.colmap,
+                           scale=args.scale, warn_sigma=args.warn_sigma, overwrite=args.overwrite, warn=warn)
     print(describe(summary, args.out))
     return 0
 

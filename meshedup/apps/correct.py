@@ -1,26 +1,34 @@
 """Correct a user's own camera reconstruction with a trained model (``meshedup correct``).
 
-Inputs: a ``model.pt`` (:mod:`meshedup.learn.predict`), a triangle mesh (PLY), a KITTI odometry
-``calib.txt`` (P0..P3, Tr), a KITTI poses file (one cam0 -> world row per frame) and the folder
-of the cam2 colour images ``NNNNNN.png`` (one per pose, numbered from 0). No laser, no truth.
+Inputs: a ``model.pt`` (:mod:`meshedup.learn.predict`), a triangle mesh (PLY, metres, in the
+trajectory's world frame), the camera trajectory in one of the formats of
+:mod:`meshedup.io.cameras` (KITTI odometry ``calib.txt`` + poses file, an Open3D
+``PinholeCameraTrajectory`` JSON, or a COLMAP text model) and the folder of its colour images.
+No laser, no truth. Before anything is rendered, :func:`meshedup.io.cameras.check_rig` checks
+that the trajectory looks at the mesh (a swapped pose convention, OpenGL axes or a mesh in
+millimetres fail with an error naming the check and the likely cause).
 
 Per frame, at ``scale`` (default: the model's training scale): the mesh's features are rendered
 at the cam2 view (backend and depth range from ``render`` in params, inverse-depth scale A from
-the model), the network predicts Δ*, and the corrected inverse depth is
+the model), the network predicts Δ* and its confidence, and the corrected inverse depth is
 ``metrics.correct(invdepth, Δ*, A / render.zfar)``, 0 where clamped (no surface), as in the
-evaluate stage's ``pred.zarr``. The corrected images are integrated into a TSDF at the same
+evaluate stage's ``pred.zarr``, on the pixels where the model's gate applies the correction;
+where it abstains the input is left as it was (the mesh's own inverse depth; a hole stays a
+hole). The corrected images are integrated into a TSDF at the same
 views with the re-fusion of :mod:`meshedup.eval.remesh` (camera-mesh settings of ``fusion``, hole
 fills kept within ``remesh.fill_max_px`` pixels of a camera-surface pixel).
 
 Outputs, published atomically under ``out`` (nothing is left behind on an error):
 
-- ``pred.zarr``: group ``s<scale>`` (attributes ``K``, ``width``, ``height``, ``poses`` cam2 ->
-  world, ``scale``, ``A``) with ``(frame, y, x)`` float32 arrays ``delta`` (Δ*, the raw output
-  on every pixel), ``invdepth`` (corrected, A/m, 0 = no surface) and ``camera_invdepth`` (the
-  mesh's own rendered inverse depth, 0 = no surface);
-- ``exr/s<scale>/NNNNNN.exr``: the same three channels per frame (header K, pose, A, scale, frame);
-- ``corrected.ply``: the re-fused corrected mesh;
-- ``correct.json``: inputs, frame count, the normalisation check and the fusion's statistics.
+- ``pred.zarr``: group ``s<scale>`` (attributes ``K``, ``width``, ``height``, ``poses`` camera ->
+  world, ``scale``, ``A``) with the ``(frame, y, x)`` float32 arrays of :data:`OUT_CHANNELS`;
+- ``exr/s<scale>/NNNNNN.exr``: the same channels per frame (header K, pose, A, scale, frame);
+- ``corrected.ply``: the re-fused corrected mesh, with per-vertex ``expected_error_m`` (the
+  confidence: the mean over the views that see the vertex of the expected absolute depth error
+  of its pixel, d^2 b / A, metres; NaN where no view's correction reaches it) and ``corrected``
+  (share of those views where the correction was applied);
+- ``correct.json``: inputs, the model card (training data, scale, gate, validation scores),
+  frame count, the view check, the normalisation check and the fusion's statistics.
 
 **Normalisation check.** For every input channel of the model (the prior's derived channels
 aside) the mean over the camera-surface pixels of all frames is compared with the training
@@ -41,13 +49,18 @@ import numpy as np
 
 from meshedup.core.config import Params, to_dict
 from meshedup.core.errors import InputError
+from meshedup.io.cameras import CameraRig, check_rig, read_rig
 
-OUT_CHANNELS = ("invdepth", "delta", "camera_invdepth")
+OUT_CHANNELS = ("invdepth", "delta", "camera_invdepth", "confidence", "applied")
 """Arrays of ``pred.zarr`` and channels of the EXR files, in this order."""
 DESCRIPTIONS = {
-    "invdepth": "corrected inverse depth A/d_c - Δ*, A/m; 0 where <= far_invdepth (no surface)",
-    "delta": "predicted inverse-depth error Δ*, A/m (raw network output on every pixel)",
+    "invdepth": "corrected inverse depth A/d_c - Δ* where applied (0 where <= far_invdepth: no "
+                "surface), the input's own elsewhere; A/m",
+    "delta": "predicted inverse-depth error Δ*, A/m (the network's output on every pixel, ungated)",
     "camera_invdepth": "inverse depth of the input mesh, A/m; 0 = no surface",
+    "confidence": "expected absolute error of the corrected inverse depth (Laplace scale b), A/m; "
+                  "NaN for a model without a confidence channel",
+    "applied": "1 where the model's gate applies the correction, 0 where it abstains (input kept)",
 }
 WARN_SIGMA = 4.0
 """Default of ``--warn-sigma``: warn when a channel's mean lies this many training standard
@@ -60,50 +73,104 @@ class CorrectError(InputError):
 
 @dataclass
 class Inputs:
-    """Checked inputs: cam2 -> world ``poses`` (N, 4, 4), full-size cam2 ``K``, image size."""
+    """Checked inputs: the model and mesh files and the camera rig (:class:`CameraRig`)."""
 
     model: Path
     mesh: Path
-    calib: Path
-    poses_file: Path
-    images: Path
-    poses: np.ndarray
-    K: np.ndarray
-    width: int
-    height: int
+    rig: CameraRig
 
-    def image_path(self, i: int) -> Path:
-        from meshedup.io.kitti import frame_name
-
-        return self.images / frame_name(i, "png")
+    @property
+    def poses(self) -> np.ndarray:
+        return self.rig.poses
 
 
-def open_inputs(model: Path, mesh: Path, calib: Path, poses: Path, images: Path) -> Inputs:
-    """Check the files exist and agree (poses = images, numbered 0..N-1, one size); errors name
-    the file. The model and mesh are read by :func:`run`."""
-    from meshedup.io.kitti import frame_name, image_size, read_calib, read_poses
-
-    model, mesh, calib, poses, images = map(Path, (model, mesh, calib, poses, images))
+def open_inputs(model: Path, mesh: Path, images: Path, *, calib: Path | None = None,
+                poses: Path | None = None, trajectory: Path | None = None,
+                colmap: Path | None = None) -> Inputs:
+    """Check the files exist and agree; the camera format follows from the files given (KITTI:
+    ``calib`` and ``poses``; Open3D: ``trajectory``; COLMAP: ``colmap``, the text model's
+    folder). Errors name the file. The model and mesh are read by :func:`run`."""
+    model, mesh = Path(model), Path(mesh)
     if not model.is_file():
         raise CorrectError(f"{model}: model file not found")
     if not mesh.is_file():
         raise CorrectError(f"{mesh}: mesh file not found")
-    cal = read_calib(calib)            # KittiFormatError naming the file and the missing key
-    T_w_cam0 = read_poses(poses)
-    if not images.is_dir():
-        raise CorrectError(f"{images}: image folder not found")
-    pngs = sorted(p.name for p in images.glob("*.png"))
-    if len(pngs) != len(T_w_cam0):
-        raise CorrectError(f"{images}: {len(pngs)} images but {len(T_w_cam0)} poses in {poses}")
-    expected = [frame_name(i, "png") for i in range(len(T_w_cam0))]
-    if pngs != expected:
-        odd = sorted(set(pngs) - set(expected))[:3]
-        raise CorrectError(f"{images}: images must be named {expected[0]}..{expected[-1]} "
-                           f"(one per pose of {poses}); found {odd}")
-    width, height = image_size(images / expected[0])
-    return Inputs(model=model, mesh=mesh, calib=calib, poses_file=poses, images=images,
-                  poses=T_w_cam0 @ np.linalg.inv(cal.T_cam_cam0(2)), K=cal.K(2),
-                  width=width, height=height)
+    given = [f for f, v in (("kitti", calib or poses), ("open3d", trajectory), ("colmap", colmap)) if v]
+    if len(given) != 1:
+        raise CorrectError("give the cameras in one format: --calib and --poses (KITTI), --trajectory "
+                           f"(Open3D JSON) or --colmap (COLMAP text model folder); got {given or 'none'}")
+    rig = read_rig(given[0], Path(images), calib=calib, poses=poses, trajectory=trajectory, colmap=colmap)
+    return Inputs(model=model, mesh=mesh, rig=rig)
+
+
+def model_card(meta: dict[str, Any], scale: float) -> dict[str, Any]:
+    """What ``model.pt`` says of itself: training sequences, scale, the gate and why it falls
+    back (if it does), the last epoch's validation scores against its prior's (``_zero``), and
+    the params it was trained with. Held-out scores are the evaluate stage's, not in here."""
+    hist = meta.get("history") or []
+    val = {k: v for k, v in (hist[-1] if hist else {}).items() if k.startswith("val/")}
+    gate = meta.get("gate") or {}
+    return {"train_sequences": [Path(str(s)).name.removesuffix(".zarr") for s in meta.get("train_sequences") or []],
+            "scale": float(scale), "gate_k": None if meta.get("fallback") else gate.get("k", 0.0),
+            "fallback": meta.get("fallback"), "validation": val,
+            "data": ((meta.get("params") or {}).get("data") or {}).get("sequences"),
+            "model": (meta.get("params") or {}).get("model")}
+
+
+def vertex_confidence(vertices: np.ndarray, views: Any, inv: np.ndarray, conf: np.ndarray,
+                      applied: np.ndarray, A: float, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per vertex of the corrected mesh: the mean over the views whose corrected depth at the
+    vertex's pixel lies within ``tol`` metres of it of the expected depth error there
+    (``d^2 b / A``, metres; NaN where no such view has a confidence), and the share of those
+    views where the correction was applied. ``inv``, ``conf``, ``applied``: (N, H, W) frames."""
+    v = np.asarray(vertices, dtype=np.float64)
+    hv = np.c_[v, np.ones(len(v))]
+    err_sum, seen, app = np.zeros(len(v)), np.zeros(len(v)), np.zeros(len(v))
+    for i, T in enumerate(views.poses):
+        c = (np.linalg.inv(T) @ hv.T)[:3]
+        z = c[2]
+        front = z > 1e-6
+        zs = np.where(front, z, 1.0)
+        u = np.rint(views.K[0, 0] * c[0] / zs + views.K[0, 2]).astype(np.int64)
+        w = np.rint(views.K[1, 1] * c[1] / zs + views.K[1, 2]).astype(np.int64)
+        ok = front & (u >= 0) & (u < views.width) & (w >= 0) & (w < views.height)
+        idx = np.flatnonzero(ok)
+        q = inv[i][w[idx], u[idx]].astype(np.float64)
+        d = np.where(q > 0, A / np.where(q > 0, q, 1.0), np.inf)
+        hit = np.abs(d - z[idx]) <= tol
+        idx, d = idx[hit], d[hit]
+        b = conf[i][w[idx], u[idx]].astype(np.float64)
+        fin = np.isfinite(b)
+        np.add.at(err_sum, idx[fin], d[fin] ** 2 * b[fin] / A)
+        np.add.at(seen, idx[fin], 1.0)
+        np.add.at(app, idx[fin], applied[i][w[idx[fin]], u[idx[fin]]])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (err_sum / seen).astype(np.float32), (app / seen).astype(np.float32)
+
+
+def write_confident_mesh(path: Path, mesh: Any, expected_error: np.ndarray, corrected: np.ndarray) -> None:
+    """Binary PLY of an open3d mesh with vertex normals and the per-vertex attributes
+    ``expected_error_m`` and ``corrected`` (trimesh's PLY writer keeps custom properties)."""
+    import trimesh
+    from trimesh.exchange.ply import export_ply
+
+    tm = trimesh.Trimesh(np.asarray(mesh.vertices), np.asarray(mesh.triangles), process=False,
+                         vertex_normals=np.asarray(mesh.vertex_normals) if mesh.has_vertex_normals() else None)
+    tm.vertex_attributes["expected_error_m"] = np.asarray(expected_error, np.float32)
+    tm.vertex_attributes["corrected"] = np.asarray(corrected, np.float32)
+    Path(path).write_bytes(export_ply(tm, encoding="binary", vertex_normal=mesh.has_vertex_normals(),
+                                      include_attributes=True))
+
+
+def read_vertex_attributes(path: Path) -> dict[str, np.ndarray]:
+    """The per-vertex properties of a PLY other than position, normal and colour (for
+    ``corrected.ply``: ``expected_error_m``, ``corrected``), read with trimesh."""
+    import trimesh
+
+    tm = trimesh.load(Path(path), process=False)
+    data = tm.metadata.get("_ply_raw", {}).get("vertex", {}).get("data")
+    skip = {"x", "y", "z", "nx", "ny", "nz", "red", "green", "blue", "alpha"}
+    return {} if data is None else {k: np.asarray(data[k]) for k in data.dtype.names if k not in skip}
 
 
 def camera_features(backend: Any, mesh: Any, camera: Any, image: np.ndarray, A: float,
@@ -167,13 +234,12 @@ def warning_text(norm: dict[str, Any]) -> str:
 
 def run(inp: Inputs, out: Path, params: Params, scale: Optional[float] = None,
         warn_sigma: float = WARN_SIGMA, warn: Callable[[str], None] = print) -> dict[str, Any]:
-    """Render, predict, correct and re-fuse (module docstring); writes into ``out`` (a
-    temporary directory: the caller publishes it). ``warn`` receives the normalisation warning.
-    Returns the summary written to ``correct.json``."""
+    """Check the views, render, predict, correct and re-fuse (module docstring); writes into
+    ``out`` (a temporary directory: the caller publishes it). ``warn`` receives the
+    normalisation warning. Returns the summary written to ``correct.json``."""
     from meshedup.core import store
     from meshedup.core.device import select_device
     from meshedup.io.exr import frame_path, write_frame
-    from meshedup.recon.fusion import write_mesh
     from meshedup.depth.metrics import correct
     from meshedup.learn.predict import Predictor
     from meshedup.eval.remesh import Views, depth_image, fuse_depths, integrable
@@ -185,6 +251,7 @@ def run(inp: Inputs, out: Path, params: Params, scale: Optional[float] = None,
     t0 = time.perf_counter()
     if not warn_sigma > 0:
         raise CorrectError(f"--warn-sigma must be > 0, got {warn_sigma}")
+    rig = inp.rig
     device = select_device(params.train.device, params.train.threads)
     predictor = Predictor.load(inp.model, device=device, batch=1,
                                channels_last=params.evaluate.channels_last)
@@ -195,20 +262,25 @@ def run(inp: Inputs, out: Path, params: Params, scale: Optional[float] = None,
     r = params.render
     min_inv = A / float(r.zfar)
     mesh = load_mesh(inp.mesh)
-    K, w, h = scale_intrinsics(inp.K, inp.width, inp.height, scale)
-    views = Views(K=K, width=w, height=h, poses=inp.poses)
-    n = len(inp.poses)
+    try:
+        view_check = check_rig(np.asarray(mesh.vertices), rig, (float(r.znear), float(r.zfar)))
+    except InputError as exc:
+        raise CorrectError(f"{inp.mesh} with {rig.sources}: {exc}") from exc
+    K, w, h = scale_intrinsics(rig.K, rig.width, rig.height, scale)
+    views = Views(K=K, width=w, height=h, poses=rig.poses)
+    n = len(rig)
     grp = store.scale_group(scale)
-    sources = {"model": str(inp.model), "mesh": str(inp.mesh), "calib": str(inp.calib),
-               "poses": str(inp.poses_file), "images": str(inp.images)}
+    sources = {"model": str(inp.model), "mesh": str(inp.mesh), **rig.sources}
+    card = model_card(predictor.meta, predictor.scale)
     pred_path = out / "pred.zarr"
     store.create_group(pred_path, {
         "A": A, "far_invdepth": min_inv, "units": "A/m", "inputs": sources,
         "model_features": list(predictor.features), "model_scale": float(predictor.scale),
         "params": to_dict(params), "description": {k: DESCRIPTIONS[k] for k in OUT_CHANNELS},
-        "pose_convention": "cam2 -> world 4x4, world = the poses file's frame (cam0)"})
+        "images": [str(p) for p in rig.images],
+        "pose_convention": "camera -> world 4x4, OpenCV axes (x right, y down, z forward)"})
     g = store.create_group(pred_path, {"scale": scale, "A": A, "K": K, "width": w, "height": h,
-                                       "poses": inp.poses}, group=grp)
+                                       "poses": rig.poses}, group=grp)
     writers = {k: store.FrameWriter(g, k, n, (h, w), params.evaluate.shard_frames,
                                     {"units": "A/m", "description": DESCRIPTIONS[k]})
                for k in OUT_CHANNELS}
@@ -216,7 +288,8 @@ def run(inp: Inputs, out: Path, params: Params, scale: Optional[float] = None,
     valid_c = CHANNELS.index("valid")
     inv_ci = CHANNELS.index("invdepth")
     max_px = float(params.remesh.fill_max_px)
-    counts = {"surface_pixels": 0, "hole_pixels": 0, "hole_pixels_integrated": 0, "clamped_pixels": 0}
+    counts = {"surface_pixels": 0, "hole_pixels": 0, "hole_pixels_integrated": 0, "clamped_pixels": 0,
+              "applied_pixels": 0, "abstained_pixels": 0}
     rays = pixel_rays(K, w, h)
     depth_range = (float(r.znear), float(r.zfar))
     backend = open_backend(r.backend, {"camera": mesh}, r.znear, r.zfar, r.platform)
@@ -225,37 +298,43 @@ def run(inp: Inputs, out: Path, params: Params, scale: Optional[float] = None,
         from meshedup.io.kitti import read_image
 
         for i in range(n):
-            path = inp.image_path(i)
+            path = rig.images[i]
             image = read_image(path)
-            if image.ndim != 3 or (image.shape[1], image.shape[0]) != (inp.width, inp.height):
-                raise CorrectError(f"{path}: image {image.shape} is not a {inp.width}x{inp.height} "
-                                   f"colour image like {inp.image_path(0)}")
-            feats = camera_features(backend, mesh, Camera(K, w, h, inp.poses[i]), image, A, rays,
+            if image.ndim != 3 or (image.shape[1], image.shape[0]) != (rig.width, rig.height):
+                raise CorrectError(f"{path}: image {image.shape} is not a {rig.width}x{rig.height} "
+                                   f"colour image like {rig.images[0]}")
+            feats = camera_features(backend, mesh, Camera(K, w, h, rig.poses[i]), image, A, rays,
                                     depth_range)
             valid = feats[valid_c] > 0
             norm.add(feats, valid)
             inv_c = feats[inv_ci]
-            delta = predictor.predict(feats[None], CHANNELS)[0]
+            pr = predictor.predict_all(feats[None], CHANNELS)
+            delta, applied = pr.raw[0], pr.applied[0]
             corr, clamped = correct(inv_c, delta, min_inv)
-            inv = np.where(clamped, np.float32(0), corr)
-            frame = {"invdepth": inv, "delta": delta, "camera_invdepth": inv_c}
+            # where the gate abstains the input stays as it was: its surface, its holes
+            inv = np.where(applied, np.where(clamped, np.float32(0), corr), inv_c).astype(np.float32)
+            conf = (pr.scale[0] if pr.scale is not None else np.full(inv.shape, np.nan, np.float32))
+            frame = {"invdepth": inv, "delta": delta, "camera_invdepth": inv_c, "confidence": conf,
+                     "applied": applied.astype(np.float32)}
             for k in OUT_CHANNELS:
                 writers[k].append(frame[k])
             write_frame(frame_path(out / "exr", scale, i), np.stack([frame[k] for k in OUT_CHANNELS]),
-                        OUT_CHANNELS, K=K, pose=inp.poses[i], A=A, scale=scale, frame=i)
+                        OUT_CHANNELS, K=K, pose=rig.poses[i], A=A, scale=scale, frame=i)
             keep = integrable(inv_c, inv, max_px)
             counts["surface_pixels"] += int(valid.sum())
             counts["hole_pixels"] += int((~valid).sum())
             counts["hole_pixels_integrated"] += int((keep & ~valid).sum())
-            counts["clamped_pixels"] += int(clamped.sum())
+            counts["clamped_pixels"] += int((clamped & applied).sum())
+            counts["applied_pixels"] += int(applied.sum())
+            counts["abstained_pixels"] += int((~applied).sum())
             if i == n - 1:  # before the last frame is integrated (the consumer's zip stops here)
                 finish()
             yield depth_image(inv, keep, A)
 
     def finish() -> None:
         if norm.count == 0:
-            raise CorrectError(f"{inp.mesh}: no surface in view in any of the {n} frames (poses "
-                               f"{inp.poses_file} and calibration {inp.calib} do not look at it?)")
+            raise CorrectError(f"{inp.mesh}: no surface in view in any of the {n} frames (the cameras "
+                               f"{rig.sources} do not look at it?)")
         text = warning_text(norm.result(warn_sigma))
         if text:
             warn(text)
@@ -266,15 +345,18 @@ def run(inp: Inputs, out: Path, params: Params, scale: Optional[float] = None,
         backend.close()
     for wr in writers.values():
         wr.close()
-    write_mesh(out / "corrected.ply", mesh_out)
+    vc = vertex_confidence(np.asarray(mesh_out.vertices), views, g["invdepth"][:], g["confidence"][:],
+                           g["applied"][:], A, 2.0 * float(params.fusion.voxel_length))
+    write_confident_mesh(out / "corrected.ply", mesh_out, *vc)
     nres = norm.result(warn_sigma)
     summary = {
         "frames": n, "scale": scale, "width": w, "height": h, "A": A, "far_invdepth": min_inv,
         "inputs": sources, "model_scale": float(predictor.scale),
-        "model_train_sequences": predictor.meta.get("train_sequences"),
-        "normalisation": nres, "warning": warning_text(nres) or None,
+        "model_train_sequences": card["train_sequences"], "model": card,
+        "view_check": view_check, "normalisation": nres, "warning": warning_text(nres) or None,
         "fill_max_px": max_px, "pixels": counts, "fusion": stats.report(),
-        "mesh": {"vertices": len(mesh_out.vertices), "triangles": len(mesh_out.triangles)},
+        "mesh": {"vertices": len(mesh_out.vertices), "triangles": len(mesh_out.triangles),
+                 "vertices_with_confidence": int(np.isfinite(vc[0]).sum())},
         "outputs": {"pred": "pred.zarr", "exr": f"exr/{grp}", "mesh": "corrected.ply"},
     }
     store.write_json(out / "correct.json", summary)
@@ -282,14 +364,15 @@ def run(inp: Inputs, out: Path, params: Params, scale: Optional[float] = None,
     return summary
 
 
-def main(model: Path, mesh: Path, calib: Path, poses: Path, images: Path, out: Path,
-         params: Params, scale: Optional[float] = None, warn_sigma: float = WARN_SIGMA,
+def main(model: Path, mesh: Path, images: Path, out: Path, params: Params, *,
+         calib: Optional[Path] = None, poses: Optional[Path] = None, trajectory: Optional[Path] = None,
+         colmap: Optional[Path] = None, scale: Optional[float] = None, warn_sigma: float = WARN_SIGMA,
          overwrite: bool = False, warn: Callable[[str], None] = print) -> dict[str, Any]:
     """Check the inputs, refuse an existing ``out`` (unless ``overwrite``), run into a temporary
     sibling of ``out`` and publish it only when everything succeeded."""
     from meshedup.core.store import atomic_dir
 
-    inp = open_inputs(model, mesh, calib, poses, images)
+    inp = open_inputs(model, mesh, images, calib=calib, poses=poses, trajectory=trajectory, colmap=colmap)
     out = Path(out)
     if out.exists() and not overwrite:
         raise CorrectError(f"{out}: already exists (choose another --out, or --overwrite)")
@@ -307,4 +390,5 @@ def describe(summary: dict[str, Any], out: Path) -> str:
 
 
 __all__ = ["CorrectError", "Inputs", "NormCheck", "OUT_CHANNELS", "WARN_SIGMA", "camera_features",
-           "describe", "main", "open_inputs", "run", "warning_text"]
+           "describe", "main", "model_card", "open_inputs", "read_vertex_attributes", "run", "vertex_confidence", "warning_text",
+           "write_confident_mesh"]
