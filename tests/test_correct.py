@@ -209,3 +209,100 @@ def test_a_mesh_out_of_view_is_an_error(project: dict, tmp_path: Path, capsys) -
     err = capsys.readouterr().err
     assert "check in-view failed" in err and "in only 0 of 5 frames" in err and str(project["mesh"]) in err
     assert not out.exists() and not list(tmp_path.glob(".out.tmp-*"))
+
+
+REAL_DRIVE = ROOT / "tests" / "data" / "kitti_raw" / "2011_09_26" / "2011_09_26_drive_0013_sync"
+
+
+@pytest.fixture(scope="module")
+def real_snippet(project: dict, tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """The in-repo real KITTI frames as KITTI odometry, an Open3D trajectory JSON and a COLMAP
+    text model, with the camera mesh that stereo and fusion make of them."""
+    from meshedup.io import cameras as cm
+    from meshedup.io.kitti_raw import read_drive, write_raw_dir
+    from meshedup.recon import fusion, stereo
+
+    root = tmp_path_factory.mktemp("real")
+    params = load_params(ROOT / "params.yaml", ["fusion.camera_sdf_trunc=1.5", "stereo.workers=1"])
+    raw = root / "raw"
+    write_raw_dir(read_drive(REAL_DRIVE), raw, "13")
+    stereo.run(raw, root / "stereo.zarr", params)
+    seq = kitti.KittiSequence(raw / "dataset", "13")
+    mesh, _ = fusion.fuse_camera(seq, root / "stereo.zarr", params.fusion)
+    fusion.write_mesh(root / "camera.ply", mesh)
+    files = {"mesh": root / "camera.ply", "calib": seq.seq_dir / "calib.txt", "poses": seq.poses_path,
+             "images": seq.seq_dir / "image_2"}
+    rig = cm.read_kitti(files["calib"], files["poses"], files["images"])
+    cm.write_open3d(rig, root / "trajectory.json")
+    cm.write_colmap(rig, root / "colmap")
+    return {**files, "trajectory": root / "trajectory.json", "colmap": root / "colmap", "rig": rig}
+
+
+def _run_format(project: dict, real: dict, out: Path, fmt: str) -> int:
+    cams = {"kitti": ["--calib", str(real["calib"]), "--poses", str(real["poses"])],
+            "open3d": ["--trajectory", str(real["trajectory"])], "colmap": ["--colmap", str(real["colmap"])]}[fmt]
+    return main(["correct", str(project["model"]), "--mesh", str(real["mesh"]), *cams,
+                 "--images", str(real["images"]), "--out", str(out), "--params", str(ROOT / "params.yaml"),
+                 *CLI_SET])
+
+
+@pytest.mark.slow
+def test_real_frames_in_every_camera_format_give_the_same_correction(project: dict, real_snippet: dict,
+                                                                      tmp_path: Path) -> None:
+    import open3d as o3d
+
+    outs = {}
+    for fmt in ("kitti", "open3d", "colmap"):
+        assert _run_format(project, real_snippet, tmp_path / fmt, fmt) == 0
+        g = store.open_group(tmp_path / fmt / "pred.zarr", "s0.25")
+        outs[fmt] = {k: np.asarray(g[k]) for k in ("invdepth", "delta", "camera_invdepth", "applied")}
+    ref = outs["kitti"]
+    assert ref["invdepth"].shape == (3, 94, 310) and (ref["camera_invdepth"] > 0).mean() > 0.3
+    for fmt in ("open3d", "colmap"):
+        for k, a in outs[fmt].items():
+            assert np.abs(a - ref[k]).max() <= 1e-5, (fmt, k)
+    meshes = {f: o3d.io.read_triangle_mesh(str(tmp_path / f / "corrected.ply")) for f in outs}
+    for fmt in ("open3d", "colmap"):
+        assert len(meshes[fmt].triangles) == len(meshes["kitti"].triangles)
+        np.testing.assert_allclose(np.asarray(meshes[fmt].vertices), np.asarray(meshes["kitti"].vertices), atol=1e-4)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mistake", ["inverted", "millimetres", "missing_intrinsics"])
+def test_camera_mistakes_give_one_named_error_and_write_nothing(project: dict, real_snippet: dict,
+                                                                tmp_path: Path, capsys, mistake: str) -> None:
+    import json
+
+    from meshedup.io import cameras as cm
+
+    real = dict(real_snippet)
+    if mistake == "inverted":  # world -> camera where camera -> world is expected
+        rig = real["rig"]
+        cm.write_open3d(cm.CameraRig(rig.K, rig.width, rig.height, np.stack([np.linalg.inv(T) for T in rig.poses]),
+                                     rig.images), tmp_path / "t.json")
+        assert np.allclose(np.reshape(json.loads((tmp_path / "t.json").read_text())["parameters"][1]["extrinsic"],
+                                      (4, 4), order="F"), rig.poses[1])  # extrinsic = camera -> world
+        real["trajectory"], fmt, expect = tmp_path / "t.json", "open3d", "check motion"
+    elif mistake == "millimetres":
+        import open3d as o3d
+
+        m = o3d.io.read_triangle_mesh(str(real["mesh"]))
+        m.scale(1000.0, center=np.zeros(3))
+        o3d.io.write_triangle_mesh(str(tmp_path / "mm.ply"), m)
+        real["mesh"], fmt, expect = tmp_path / "mm.ply", "kitti", "millimetres"
+    else:
+        (tmp_path / "c").mkdir()
+        (tmp_path / "c" / "cameras.txt").write_text("1 PINHOLE 1242 375 721.5 721.5 609.6\n")
+        (tmp_path / "c" / "images.txt").write_text((real["colmap"] / "images.txt").read_text())
+        real["colmap"], fmt, expect = tmp_path / "c", "colmap", "PINHOLE needs 4 parameters, got 3"
+    out = tmp_path / "out"
+    if mistake == "inverted":
+        # near-identity rotations: the mesh stays in view, so it is a warning (a car can reverse)
+        assert _run_format(project, real, out, fmt) == 0
+        err = [line for line in capsys.readouterr().err.splitlines() if expect in line]
+        assert len(err) == 1 and "inverted" in err[0], err
+        return
+    assert _run_format(project, real, out, fmt) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and expect in err[0], err
+    assert not out.exists() and not list(tmp_path.glob(".out.tmp-*"))

@@ -49,7 +49,7 @@ import numpy as np
 
 from meshedup.core.config import Params, to_dict
 from meshedup.core.errors import InputError
-from meshedup.io.cameras import CameraRig, check_rig, read_rig
+from meshedup.io.cameras import CameraRig, check_rig, motion_warning, read_rig
 
 OUT_CHANNELS = ("invdepth", "delta", "camera_invdepth", "confidence", "applied")
 """Arrays of ``pred.zarr`` and channels of the EXR files, in this order."""
@@ -266,6 +266,9 @@ def run(inp: Inputs, out: Path, params: Params, scale: Optional[float] = None,
         view_check = check_rig(np.asarray(mesh.vertices), rig, (float(r.znear), float(r.zfar)))
     except InputError as exc:
         raise CorrectError(f"{inp.mesh} with {rig.sources}: {exc}") from exc
+    view_check["motion_warning"] = motion_warning(rig)
+    if view_check["motion_warning"]:
+        warn(view_check["motion_warning"])
     K, w, h = scale_intrinsics(rig.K, rig.width, rig.height, scale)
     views = Views(K=K, width=w, height=h, poses=rig.poses)
     n = len(rig)

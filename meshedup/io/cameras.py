@@ -295,12 +295,13 @@ def write_colmap(rig: CameraRig, model_dir: Path) -> None:
     K = rig.K
     (model_dir / "cameras.txt").write_text(
         "# CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]\n"
-        f"1 PINHOLE {rig.width} {rig.height} {K[0, 0]!r} {K[1, 1]!r} {K[0, 2] + 0.5!r} {K[1, 2] + 0.5!r}\n")
+        f"1 PINHOLE {rig.width} {rig.height} {float(K[0, 0])!r} {float(K[1, 1])!r} {float(K[0, 2]) + 0.5!r} "
+        f"{float(K[1, 2]) + 0.5!r}\n")
     lines = ["# IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME", "# POINTS2D[] as (X, Y, POINT3D_ID)"]
     for i, (T, img) in enumerate(zip(rig.poses, rig.images)):
         T_cw = np.linalg.inv(T)
-        qx, qy, qz, qw = Rotation.from_matrix(T_cw[:3, :3]).as_quat()
-        t = T_cw[:3, 3]
+        qx, qy, qz, qw = map(float, Rotation.from_matrix(T_cw[:3, :3]).as_quat())
+        t = [float(v) for v in T_cw[:3, 3]]
         lines += [f"{i + 1} {qw!r} {qx!r} {qy!r} {qz!r} {t[0]!r} {t[1]!r} {t[2]!r} 1 {Path(img).name}", ""]
     (model_dir / "images.txt").write_text("\n".join(lines) + "\n")
 
@@ -409,3 +410,22 @@ def check_rig(vertices: np.ndarray, rig: CameraRig, depth_range: tuple[float, fl
         f"check in-view failed: the mesh is in view (>= {min_in_view:.0%} of its vertices in front, inside the "
         f"image, within the depth range) in only {record['frames_in_view']} of {len(rig)} frames "
         f"(in the median frame: {why}){hint}. Check the pose convention, the camera axes and the mesh's units")
+
+
+def motion_warning(rig: CameraRig, min_step: float = 0.05, share: float = 0.8) -> str | None:
+    """The ``motion`` check, a warning (one line, or None): over the steps where the camera moves
+    more than ``min_step`` (the poses' units), the share that go backwards along the camera's own
+    optical axis (displacement in the camera frame with z < -|xy|). Where more than ``share``
+    do, the poses are likely inverted: a world -> camera pose read as camera -> world turns a
+    forward drive with little rotation into a backward one, which the in-view check cannot see."""
+    c = rig.poses[:, :3, 3]
+    steps = []
+    for a, b, T in zip(c[:-1], c[1:], rig.poses[:-1]):
+        d = T[:3, :3].T @ (b - a)
+        if np.linalg.norm(d) > min_step:
+            steps.append(d[2] < -np.linalg.norm(d[:2]))
+    if len(steps) < 2 or np.mean(steps) <= share:
+        return None
+    return (f"check motion: the camera moves backwards along its optical axis in {np.mean(steps):.0%} of "
+            f"{len(steps)} steps: are the poses inverted (world -> camera given where camera -> world "
+            "is expected)?")
