@@ -200,7 +200,10 @@ stages:
         - meshedup/learn/model.py
         - meshedup/learn/predict.py
         - meshedup/learn/prior.py
+        - meshedup/learn/checkpoint.py
+        - meshedup/learn/distributed.py
         - meshedup/learn/train.py
+        - meshedup/learn/validation.py
         - data/features
         - data/gt
       params:
@@ -321,7 +324,10 @@ stages:
         - meshedup/learn/model.py
         - meshedup/learn/predict.py
         - meshedup/learn/prior.py
+        - meshedup/learn/checkpoint.py
+        - meshedup/learn/distributed.py
         - meshedup/learn/train.py
+        - meshedup/learn/validation.py
         - data/models/${item}/model.pt
         - data/features
         - data/gt

@@ -1,6 +1,6 @@
 """The per-pixel confidence and the gate: the Laplace likelihood, a confidence head that leaves
 the correction as it was, the gate chosen on validation frames, and sparsification curves
-(meshedup.learn.losses.laplace_nll, meshedup.learn.predict.gate, meshedup.learn.train.choose_gate,
+(meshedup.learn.losses.laplace_nll, meshedup.learn.predict.gate, meshedup.learn.validation.choose_gate,
 meshedup.depth.sparsification)."""
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from meshedup.core.config import load_params
 from meshedup.depth.fillers import fill
 from meshedup.depth.sparsification import SparsificationError, sparsification
 from meshedup.learn import train as mt
+from meshedup.learn import validation as mv
 from meshedup.learn.losses import laplace_nll
 from meshedup.learn.predict import Predictor, gate
 
@@ -58,16 +59,16 @@ def test_choose_gate_takes_the_best_gate_that_beats_the_prior():
     # ungated: lower RMSE but lower surface δ1; k = 1 beats the prior; k = 2 too, less so
     m = {**ZERO, "val/rmse": 0.035, "val/delta1": 0.86, "val/delta1_surface": 0.88,
          "gates": _rows((0.0, 0.035, 0.86, 0.88), (1.0, 0.037, 0.86, 0.905), (2.0, 0.039, 0.855, 0.90))}
-    assert mt.choose_gate(m, fallback=True) == (1.0, None)
+    assert mv.choose_gate(m, fallback=True) == (1.0, None)
     # no gate beats the prior: the prior everywhere, with the reason; without fallback the best RMSE
     bad = {**ZERO, "val/rmse": 0.05, "val/delta1": 0.8, "val/delta1_surface": 0.8,
            "gates": _rows((0.0, 0.05, 0.8, 0.8), (1.0, 0.041, 0.86, 0.9))}
-    k, why = mt.choose_gate(bad, fallback=True)
+    k, why = mv.choose_gate(bad, fallback=True)
     assert k is None and "rmse 0.05 vs the prior's 0.04" in why and "no gate k in [0.0, 1.0]" in why
-    assert mt.choose_gate(bad, fallback=False) == (1.0, None)
+    assert mv.choose_gate(bad, fallback=False) == (1.0, None)
     # a network without a confidence channel: the ungated network is the one candidate
-    assert mt.choose_gate({k: v for k, v in m.items() if k != "gates"}, fallback=True)[0] is None
-    assert mt.choose_gate({**ZERO, "val/rmse": 0.03, "val/delta1": 0.9, "val/delta1_surface": 0.95},
+    assert mv.choose_gate({k: v for k, v in m.items() if k != "gates"}, fallback=True)[0] is None
+    assert mv.choose_gate({**ZERO, "val/rmse": 0.03, "val/delta1": 0.9, "val/delta1_surface": 0.95},
                           fallback=True) == (0.0, None)
 
 

@@ -1,5 +1,5 @@
 """Do no harm: a trained network that does not beat its prior on the validation frames ships as
-the prior (meshedup.learn.train.fallback_reason, ``train.fallback``)."""
+the prior (meshedup.learn.validation.fallback_reason, ``train.fallback``)."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ from meshedup.core import store
 from meshedup.core.config import load_params
 from meshedup.depth.fillers import fill
 from meshedup.learn import train as mt
+from meshedup.learn import validation as mv
 from meshedup.learn.predict import Predictor
 
 PRIOR_WINS = {"val/loss": 1.0, "val/rmse": 0.05, "val/rmse_zero": 0.04, "val/delta1": 0.80,
@@ -22,14 +23,14 @@ NET_WINS = {"val/loss": 1.0, "val/rmse": 0.03, "val/rmse_zero": 0.04, "val/delta
 
 
 def test_reason_names_every_failed_check():
-    why = mt.fallback_reason(PRIOR_WINS)
+    why = mv.fallback_reason(PRIOR_WINS)
     assert "rmse 0.05 vs the prior's 0.04 (must be lower)" in why
     assert "delta1 0.8 vs the prior's 0.85" in why
     assert "delta1_surface" not in why          # equal surface δ1 is "not lower": passes
-    assert mt.fallback_reason(NET_WINS) is None
+    assert mv.fallback_reason(NET_WINS) is None
     # an equal RMSE does not beat the prior; checks without a value are skipped
-    assert mt.fallback_reason({"val/rmse": 0.04, "val/rmse_zero": 0.04}) is not None
-    assert mt.fallback_reason({"val/loss": 1.0}) is None
+    assert mv.fallback_reason({"val/rmse": 0.04, "val/rmse_zero": 0.04}) is not None
+    assert mv.fallback_reason({"val/loss": 1.0}) is None
 
 
 @pytest.fixture(scope="module")

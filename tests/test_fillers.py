@@ -11,6 +11,7 @@ import pytest
 
 from meshedup.core.config import load_params
 from meshedup.learn.prior import PRIOR_CHANNELS, Prior, input_channels
+from asserts import raises_bug
 from meshedup.depth.fillers import FILLERS, FillerError, fill
 
 CFG = load_params(Path(__file__).resolve().parents[1] / "params.yaml").references
@@ -82,7 +83,7 @@ def test_bad_inputs_are_named():
         fill("bogus", _two_planes(), CFG)
     bad = _two_planes()
     bad[0, 0] = np.nan
-    with pytest.raises(FillerError, match="finite"):
+    with raises_bug("finite"):  # the fillers' callers hand them rendered inverse depth: a bug
         fill("nearest", bad, CFG)
     with pytest.raises(FillerError, match="ipbasic_dilate"):
         fill("ipbasic", _two_planes(), replace(CFG, ipbasic_dilate=4))

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from meshedup.core.config import load_params
+from asserts import raises_bug
 from meshedup.depth.metrics import MetricAccumulator, MetricsError, Reference, correct, median_reference, nan_to_none
 
 THR = (1.25, 1.25 ** 2, 1.25 ** 3)
@@ -128,9 +129,9 @@ def test_correct_is_invdepth_minus_delta_and_clamps_nonpositive():
     assert r["pooled"]["rmse"] == pytest.approx(math.sqrt((0.01 + 2 * 0.495 ** 2) / 3), rel=1e-5)
     with pytest.raises(MetricsError, match="non-finite"):
         correct(inv_c, np.array([np.nan, 0, 0, 0], np.float32), 0.005)
-    with pytest.raises(MetricsError, match="shape"):
+    with raises_bug("shape"):
         correct(inv_c, delta[:2], 0.005)
-    with pytest.raises(MetricsError, match="<= 0"):
+    with raises_bug("<= 0"):
         _acc().add(np.array([[0.0]]), np.array([[0.5]]), np.ones((1, 1)), np.array([[0.5]]))
 
 
@@ -161,7 +162,7 @@ def test_median_reference_removes_a_spike_and_ignores_holes():
 
 
 def test_bad_inputs_are_clear_errors():
-    with pytest.raises(MetricsError, match="shape"):
+    with raises_bug("shape"):
         _acc().add(np.ones((2, 2)), np.ones((2, 3)), np.ones((2, 2)))
     with pytest.raises(MetricsError, match="non-finite"):
         _acc().add(np.array([[np.nan]]), np.array([[0.5]]), np.ones((1, 1)), np.array([[0.5]]))
@@ -188,9 +189,9 @@ def test_a_shared_reference_scores_like_add():
     for pred, a, b in zip(preds, plain, shared):
         assert a.add(pred, gt, mask, inv_c) == b.add_reference(pred, ref)
         assert a.result() == b.result()
-    with pytest.raises(MetricsError, match="depth_cap"):
+    with raises_bug("depth_cap"):
         _acc(cap=80.0).add_reference(preds[0], ref)
-    with pytest.raises(MetricsError, match="shape"):
+    with raises_bug("shape"):
         shared[0].add_reference(np.ones((2, 2)), ref)
 
 

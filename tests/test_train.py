@@ -20,7 +20,9 @@ from meshedup.learn.data import CropDataset, DataError, SequenceFrames, compute_
 from meshedup.learn.losses import berhu
 from meshedup.learn.model import build_model, model_from_config
 from meshedup.learn.predict import Predictor
-from meshedup.learn.train import CHECKPOINT_NAME, OnEpoch, ValDepth, train_fold, train_model, validate
+from meshedup.learn.checkpoint import CHECKPOINT_NAME
+from meshedup.learn.train import OnEpoch, train_fold, train_model
+from meshedup.learn.validation import ValDepth, validate
 from pipeline import train as stage
 from pipeline._stage import run_stage
 from pipeline.train import LiveLogger
@@ -105,11 +107,11 @@ def test_checkpoint_of_other_code_is_ignored(stores: tuple[Path, Path], tmp_path
                                              monkeypatch: pytest.MonkeyPatch) -> None:
     """A checkpoint left by an interrupted run of other code (same config and data) starts a
     fresh run: resuming would carry the other code's numerics into this model.pt."""
-    import meshedup.learn.train as mt
+    import meshedup.learn.checkpoint as mc
 
     fdir, gdir = stores
     ck = tmp_path / "ck"
-    monkeypatch.setattr(mt, "code_identity", lambda: "an older tree")
+    monkeypatch.setattr(mc, "code_identity", lambda: "an older tree")
     train_fold(params(), "06", fdir, gdir, tmp_path / "a", checkpoint_dir=ck, stop_after=1)
     monkeypatch.undo()
     res = train_fold(params(), "06", fdir, gdir, tmp_path / "a", checkpoint_dir=ck)
@@ -349,7 +351,9 @@ def test_pieces_alone(stores: tuple[Path, Path]) -> None:
     """The trainer's pieces without the loop: data set-up uses training frames only, the run
     fingerprint follows what changes results and ignores what does not, one epoch trains."""
     from meshedup.learn.prior import Prior, input_channels
-    from meshedup.learn.train import _Dist, prepare_data, run_fingerprint, train_epoch
+    from meshedup.learn.checkpoint import run_fingerprint
+    from meshedup.learn.distributed import Dist
+    from meshedup.learn.train import prepare_data, train_epoch
 
     fdir, gdir = stores
     p = params()
@@ -371,6 +375,6 @@ def test_pieces_alone(stores: tuple[Path, Path]) -> None:
     model = model_from_config(p.model, len(channels))
     before = {k: v.clone() for k, v in model.state_dict().items()}
     optim = torch.optim.Adam(model.parameters(), lr=1e-3)
-    loss = train_epoch(model, data.crops, 0, p, _Dist(), optim, torch.device("cpu"))
+    loss = train_epoch(model, data.crops, 0, p, Dist(), optim, torch.device("cpu"))
     assert np.isfinite(loss) and loss > 0
     assert not state_equal(before, model.state_dict())

@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 from fixtures_learning import TINY_OVERRIDES, write_sequences
-from meshedup.learn.train import CHECKPOINT_NAME
+from meshedup.learn.checkpoint import CHECKPOINT_NAME
 from project_copy import ROOT, env
 
 OVERRIDES = TINY_OVERRIDES + ["train.epochs=25", "train.epochs_low=5"]

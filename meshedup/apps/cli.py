@@ -33,7 +33,7 @@ from typing import Any, Callable, Iterator, Optional, Sequence
 
 import numpy as np
 
-from meshedup.core.errors import EnvironmentUnavailable
+from meshedup.core.errors import EnvironmentUnavailable, InputError
 from meshedup.core.store import StoreError, open_group, read_frames
 
 
@@ -309,7 +309,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     args = ap.parse_args(argv)
     try:
         return int(args.func(args))
-    except (StoreError, FileNotFoundError, ValueError) as exc:
+    except (InputError, FileNotFoundError) as exc:  # bad input; anything else is a bug: traceback
         print(f"meshedup {args.command}: {exc}", file=sys.stderr)
         return 2
     except EnvironmentUnavailable as exc:

@@ -566,7 +566,7 @@ class TrainConfig:
     """A trained network that does not beat its prior on the validation frames (RMSE lower, δ1
     and camera-surface δ1 not lower than the prior's) with any gate of ``gate`` ships as its
     prior instead: ``model.pt`` says so and predicts the prior's correction
-    (meshedup.learn.train.choose_gate)."""
+    (meshedup.learn.validation.choose_gate)."""
     gate: list[float]
     """With ``model.confidence``: candidate k of the gate that applies the correction only where
     it is larger than k times its expected error, |r| > k b (elsewhere the prior's correction

@@ -42,9 +42,9 @@ class FillerError(InputError):
 def _check(inv_c: np.ndarray) -> np.ndarray:
     inv_c = np.asarray(inv_c, dtype=np.float32)
     if inv_c.ndim != 2:
-        raise FillerError(f"filler: inverse depth must be (H, W), got shape {inv_c.shape}")
+        raise ValueError(f"filler: inverse depth must be (H, W), got shape {inv_c.shape}")
     if not np.isfinite(inv_c).all() or (inv_c < 0).any():
-        raise FillerError("filler: inverse depth must be finite and >= 0 (0 = no surface)")
+        raise ValueError("filler: inverse depth must be finite and >= 0 (0 = no surface)")
     return inv_c
 
 

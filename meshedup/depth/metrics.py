@@ -60,7 +60,7 @@ def correct(inv_c: np.ndarray, delta: np.ndarray, min_invdepth: float) -> tuple[
     inv_c = np.asarray(inv_c, dtype=np.float32)
     delta = np.asarray(delta, dtype=np.float32)
     if inv_c.shape != delta.shape:
-        raise MetricsError(f"inverse depth {inv_c.shape} and Δ {delta.shape} differ in shape")
+        raise ValueError(f"inverse depth {inv_c.shape} and Δ {delta.shape} differ in shape")
     if not min_invdepth > 0:
         raise MetricsError(f"min_invdepth must be > 0, got {min_invdepth}")
     if not np.isfinite(delta).all():
@@ -94,7 +94,7 @@ def median_reference(inv_c: np.ndarray, kernel: int) -> np.ndarray:
         raise MetricsError(f"median kernel must be odd and >= 1, got {kernel}")
     inv_c = np.asarray(inv_c, dtype=np.float32)
     if inv_c.ndim not in (2, 3):
-        raise MetricsError(f"inverse depth must be (H, W) or (N, H, W), got {inv_c.shape}")
+        raise ValueError(f"inverse depth must be (H, W) or (N, H, W), got {inv_c.shape}")
     frames = inv_c[None] if inv_c.ndim == 2 else inv_c
     r = kernel // 2
     out = np.zeros_like(frames)
@@ -134,7 +134,7 @@ class Reference:
         mask = np.asarray(mask).astype(bool)
         shapes = {inv_gt.shape, mask.shape} | ({np.shape(inv_c)} if inv_c is not None else set())
         if len(shapes) != 1 or inv_gt.ndim != 2:
-            raise MetricsError(f"frame arrays must share one (H, W) shape, got {sorted(shapes)}")
+            raise ValueError(f"frame arrays must share one (H, W) shape, got {sorted(shapes)}")
         self.A, self.depth_cap, self.shape = A, depth_cap, inv_gt.shape
         self.x = x = mask & (inv_gt > 0)
         gx = inv_gt[x].astype(np.float64)
@@ -210,11 +210,11 @@ class MetricAccumulator:
                       clamped: np.ndarray | None = None) -> dict[str, float]:
         """:meth:`add` against a precomputed :class:`Reference` (the same sums, in the same order)."""
         if ref.A != self.A or ref.depth_cap != self.depth_cap:
-            raise MetricsError(f"reference built for A={ref.A}, depth_cap={ref.depth_cap}; this "
+            raise ValueError(f"reference built for A={ref.A}, depth_cap={ref.depth_cap}; this "
                                f"accumulator has A={self.A}, depth_cap={self.depth_cap}")
         inv_pred = np.asarray(inv_pred)
         if inv_pred.shape != ref.shape:
-            raise MetricsError(f"frame arrays must share one (H, W) shape, got "
+            raise ValueError(f"frame arrays must share one (H, W) shape, got "
                                f"{sorted({inv_pred.shape, ref.shape})}")
         x = ref.x
         # select, then widen: float32 -> float64 is exact, so this equals widening the frame first
@@ -222,7 +222,7 @@ class MetricAccumulator:
         if not np.isfinite(p).all() or not ref.finite:
             raise MetricsError("non-finite inverse depth on valid pixels")
         if np.any(p <= 0):
-            raise MetricsError("predicted inverse depth <= 0 on valid pixels (clamp it with correct())")
+            raise ValueError("predicted inverse depth <= 0 on valid pixels (clamp it with correct())")
         s = self._sums
         s["dropped"] += ref.dropped
         s["holes"] += ref.holes if ref.holes is not None else float((x & ~(inv_pred > 0)).sum())

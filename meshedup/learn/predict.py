@@ -15,7 +15,7 @@
 - ``train_sequences``, ``history`` (per-epoch metrics), ``params`` (model/train/data sections);
 - ``gate``: with a confidence channel (``spec.confidence``), ``{"k": k, "rows": [...]}``: the
   correction is applied where ``|r| > k * b`` (:func:`gate`), ``k`` chosen on the validation
-  frames of the training sequences (``rows``; meshedup.learn.train.choose_gate); ``k`` None
+  frames of the training sequences (``rows``; meshedup.learn.validation.choose_gate); ``k`` None
   with ``fallback`` (why, one line): the network did not beat its prior and ships as the prior.
 
 Example::

@@ -1,4 +1,7 @@
-"""Training loop: Adam + step-down learning rate, BerHu, atomic resumable checkpoints, callbacks for logging.
+"""Training loop: Adam + step-down learning rate, BerHu (and the confidence's Laplace likelihood),
+callbacks for logging. Its parts live beside it: :mod:`meshedup.learn.checkpoint` (resumable
+checkpoints, RNG state, the run's fingerprint), :mod:`meshedup.learn.distributed` (``torchrun``)
+and :mod:`meshedup.learn.validation` (validation scores, the fallback checks, the gate).
 
 Entry points (the pieces — data set-up, resume, one epoch, the model.pt payload — are
 functions of their own, testable alone):
@@ -37,11 +40,8 @@ every checkpoint, and only rank 0 validates, logs and writes files.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
-import os
-import random
 import shutil
 import time
 from dataclasses import dataclass, field
@@ -53,21 +53,20 @@ import torch
 import torch.distributed as dist
 from torch.utils.data import DataLoader
 
-from meshedup.core import store
 from meshedup.core.config import Params, to_dict
 from meshedup.core.device import select_device
-from meshedup.learn.data import (CropDataset, DataError, FrameDataset, SequenceFrames, collate, compute_stats,
-                           expand_features, split_frames)
 from meshedup.depth.shift import surface_offsets
+from meshedup.learn.checkpoint import CHECKPOINT_NAME, resume, rng_state, run_fingerprint, save_atomic
+from meshedup.learn.data import (CropDataset, DataError, FrameDataset, SequenceFrames, collate, compute_stats,
+                                 expand_features, split_frames)
+from meshedup.learn.distributed import Dist, broadcast_buffers, broadcast_object, init_dist, reduce_mean
 from meshedup.learn.losses import berhu, laplace_nll
-from meshedup.depth.metrics import correct, depth_ratio
 from meshedup.learn.model import FCRN, INPUT_CONVS, count_parameters, model_from_config
-from meshedup.learn.prior import PRIOR_CHANNELS, Prior, input_channels
 from meshedup.learn.predict import MODEL_FORMAT, load_checkpoint
+from meshedup.learn.prior import PRIOR_CHANNELS, Prior, input_channels
+from meshedup.learn.validation import ValDepth, choose_gate, validate
 
 log = logging.getLogger("meshedup.learn.train")
-
-CHECKPOINT_NAME = "last.pt"
 
 
 @dataclass
@@ -84,207 +83,6 @@ class TrainResult:
     """Epochs run by this invocation (after a resume: fewer than the schedule)."""
     finished: bool = False
     """True when the whole schedule is complete."""
-
-
-# ----------------------------------------------------------------------------- distributed
-@dataclass
-class _Dist:
-    rank: int = 0
-    world: int = 1
-    created: bool = False
-
-    @property
-    def main(self) -> bool:
-        return self.rank == 0
-
-
-def _init_dist(device: torch.device) -> _Dist:
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    if world <= 1:
-        return _Dist()
-    created = False
-    if device.type == "cuda":
-        torch.cuda.set_device(device)
-    if not dist.is_initialized():
-        dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
-        created = True
-    return _Dist(dist.get_rank(), dist.get_world_size(), created)
-
-
-# ----------------------------------------------------------------------------- helpers
-def _rng_state() -> dict[str, Any]:
-    np_state = np.random.get_state(legacy=False)
-    state = {"torch": torch.get_rng_state(), "python": list(random.getstate()[1]),
-             "python_version": random.getstate()[0], "python_gauss": random.getstate()[2],
-             "numpy": {"key": torch.from_numpy(np_state["state"]["key"].astype(np.int64)),
-                       "pos": int(np_state["state"]["pos"]),
-                       "has_gauss": int(np_state["has_gauss"]), "gauss": float(np_state["gauss"])}}
-    if torch.cuda.is_available():
-        state["cuda"] = torch.cuda.get_rng_state_all()
-    return state
-
-
-def _set_rng_state(state: dict[str, Any]) -> None:
-    torch.set_rng_state(state["torch"])
-    random.setstate((state["python_version"], tuple(state["python"]), state["python_gauss"]))
-    n = state["numpy"]
-    np.random.set_state({"bit_generator": "MT19937",
-                         "state": {"key": n["key"].numpy().astype(np.uint32), "pos": n["pos"]},
-                         "has_gauss": n["has_gauss"], "gauss": n["gauss"]})
-    if "cuda" in state and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(state["cuda"])
-
-
-def _tree_sha(root: Path, pattern: str, prefix: str = "") -> str:
-    """sha256 of ``prefix`` and every file under ``root`` matching ``pattern`` (relative paths
-    and contents, in sorted order)."""
-    root = Path(root)
-    h = hashlib.sha256(prefix.encode())
-    for f in sorted(root.rglob(pattern)):
-        h.update(str(f.relative_to(root)).encode())
-        h.update(f.read_bytes())
-    return h.hexdigest()
-
-
-def _store_identity(path: Path) -> str:
-    """sha256 of a store's metadata documents (attributes carry the inputs' hashes)."""
-    return _tree_sha(path, "zarr.json")
-
-
-def code_identity() -> str:
-    """sha256 of this package's Python sources and the numeric libraries' versions: what a
-    resumed run must share with the run that wrote the checkpoint besides config and data."""
-    import meshedup
-
-    return _tree_sha(Path(meshedup.__file__).resolve().parent, "*.py",
-                     f"torch {torch.__version__} numpy {np.__version__}")
-
-
-def _file_sha(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-def _save_atomic(obj: Any, path: Path) -> None:
-    with store.atomic_file(path) as tmp:
-        torch.save(obj, tmp)
-
-
-def _broadcast_buffers(model: torch.nn.Module, d: _Dist) -> None:
-    if d.world > 1:
-        for b in model.buffers():
-            dist.broadcast(b, src=0)
-
-
-def _reduce_mean(value: float, d: _Dist, device: torch.device) -> float:
-    if d.world == 1:
-        return value
-    t = torch.tensor([value], dtype=torch.float64, device=device)
-    dist.all_reduce(t)
-    return float(t.item()) / d.world
-
-
-@dataclass(frozen=True)
-class ValDepth:
-    """What validation needs to score corrected inverse depth (δ1) besides Δ: where the camera
-    inverse depth sits in the normalised input and how to undo the normalisation."""
-
-    channel: int
-    mean: float
-    std: float
-    min_invdepth: float
-    """A / render.zfar: the clamp of meshedup.depth.metrics.correct."""
-    threshold: float
-    """δ1's ratio threshold (evaluate.thresholds[0])."""
-    hole_channel: int | None = None
-    """Where ``prior.hole`` sits (with a prior), with its normalisation; else holes are base <= 0."""
-    hole_mean: float = 0.0
-    hole_std: float = 1.0
-    relative: bool = False
-    """``model.relative``: outputs and targets are relative to ``base`` (scaled back for scoring)."""
-
-
-@torch.no_grad()
-def validate(model: FCRN, loader: DataLoader, device: torch.device, c_fraction: float,
-             depth: ValDepth | None = None, gates: Sequence[float] = ()) -> dict[str, Any]:
-    """BerHu (mean over batches) and pooled RMSE of the network output and of an output of 0 on
-    full frames; with ``depth``, also δ1 of the corrected inverse depth ``base - out`` (clamped
-    as in evaluation) against the laser's ``base - target``, where ``base`` is the camera inverse
-    depth (or, with a prior, the filled one, so "0" is the filler), and both split into
-    camera-surface pixels (``_surface``) and camera holes (``_hole``). These are the numbers
-    hyper-parameters are chosen on: validation frames come from training sequences.
-
-    ``gates`` (a network with a confidence channel): the same scores of the gated output
-    (:func:`meshedup.learn.predict.gate`: the output where ``|out| > k * b``, else 0 = the prior)
-    for each ``k``, under ``"gates"`` as a list of rows (``k``, ``rmse``, ``delta1``,
-    ``delta1_surface``, ``applied``: the share of valid pixels corrected)."""
-    from meshedup.learn.predict import gate as gate_fn
-
-    was_training = model.training
-    model.eval()
-    losses = []
-    # per output (the network's, 0, each gate) and set: squared error, δ1 hits, pixels, applied
-    outs = ["net", "zero", *[f"k{i}" for i in range(len(gates))]]
-    acc = {o: {k: np.zeros(4) for k in ("", "_surface", "_hole")} for o in outs}
-    for x, delta, mask in loader:
-        x, delta, mask = x.to(device), delta.to(device), mask.to(device)
-        y = model(x)
-        pred = y[:, 0]
-        if not mask.any():
-            continue
-        losses.append(float(berhu(pred, delta, mask, c_fraction)))
-        p, t = pred[mask].cpu().numpy().astype(np.float64), delta[mask].cpu().numpy().astype(np.float64)
-        cand = {"net": p, "zero": np.zeros_like(p)}
-        if gates:
-            if y.shape[1] < 2:
-                raise ValueError("validate: gates need a network with a confidence channel (model.confidence)")
-            b = torch.exp(y[:, 1])[mask].cpu().numpy().astype(np.float64)
-            cand.update({f"k{i}": gate_fn(p, b, k) for i, k in enumerate(gates)})
-        if depth is None:
-            for o, v in cand.items():
-                acc[o][""] += [((v - t) ** 2).sum(), 0, v.size, (v != 0).sum()]
-            continue
-        base = (x[:, depth.channel] * depth.std + depth.mean)[mask].cpu().numpy()
-        scale = np.where(base > 0, base, 1.0) if depth.relative else 1.0
-        t = t * scale
-        if depth.hole_channel is not None:
-            hole = (x[:, depth.hole_channel] * depth.hole_std + depth.hole_mean)[mask].cpu().numpy() > 0.5
-        else:
-            hole = base <= 1e-6  # no surface: inverse depth 0 (up to normalisation round-off)
-        inv_l = base - t
-        keep = inv_l > 0
-        for o, v in cand.items():
-            applied = v != 0
-            v = v * scale
-            cv, _ = correct(base[keep], v[keep], depth.min_invdepth)
-            hit = depth_ratio(cv, inv_l[keep]) < depth.threshold
-            for key, sel in (("", np.ones_like(hole)), ("_surface", ~hole), ("_hole", hole)):
-                k = sel[keep]
-                acc[o][key] += [((v - t)[keep][k] ** 2).sum(), hit[k].sum(), k.sum(), applied[keep][k].sum()]
-    model.train(was_training)
-    if not losses:
-        return {}
-    out: dict[str, Any] = {"val/loss": float(np.mean(losses))}
-    for key in ("", "_surface", "_hole"):
-        (se, h, n, _), (se0, h0, _, _) = acc["net"][key], acc["zero"][key]
-        if n:
-            out[f"val/rmse{key}"], out[f"val/rmse{key}_zero"] = float(np.sqrt(se / n)), float(np.sqrt(se0 / n))
-            if depth is not None:  # plain floats: the history goes into weights-only checkpoints
-                out[f"val/delta1{key}"], out[f"val/delta1{key}_zero"] = float(h / n), float(h0 / n)
-    if gates:
-        rows = []
-        for i, k in enumerate(gates):
-            row: dict[str, Any] = {"k": float(k)}
-            for key in ("", "_surface"):
-                se, h, n, ap = acc[f"k{i}"][key]
-                if n:
-                    row[f"rmse{key}"] = float(np.sqrt(se / n))
-                    if depth is not None:
-                        row[f"delta1{key}"] = float(h / n)
-                    if key == "":
-                        row["applied"] = float(ap / n)
-            rows.append(row)
-        out["gates"] = rows
-    return out
 
 
 def _init_from(model: FCRN, path: Path, channels: Sequence[str]) -> None:
@@ -393,43 +191,7 @@ def prepare_data(params: Params, feature_stores: Sequence[Path], gt_stores: Sequ
     return TrainData(sources, train_frames, val_frames, stats, crops, val_loader, val_depth)
 
 
-def run_fingerprint(params: Params, features: Sequence[str], schedule: tuple[int, int, float],
-                    feature_stores: Sequence[Path], gt_stores: Sequence[Path],
-                    init_from: Path | None, world: int) -> str:
-    """sha256 of what decides a run's result: a checkpoint resumes only a run with the same one."""
-    pdict = to_dict(params)
-    return hashlib.sha256(json.dumps({
-        "model": pdict["model"], "A": params.data.A,
-        "references": pdict["references"] if Prior.from_params(params) is not None else None,
-        # settings that do not change the result may differ between a run and its resume
-        "train": {k: v for k, v in pdict["train"].items() if k not in ("cache_mb", "num_workers", "infer_batch")},
-        "features": list(features), "epochs": list(schedule),
-        "stores": [[str(f), _store_identity(f), str(g), _store_identity(g)]
-                   for f, g in zip(feature_stores, gt_stores)],
-        "init_from": _file_sha(Path(init_from)) if init_from else None,
-        "code": code_identity(), "world": world}, sort_keys=True).encode()).hexdigest()
-
-
-def resume(ckpt_path: Path, fingerprint: str, model: FCRN, optim: torch.optim.Optimizer,
-           sched: Any, announce: bool = True) -> tuple[int, list[dict[str, float]]]:
-    """Load ``ckpt_path`` into model, optimiser, scheduler and the RNGs when it belongs to this
-    run (same fingerprint); returns (completed epochs, history), ``(0, [])`` otherwise."""
-    if not ckpt_path.is_file():
-        return 0, []
-    ck = torch.load(ckpt_path, map_location="cpu", weights_only=True)
-    if ck.get("fingerprint") != fingerprint:
-        if announce:
-            log.info("ignoring %s: it belongs to a different run (config or data changed)", ckpt_path)
-        return 0, []
-    model.load_state_dict(ck["model"])
-    optim.load_state_dict(ck["optimizer"])
-    sched.load_state_dict(ck["scheduler"])
-    _set_rng_state(ck["rng"])
-    log.info("resumed from %s after epoch %d", ckpt_path, int(ck["epoch"]))
-    return int(ck["epoch"]), list(ck["history"])
-
-
-def train_epoch(net: torch.nn.Module, crops: CropDataset, epoch: int, params: Params, d: _Dist,
+def train_epoch(net: torch.nn.Module, crops: CropDataset, epoch: int, params: Params, d: Dist,
                 optim: torch.optim.Optimizer, device: torch.device) -> float:
     """One pass over the epoch's crops (shuffled by seed and epoch, this rank's share); returns
     the mean BerHu loss of this rank's batches (the confidence's likelihood, trained with it,
@@ -458,44 +220,6 @@ def train_epoch(net: torch.nn.Module, crops: CropDataset, epoch: int, params: Pa
         optim.step()
         losses.append(loss.item())
     return float(np.mean(losses)) if losses else 0.0
-
-
-FALLBACK_CHECKS = (("rmse", "lower"), ("delta1", "not lower"), ("delta1_surface", "not lower"))
-"""What a network must do on the validation frames, against its prior (``_zero``), to ship."""
-
-
-def fallback_reason(metrics: dict[str, Any], row: dict[str, Any] | None = None) -> str | None:
-    """Why a network output does not beat its prior on the validation frames: the failed checks
-    of :data:`FALLBACK_CHECKS` as one line, or None when it beats it (checks without a value are
-    skipped). ``metrics``: the last epoch's :func:`validate` result (its ``val/<key>_zero`` are
-    the prior's); ``row``: one gate's row of it (default: the ungated network, ``val/<key>``)."""
-    failed = []
-    for key, need in FALLBACK_CHECKS:
-        v = metrics.get(f"val/{key}") if row is None else row.get(key)
-        v0 = metrics.get(f"val/{key}_zero")
-        if v is None or v0 is None:
-            continue
-        ok = v < v0 if need == "lower" else v >= v0
-        if not ok:
-            failed.append(f"{key} {v:.5g} vs the prior's {v0:.5g} (must be {need})")
-    return "; ".join(failed) or None
-
-
-def choose_gate(metrics: dict[str, Any], fallback: bool) -> tuple[float | None, str | None]:
-    """The gate ``k`` a model ships with, from the validation ``metrics`` of :func:`validate`
-    (with its ``gates`` rows; without them, the ungated network is the one candidate, k = 0):
-    the lowest validation RMSE among the candidates that beat the prior (:func:`fallback_reason`).
-    When none does: with ``fallback``, ``(None, why)`` — the prior everywhere, k = infinity —
-    else the lowest-RMSE candidate. Returns ``(k, why the network falls back or None)``."""
-    rows = metrics.get("gates") or [{"k": 0.0, **{key: metrics[f"val/{key}"] for key, _ in FALLBACK_CHECKS
-                                                  if f"val/{key}" in metrics}}]
-    good = [r for r in rows if fallback_reason(metrics, r) is None]
-    if good:
-        return float(min(good, key=lambda r: r["rmse"])["k"]), None
-    if fallback:
-        ungated = fallback_reason(metrics) or "the ungated network passes, no gate does"
-        return None, f"{ungated}; no gate k in {[r['k'] for r in rows]} beats the prior either"
-    return float(min(rows, key=lambda r: r.get("rmse", np.inf))["k"]), None
 
 
 def model_payload(model: FCRN, params: Params, features: Sequence[str], channels: Sequence[str],
@@ -580,7 +304,7 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
         raise DataError(f"train: need at least one epoch (epochs={n_epochs}, epochs_low={n_low})")
 
     device = select_device(tp.device, tp.threads)
-    d = _init_dist(device)
+    d = init_dist(device)
     if tp.batch_size % d.world:
         raise DataError(f"train.batch_size={tp.batch_size} is not divisible by WORLD_SIZE={d.world}")
     try:
@@ -613,15 +337,15 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
                 break
             te = time.perf_counter()
             loss = train_epoch(net, data.crops, epoch, params, d, optim, device)
-            metrics = {"train/loss": _reduce_mean(loss, d, device), "lr": float(optim.param_groups[0]["lr"])}
+            metrics = {"train/loss": reduce_mean(loss, d, device), "lr": float(optim.param_groups[0]["lr"])}
             sched.step()
-            _broadcast_buffers(model, d)
+            broadcast_buffers(model, d)
             if d.main:
                 metrics.update(validate(model, data.val_loader, device, tp.berhu_c, data.val_depth))
                 metrics["epoch_s"] = time.perf_counter() - te
                 history.append(metrics)
-                _save_atomic({"model": model.state_dict(), "optimizer": optim.state_dict(),
-                              "scheduler": sched.state_dict(), "epoch": epoch + 1, "rng": _rng_state(),
+                save_atomic({"model": model.state_dict(), "optimizer": optim.state_dict(),
+                              "scheduler": sched.state_dict(), "epoch": epoch + 1, "rng": rng_state(),
                               "history": history, "fingerprint": fingerprint}, ckpt_path)
                 log.info("epoch %d/%d: %s", epoch + 1, total,
                          ", ".join(f"{k} {v:.4g}" for k, v in metrics.items()))
@@ -632,7 +356,7 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
             run += 1
         finished = (start + run) >= total
         if d.world > 1:
-            history = _broadcast_object(history, d)
+            history = broadcast_object(history, d)
         result = TrainResult(model.cpu().eval(), history, None, run, finished)
         for cb in cbs:
             cb.on_end()
@@ -648,7 +372,7 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
                             "model.pt ships the prior (train.fallback)", why)
             else:
                 log.info("gate: the correction is applied where |Δ*| > %g b (train.gate, on validation frames)", k)
-            _save_atomic(model_payload(model, params, features, channels, data.stats, history,
+            save_atomic(model_payload(model, params, features, channels, data.stats, history,
                                        feature_stores, init_from, d.world, offsets, why,
                                        {"k": k, "rows": val.get("gates", [])}),
                          result.model_path)
@@ -659,12 +383,6 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
     finally:
         if d.created:
             dist.destroy_process_group()
-
-
-def _broadcast_object(obj: Any, d: _Dist) -> Any:
-    box = [obj if d.main else None]
-    dist.broadcast_object_list(box, src=0)
-    return box[0]
 
 
 def fold_stores(params: Params, fold: str, features_dir: Path, gt_dir: Path) -> tuple[list[Path], list[Path]]:

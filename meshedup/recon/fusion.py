@@ -67,7 +67,7 @@ def extrinsic(T_world_cam: np.ndarray) -> np.ndarray:
     """open3d extrinsic (world -> camera, 4x4) of a camera -> world pose (4x4)."""
     T = np.asarray(T_world_cam, dtype=np.float64)
     if T.shape != (4, 4):
-        raise FusionError(f"pose must be 4x4, got {T.shape}")
+        raise ValueError(f"pose must be 4x4, got {T.shape}")
     return np.linalg.inv(T)
 
 
@@ -75,7 +75,7 @@ def intrinsic(K: np.ndarray, width: int, height: int) -> Any:
     """open3d PinholeCameraIntrinsic of a 3x3 ``K`` for (width, height) images."""
     K = np.asarray(K, dtype=np.float64)
     if K.shape != (3, 3):
-        raise FusionError(f"K must be 3x3, got {K.shape}")
+        raise ValueError(f"K must be 3x3, got {K.shape}")
     return _o3d().camera.PinholeCameraIntrinsic(int(width), int(height), K[0, 0], K[1, 1],
                                                 K[0, 2], K[1, 2])
 
@@ -156,7 +156,7 @@ def _in_range(points: np.ndarray, min_depth: float, max_depth: float) -> np.ndar
     """(M, 3) float32 of the points (N, 3+) with range in [min_depth, max_depth] (NaN dropped)."""
     pts = np.asarray(points)
     if pts.ndim != 2 or pts.shape[1] < 3:
-        raise FusionError(f"laser points must be (N, 3+), got {pts.shape}")
+        raise ValueError(f"laser points must be (N, 3+), got {pts.shape}")
     pts = pts.astype(np.float32, copy=False)
     xyz = pts[:, :3]
     r2 = np.einsum("ij,ij->i", xyz, xyz)
@@ -216,7 +216,7 @@ def rgbd(depth: np.ndarray, color: np.ndarray | None, depth_max: float) -> Any:
     o3d = _o3d()
     depth = np.ascontiguousarray(depth, dtype=np.float32)
     if depth.ndim != 2:
-        raise FusionError(f"depth must be (H, W), got {depth.shape}")
+        raise ValueError(f"depth must be (H, W), got {depth.shape}")
     if color is None:
         color = np.zeros((*depth.shape, 3), np.uint8)
     color = np.asarray(color)
