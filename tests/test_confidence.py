@@ -139,6 +139,9 @@ def test_sparsification_of_a_perfect_and_of_an_uninformative_confidence():
     assert small["curve"] == pytest.approx([np.sqrt(30 / 4), np.sqrt(5 / 2)])
     inverted = sparsification([1, 2, 3, 4], [0.4, 0.3, 0.2, 0.1], [0.0, 0.5])
     assert inverted["curve"][1] == pytest.approx(np.sqrt(25 / 2)) and inverted["ause"] > 0
-    for bad in (([1.0], [1.0, 2.0], fr), ([], [], fr), ([np.nan], [1.0], fr), ([1.0], [1.0], [0.5, 0.2])):
+    # an overflowed scale (+inf) is the least confident pixel: removed first
+    assert sparsification([1, 2, 3, 4], [0.1, 0.2, 0.3, np.inf], [0.0, 0.5])["curve"] == small["curve"]
+    for bad in (([1.0], [1.0, 2.0], fr), ([], [], fr), ([np.nan], [1.0], fr), ([1.0], [np.nan], fr),
+                ([1.0], [1.0], [0.5, 0.2])):
         with pytest.raises(SparsificationError):
             sparsification(*bad)

@@ -121,7 +121,8 @@ def vertex_confidence(vertices: np.ndarray, views: Any, inv: np.ndarray, conf: n
                       applied: np.ndarray, A: float, tol: float) -> tuple[np.ndarray, np.ndarray]:
     """Per vertex of the corrected mesh: the mean over the views whose corrected depth at the
     vertex's pixel lies within ``tol`` metres of it of the expected depth error there
-    (``d^2 b / A``, metres; NaN where no such view has a confidence), and the share of those
+    (``d^2 b / A``, metres; NaN where no such view has a confidence, inf where the model's
+    confidence overflowed), and the share of those
     views where the correction was applied. ``inv``, ``conf``, ``applied``: (N, H, W) frames."""
     v = np.asarray(vertices, dtype=np.float64)
     hv = np.c_[v, np.ones(len(v))]
@@ -144,7 +145,8 @@ def vertex_confidence(vertices: np.ndarray, views: Any, inv: np.ndarray, conf: n
         np.add.at(err_sum, idx[fin], d[fin] ** 2 * b[fin] / A)
         np.add.at(seen, idx[fin], 1.0)
         np.add.at(app, idx[fin], applied[i][w[idx[fin]], u[idx[fin]]])
-    with np.errstate(invalid="ignore", divide="ignore"):
+    # an overflowed confidence (b = inf, a network far outside its training) gives inf: unknown
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         return (err_sum / seen).astype(np.float32), (app / seen).astype(np.float32)
 
 

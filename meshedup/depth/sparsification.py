@@ -38,7 +38,7 @@ def sparsification(errors: np.ndarray, uncertainty: np.ndarray,
 
     Args:
         errors: per-pixel errors (any shape; signed or absolute, their magnitude is scored).
-        uncertainty: same shape, larger = less trusted (e.g. a Laplace scale b).
+        uncertainty: same shape, larger = less trusted (e.g. a Laplace scale b; +inf allowed).
         fractions: removed shares in ``[0, 1)``, increasing (0 = every pixel).
     Returns:
         ``{"fractions", "curve", "oracle", "random", "ause", "aurg", "pixels"}``: RMSE of the kept
@@ -46,7 +46,8 @@ def sparsification(errors: np.ndarray, uncertainty: np.ndarray,
         expectation), and the mean gaps (AUSE = curve - oracle, AURG = random - curve) over the
         fractions.
     Raises:
-        SparsificationError: mismatched shapes, no pixel, non-finite values, bad fractions.
+        SparsificationError: mismatched shapes, no pixel, non-finite errors, NaN or -inf
+            uncertainty, bad fractions.
     """
     e = np.abs(np.asarray(errors, dtype=np.float64)).ravel()
     u = np.asarray(uncertainty, dtype=np.float64).ravel()
@@ -55,8 +56,9 @@ def sparsification(errors: np.ndarray, uncertainty: np.ndarray,
                                   f"{np.shape(uncertainty)} differ in shape")
     if e.size == 0:
         raise SparsificationError("sparsification: no pixel")
-    if not (np.isfinite(e).all() and np.isfinite(u).all()):
-        raise SparsificationError("sparsification: non-finite errors or uncertainty")
+    if not np.isfinite(e).all() or np.isnan(u).any() or (u == -np.inf).any():
+        # +inf uncertainty is allowed: a scale that overflowed is the least confident of all
+        raise SparsificationError("sparsification: non-finite errors, or NaN or -inf uncertainty")
     fr = [float(f) for f in fractions]
     if not fr or any(not 0 <= f < 1 for f in fr) or any(b <= a for a, b in zip(fr, fr[1:])):
         raise SparsificationError(f"sparsification: fractions must increase within [0, 1), got {fr}")

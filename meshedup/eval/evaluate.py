@@ -527,7 +527,8 @@ class ConfidenceTally:
         if err.size == 0:
             return {"gate_k": gate_k, "applied": None, "sparsification": None}
         return {"gate_k": gate_k, "applied": self.applied / err.size,
-                "mean_scale": float(scale.mean()), "sparsification": sparsification(err, scale, fractions)}
+                "median_scale": float(np.median(scale)), "overflowed_scale": int(np.isinf(scale).sum()),
+                "sparsification": sparsification(err, scale, fractions)}
 
 
 BOOTSTRAP_SETS = ("all", "surface", "holes", "truth")
