@@ -15,6 +15,7 @@ stages:
         - meshedup/core/__init__.py
         - meshedup/core/config.py
         - meshedup/core/errors.py
+        - meshedup/core/isa.py
         - meshedup/core/progress.py
         - meshedup/core/store.py
         - meshedup/io/__init__.py
@@ -46,6 +47,7 @@ stages:
         - meshedup/core/__init__.py
         - meshedup/core/config.py
         - meshedup/core/errors.py
+        - meshedup/core/isa.py
         - meshedup/core/progress.py
         - meshedup/core/store.py
         - meshedup/core/workers.py
@@ -71,6 +73,7 @@ stages:
         - meshedup/core/__init__.py
         - meshedup/core/config.py
         - meshedup/core/errors.py
+        - meshedup/core/isa.py
         - meshedup/core/progress.py
         - meshedup/core/store.py
         - meshedup/io/__init__.py
@@ -106,6 +109,7 @@ stages:
         - meshedup/core/channels.py
         - meshedup/core/config.py
         - meshedup/core/errors.py
+        - meshedup/core/isa.py
         - meshedup/core/progress.py
         - meshedup/core/store.py
         - meshedup/core/workers.py
@@ -135,6 +139,7 @@ stages:
         - meshedup/core/__init__.py
         - meshedup/core/config.py
         - meshedup/core/errors.py
+        - meshedup/core/isa.py
         - meshedup/core/store.py
         - meshedup/io/__init__.py
         - meshedup/io/kitti.py
@@ -166,6 +171,7 @@ stages:
         - meshedup/core/__init__.py
         - meshedup/core/config.py
         - meshedup/core/errors.py
+        - meshedup/core/isa.py
         - meshedup/core/store.py
         - meshedup/targets/__init__.py
         - meshedup/targets/groundtruth.py
@@ -189,6 +195,7 @@ stages:
         - meshedup/core/config.py
         - meshedup/core/device.py
         - meshedup/core/errors.py
+        - meshedup/core/isa.py
         - meshedup/core/store.py
         - meshedup/depth/__init__.py
         - meshedup/depth/fillers.py
@@ -240,6 +247,7 @@ stages:
         - meshedup/core/config.py
         - meshedup/core/device.py
         - meshedup/core/errors.py
+        - meshedup/core/isa.py
         - meshedup/core/progress.py
         - meshedup/core/store.py
         - meshedup/depth/__init__.py
@@ -306,6 +314,7 @@ stages:
         - meshedup/core/config.py
         - meshedup/core/device.py
         - meshedup/core/errors.py
+        - meshedup/core/isa.py
         - meshedup/core/progress.py
         - meshedup/core/store.py
         - meshedup/depth/__init__.py
@@ -360,6 +369,7 @@ stages:
         - meshedup/core/channels.py
         - meshedup/core/config.py
         - meshedup/core/errors.py
+        - meshedup/core/isa.py
         - meshedup/core/progress.py
         - meshedup/core/store.py
         - meshedup/depth/__init__.py
@@ -412,6 +422,7 @@ stages:
       - meshedup/core/config.py
       - meshedup/core/device.py
       - meshedup/core/errors.py
+      - meshedup/core/isa.py
       - meshedup/core/progress.py
       - meshedup/core/store.py
       - meshedup/core/workers.py
@@ -480,6 +491,7 @@ stages:
       - meshedup/core/channels.py
       - meshedup/core/config.py
       - meshedup/core/errors.py
+      - meshedup/core/isa.py
       - meshedup/core/progress.py
       - meshedup/core/store.py
       - meshedup/depth/__init__.py

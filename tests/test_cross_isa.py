@@ -171,3 +171,60 @@ def test_exact_products_match_matmul(shapes: tuple[tuple[int, ...], tuple[int, .
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = rotation(np.array([1.0, 2.0, 3.0]), 30.0), [1.0, -2.0, 3.0]
     assert np.allclose(rigid_inverse(T), np.linalg.inv(T), atol=1e-14)
+
+
+_TRAIN_SCRIPT = """
+import hashlib, sys
+from pathlib import Path
+import pipeline  # pins torch's CPU instruction set before torch loads (meshedup.core.isa)
+import torch
+sys.path.insert(0, {tests!r})
+from fixtures_learning import TINY_OVERRIDES
+from meshedup.core.config import load_params
+from meshedup.learn.train import fold_stores, train_model
+p = load_params({params!r}, TINY_OVERRIDES + ["model.prior=nearest"])
+feats, gts = fold_stores(p, "06", Path({fdir!r}), Path({gdir!r}))
+res = train_model(p, feats, gts, Path({out!r}), checkpoint_dir=Path({out!r}) / "ck")
+h = hashlib.sha256()
+for k, v in sorted(res.model.state_dict().items()):
+    h.update(k.encode()); h.update(v.numpy().tobytes())
+print(torch.backends.cpu.get_cpu_capability(), h.hexdigest())
+"""
+
+
+@pytest.mark.slow
+def test_training_gives_the_same_bytes_with_and_without_avx512(tmp_path: Path) -> None:
+    """A stage's training on this CPU as it is (AVX-512 kernels where it has them, unless the
+    pin works) and as an AVX2-only CPU runs it (both variables set by hand): the same weights."""
+    from fixtures_learning import write_sequences
+    from meshedup.core.isa import CPU_ISA_ENV
+
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        pytest.skip("the pin is for x86 CPUs")
+    fdir, gdir = write_sequences(tmp_path / "stores", n=4, h=36, w=44)
+    root = Path(__file__).resolve().parents[1]
+    out = {}
+    for name, extra in (("as is", {}), ("avx2 only", CPU_ISA_ENV)):
+        env = {k: v for k, v in os.environ.items() if k not in CPU_ISA_ENV}
+        env.update(extra)
+        script = _TRAIN_SCRIPT.format(tests=str(root / "tests"), params=str(root / "params.yaml"),
+                                      fdir=str(fdir), gdir=str(gdir), out=str(tmp_path / name.replace(" ", "_")))
+        r = subprocess.run([sys.executable, "-c", script], cwd=root, env=env, capture_output=True, text=True,
+                           timeout=600)
+        assert r.returncode == 0, r.stderr[-2000:]
+        out[name] = r.stdout.split()[-2:]
+    assert out["as is"][0] != "AVX512", "the stage's torch runs AVX-512 kernels: the pin did not apply"
+    assert out["as is"][1] == out["avx2 only"][1]
+
+
+def test_cpu_isa_pin_respects_the_user(monkeypatch: pytest.MonkeyPatch) -> None:
+    from meshedup.core import isa
+
+    monkeypatch.setenv("ONEDNN_MAX_CPU_ISA", "ALL")
+    monkeypatch.delenv("ATEN_CPU_CAPABILITY", raising=False)
+    monkeypatch.setattr(isa.platform, "machine", lambda: "x86_64")
+    assert isa.pin_cpu_isa() == {"ONEDNN_MAX_CPU_ISA": "ALL", "ATEN_CPU_CAPABILITY": "avx2"}
+    monkeypatch.delenv("ONEDNN_MAX_CPU_ISA")
+    monkeypatch.delenv("ATEN_CPU_CAPABILITY")
+    monkeypatch.setattr(isa.platform, "machine", lambda: "aarch64")
+    assert isa.pin_cpu_isa() == {} and "ONEDNN_MAX_CPU_ISA" not in os.environ

@@ -34,6 +34,9 @@ from typing import Any, Callable, Iterator, Optional, Sequence
 import numpy as np
 
 from meshedup.core.errors import EnvironmentUnavailable, InputError
+from meshedup.core.isa import pin_cpu_isa
+
+pin_cpu_isa()  # before torch is imported: the same numerics as the pipeline's stages (meshedup.core.isa)
 from meshedup.core.store import StoreError, open_group, read_frames
 
 
