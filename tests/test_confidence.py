@@ -15,7 +15,8 @@ from fixtures_learning import TINY_OVERRIDES, write_sequences
 from meshedup.core import store
 from meshedup.core.config import load_params
 from meshedup.depth.fillers import fill
-from meshedup.depth.sparsification import SparsificationError, sparsification
+from asserts import raises_bug
+from meshedup.depth.sparsification import sparsification
 from meshedup.learn import train as mt
 from meshedup.learn import validation as mv
 from meshedup.learn.losses import laplace_nll
@@ -143,5 +144,5 @@ def test_sparsification_of_a_perfect_and_of_an_uninformative_confidence():
     assert sparsification([1, 2, 3, 4], [0.1, 0.2, 0.3, np.inf], [0.0, 0.5])["curve"] == small["curve"]
     for bad in (([1.0], [1.0, 2.0], fr), ([], [], fr), ([np.nan], [1.0], fr), ([1.0], [np.nan], fr),
                 ([1.0], [1.0], [0.5, 0.2])):
-        with pytest.raises(SparsificationError):
+        with raises_bug(""):
             sparsification(*bad)

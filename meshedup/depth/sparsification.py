@@ -16,10 +16,6 @@ from typing import Any, Sequence
 import numpy as np
 
 
-class SparsificationError(ValueError):
-    """Errors and uncertainties that cannot be scored (shapes, no pixel, non-finite values)."""
-
-
 def _kept_rmse(err_sorted_desc_removed: np.ndarray, fractions: Sequence[float]) -> list[float]:
     """RMSE of what remains after removing the first ``f`` of ``err_sorted_desc_removed``
     (squared errors in removal order)."""
@@ -46,22 +42,22 @@ def sparsification(errors: np.ndarray, uncertainty: np.ndarray,
         expectation), and the mean gaps (AUSE = curve - oracle, AURG = random - curve) over the
         fractions.
     Raises:
-        SparsificationError: mismatched shapes, no pixel, non-finite errors, NaN or -inf
-            uncertainty, bad fractions.
+        ValueError: mismatched shapes, no pixel, non-finite errors, NaN or -inf uncertainty, bad
+            fractions (the caller's arrays: a bug, not bad input).
     """
     e = np.abs(np.asarray(errors, dtype=np.float64)).ravel()
     u = np.asarray(uncertainty, dtype=np.float64).ravel()
     if e.shape != u.shape:
-        raise SparsificationError(f"sparsification: errors {np.shape(errors)} and uncertainty "
+        raise ValueError(f"sparsification: errors {np.shape(errors)} and uncertainty "
                                   f"{np.shape(uncertainty)} differ in shape")
     if e.size == 0:
-        raise SparsificationError("sparsification: no pixel")
+        raise ValueError("sparsification: no pixel")
     if not np.isfinite(e).all() or np.isnan(u).any() or (u == -np.inf).any():
         # +inf uncertainty is allowed: a scale that overflowed is the least confident of all
-        raise SparsificationError("sparsification: non-finite errors, or NaN or -inf uncertainty")
+        raise ValueError("sparsification: non-finite errors, or NaN or -inf uncertainty")
     fr = [float(f) for f in fractions]
     if not fr or any(not 0 <= f < 1 for f in fr) or any(b <= a for a, b in zip(fr, fr[1:])):
-        raise SparsificationError(f"sparsification: fractions must increase within [0, 1), got {fr}")
+        raise ValueError(f"sparsification: fractions must increase within [0, 1), got {fr}")
     sq = e * e
     # stable sorts, so that ties keep pixel order and the result is the same on every run
     by_u = sq[np.argsort(-u, kind="stable")]
