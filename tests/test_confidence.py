@@ -144,5 +144,5 @@ def test_sparsification_of_a_perfect_and_of_an_uninformative_confidence():
     assert sparsification([1, 2, 3, 4], [0.1, 0.2, 0.3, np.inf], [0.0, 0.5])["curve"] == small["curve"]
     for bad in (([1.0], [1.0, 2.0], fr), ([], [], fr), ([np.nan], [1.0], fr), ([1.0], [np.nan], fr),
                 ([1.0], [1.0], [0.5, 0.2])):
-        with raises_bug(""):
+        with raises_bug("sparsification"):
             sparsification(*bad)
