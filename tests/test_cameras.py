@@ -41,33 +41,31 @@ def _wall(z: float = 8.0) -> np.ndarray:
     return np.c_[xs.ravel(), ys.ravel(), np.full(xs.size, z)]
 
 
+def _assert_same_rig(back: cm.CameraRig, rig: cm.CameraRig, atol: float = 1e-12) -> None:
+    np.testing.assert_allclose(back.K, rig.K, atol=atol)
+    np.testing.assert_allclose(back.poses, rig.poses, atol=atol)
+    assert (back.width, back.height) == (rig.width, rig.height) and back.images == rig.images
+
+
 def test_open3d_round_trip_and_open3d_agrees(tmp_path: Path) -> None:
     import open3d as o3d
 
     rig = _rig(tmp_path)
     cm.write_open3d(rig, tmp_path / "traj.json")
-    back = cm.read_open3d(tmp_path / "traj.json", tmp_path / "images")
-    np.testing.assert_allclose(back.K, K, atol=1e-12)
-    np.testing.assert_allclose(back.poses, rig.poses, atol=1e-12)
-    assert (back.width, back.height) == (W, H) and back.images == rig.images
+    _assert_same_rig(cm.read_open3d(tmp_path / "traj.json", tmp_path / "images"), rig)
     # Open3D reads what we write, and we read what Open3D writes
     traj = o3d.io.read_pinhole_camera_trajectory(str(tmp_path / "traj.json"))
     assert len(traj.parameters) == len(rig)
     np.testing.assert_allclose(traj.parameters[2].extrinsic, np.linalg.inv(rig.poses[2]), atol=1e-12)
     np.testing.assert_allclose(traj.parameters[2].intrinsic.intrinsic_matrix, K, atol=1e-12)
     o3d.io.write_pinhole_camera_trajectory(str(tmp_path / "o3d.json"), traj)
-    theirs = cm.read_open3d(tmp_path / "o3d.json", tmp_path / "images")
-    np.testing.assert_allclose(theirs.poses, rig.poses, atol=1e-9)
-    np.testing.assert_allclose(theirs.K, K, atol=1e-9)
+    _assert_same_rig(cm.read_open3d(tmp_path / "o3d.json", tmp_path / "images"), rig, atol=1e-9)
 
 
 def test_colmap_round_trip_and_half_pixel_convention(tmp_path: Path) -> None:
     rig = _rig(tmp_path)
     cm.write_colmap(rig, tmp_path / "sparse")
-    back = cm.read_colmap(tmp_path / "sparse", tmp_path / "images")
-    np.testing.assert_allclose(back.K, K, atol=1e-12)
-    np.testing.assert_allclose(back.poses, rig.poses, atol=1e-12)
-    assert back.images == rig.images
+    _assert_same_rig(cm.read_colmap(tmp_path / "sparse", tmp_path / "images"), rig)
     # COLMAP's principal point is 0.5 px from OpenCV's: PINHOLE cx 32.0 is OpenCV's 31.5
     assert "PINHOLE 64 48 50.0 52.0 32.0 23.5" in (tmp_path / "sparse" / "cameras.txt").read_text()
     (tmp_path / "s2").mkdir()

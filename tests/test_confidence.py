@@ -94,7 +94,7 @@ def test_the_confidence_head_leaves_the_correction_as_it_was(stores, tmp_path):
     assert set(with_c["state_dict"]) - set(without["state_dict"]) == {"confidence.weight", "confidence.bias"}
     for k, v in without["state_dict"].items():
         assert torch.equal(with_c["state_dict"][k], v), k
-    assert not torch.equal(with_c["state_dict"]["confidence.weight"], torch.zeros(1))  # it trained
+    assert with_c["state_dict"]["confidence.weight"].abs().sum() > 0  # it trained (initialised at 0)
     rows = with_c["gate"]["rows"]
     assert [r["k"] for r in rows] == load_params("params.yaml").train.gate
     # k = 0 is the ungated network: the same validation score as the history's last epoch

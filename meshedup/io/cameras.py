@@ -64,15 +64,14 @@ class CameraRig:
         return len(self.poses)
 
 
-def _rigid(T: np.ndarray, what: str, tol: float = 1e-4) -> np.ndarray:
+def _rigid(T: np.ndarray, what: str) -> np.ndarray:
+    """``T`` if it is a finite rigid 4x4 (:func:`meshedup.io.kitti.check_rigid`, plus the last row)."""
+    from meshedup.io.kitti import check_rigid
+
     T = np.asarray(T, dtype=np.float64)
-    if T.shape != (4, 4) or not np.isfinite(T).all():
-        raise CameraFormatError(f"{what}: not a finite 4x4 transform")
-    R = T[:3, :3]
-    if not np.allclose(R @ R.T, np.eye(3), atol=tol) or abs(np.linalg.det(R) - 1) > tol \
-            or not np.allclose(T[3], [0, 0, 0, 1], atol=tol):
-        raise CameraFormatError(f"{what}: not a rigid transform (rotation not orthonormal with "
-                                "determinant 1, or last row not 0 0 0 1)")
+    check_rigid(T, what)
+    if not np.allclose(T[3], [0, 0, 0, 1], atol=1e-4):
+        raise CameraFormatError(f"{what}: last row of the transform is not 0 0 0 1")
     return T
 
 
