@@ -233,10 +233,58 @@ stages:
             cache: false
             x: step
 
+  seeds:
+    # the spread over training seeds: the fold trained again with each seed of seed_spread
+    foreach: ${folds}
+    do:
+      cmd: python -m pipeline.seeds --checkpoints data/checkpoints/${item}_seeds ${item} data/features data/gt data/seeds/${item}
+      deps:
+        - pipeline/__init__.py
+        - pipeline/_stage.py
+        - pipeline/seeds.py
+        - meshedup/__init__.py
+        - meshedup/core/__init__.py
+        - meshedup/core/channels.py
+        - meshedup/core/config.py
+        - meshedup/core/device.py
+        - meshedup/core/errors.py
+        - meshedup/core/isa.py
+        - meshedup/core/store.py
+        - meshedup/depth/__init__.py
+        - meshedup/depth/fillers.py
+        - meshedup/depth/metrics.py
+        - meshedup/depth/shift.py
+        - meshedup/learn/__init__.py
+        - meshedup/learn/data.py
+        - meshedup/learn/losses.py
+        - meshedup/learn/model.py
+        - meshedup/learn/predict.py
+        - meshedup/learn/prior.py
+        - meshedup/learn/checkpoint.py
+        - meshedup/learn/distributed.py
+        - meshedup/learn/train.py
+        - meshedup/learn/validation.py
+        - data/features
+        - data/gt
+      params:
+        - seed_spread
+        - data.features
+        - data.sequences
+        - data.A
+        - model
+        - references
+        - train
+        - evaluate.thresholds
+        - render.zfar
+        - profile
+        - profiles
+      outs:
+        - data/seeds/${item}
+
   evaluate:
     foreach: ${folds}
     do:
-      cmd: python -m pipeline.evaluate ${item} data/models/${item} data/features data/gt data/eval/${item} --truth data/truth --metrics data/metrics/${item}.json
+      cmd: python -m pipeline.evaluate ${item} data/models/${item} data/features data/gt data/eval/${item} --truth data/truth --seeds data/seeds/${item} --metrics data/metrics/${item}.json
       deps:
         - pipeline/__init__.py
         - pipeline/_stage.py
@@ -260,17 +308,21 @@ stages:
         - meshedup/eval/__init__.py
         - meshedup/eval/evaluate.py
         - meshedup/eval/figures.py
+        - meshedup/eval/seeds.py
         - meshedup/learn/__init__.py
         - meshedup/learn/data.py
         - meshedup/learn/model.py
         - meshedup/learn/predict.py
         - meshedup/learn/prior.py
         - data/models/${item}/model.pt
+        - data/seeds/${item}
         - data/features/${item}.zarr
         - data/gt/${item}.zarr
         - data/truth/${item}.zarr
       params:
         - evaluate
+        - seed_spread
+        - train.seed
         - references
         - data.A
         - data.features
@@ -288,6 +340,8 @@ stages:
         - data/eval/${item}/metrics.json:
             cache: false
         - data/eval/${item}/timing.json:
+            cache: false
+        - data/eval/${item}/seeds.json:
             cache: false
       metrics:   # git-tracked (not cached), so commits and experiments carry them
         - data/metrics/${item}.json:
@@ -505,6 +559,7 @@ stages:
       - meshedup/eval/evaluate.py
       - meshedup/eval/figures.py
       - meshedup/eval/realism.py
+      - meshedup/eval/seeds.py
       - meshedup/report/__init__.py
       - meshedup/report/meshes.py
       - meshedup/report/summary.py

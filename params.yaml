@@ -39,6 +39,7 @@ folds:
 - '06'
 - '05'
 - '00'
+seed_spread: []   # further training seeds per fold, for the spread over seeds (stage seeds; docs/results.md)
 data:
   source: synthetic
   kitti_root:   # empty = null

@@ -2,7 +2,10 @@
 
 Scores the fold's model on its held-out sequence ``<features_dir>/<fold>.zarr`` (ground truth
 ``<gt_dir>/<fold>.zarr``) with :func:`meshedup.eval.evaluate.evaluate_fold`; publishes
-``<eval_dir>/{metrics.json, timing.json, pred.zarr, plots/, figures/}`` atomically.
+``<eval_dir>/{metrics.json, timing.json, pred.zarr, plots/, figures/}`` atomically. With
+``--seeds`` (the seeds stage's ``data/seeds/<fold>``), the models trained with the other seeds of
+``seed_spread`` are scored alike and ``<eval_dir>/seeds.json`` holds every seed's numbers and
+their mean ± sd (:mod:`meshedup.eval.seeds`); the headline metrics gain ``seeds``.
 """
 
 from __future__ import annotations
@@ -23,6 +26,8 @@ def _paths(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("eval_dir", type=Path, help="output folder data/eval/<fold>")
     ap.add_argument("--truth", type=Path, default=None,
                     help="data/truth (holds <seq>.zarr: the true scene's inverse depth, synthetic data)")
+    ap.add_argument("--seeds", type=Path, default=None,
+                    help="data/seeds/<fold> (seeds.json, <seed>/model.pt): score the seed spread too")
     ap.add_argument("--metrics", type=Path, default=None,
                     help="write the headline metrics here (data/metrics/<fold>.json, git-tracked)")
 
@@ -40,8 +45,18 @@ def main(args: argparse.Namespace, params: Params) -> str:
         if ts is not None and not ts.exists():
             raise FileNotFoundError(f"{ts}: truth store not found (run the truth stage)")
         m = evaluate_fold(predictor, args.fold, fs, gs, params, tmp, truth_store=ts)
+        spread = None
+        if args.seeds is not None:
+            spread = seed_spread(args, params, m, fs, gs)
+            store.write_json(tmp / "seeds.json", nan_to_none(spread))
     if args.metrics is not None:
-        store.write_json(args.metrics, nan_to_none(headline(headline_scale(m))))
+        h = headline(headline_scale(m))
+        if spread is not None and len(spread["seeds"]) > 1:  # one seed: no spread to show
+            sk = store.scale_group(m["train_scale"])
+            sk = sk if sk in spread else next(k for k in spread if k.startswith("s"))
+            h["seeds"] = {"n": spread[sk]["rmse"]["n"],
+                          **{f"{k}_{v}": spread[sk][k][v] for k in ("rmse", "delta1") for v in ("mean", "sd")}}
+        store.write_json(args.metrics, nan_to_none(h))
     parts = []
     for s in params.evaluate.scales:
         r = m[store.scale_group(s)]
@@ -50,6 +65,35 @@ def main(args: argparse.Namespace, params: Params) -> str:
         parts.append(f"s{s:g} RMSE {r['baseline']['pooled']['rmse']:.4f} -> {r['corrected']['pooled']['rmse']:.4f}, "
                      f"δ1 {r['baseline']['pooled']['delta1']:.3f} -> {r['corrected']['pooled']['delta1']:.3f}{ref}")
     return f"{args.eval_dir}: fold {args.fold}: " + "; ".join(parts)
+
+
+def seed_spread(args: argparse.Namespace, params: Params, shipped: dict, fs: Path, gs: Path) -> dict:
+    """Score the seeds stage's models like the shipped one (X and camera surface only: no
+    ablation, figures or predictions) and put them beside it (:func:`meshedup.eval.seeds.fold_spread`)."""
+    import json
+    import tempfile
+
+    from meshedup.core.store import StoreError
+    from meshedup.eval.evaluate import evaluate_fold
+    from meshedup.eval.seeds import fold_spread, seed_row
+    from meshedup.learn.predict import load_fold_predictor
+
+    listing = args.seeds / "seeds.json"
+    if not listing.is_file():
+        raise FileNotFoundError(f"{listing}: not found (run the seeds stage)")
+    info = json.loads(listing.read_text())
+    want = {"fold": args.fold, "train_seed": params.train.seed, "seeds": list(params.seed_spread)}
+    got = {k: info.get(k) for k in want}
+    if got != want:
+        raise StoreError(f"{listing}: made for {got}, not {want} (rerun the seeds stage)")
+    scales = [k for k in shipped if k.startswith("s") and isinstance(shipped[k], dict) and "baseline" in shipped[k]]
+    rows = {str(params.train.seed): {k: seed_row(shipped[k]) for k in scales}}
+    for seed in info["seeds"]:
+        pred = load_fold_predictor(args.seeds / str(seed) / "model.pt", args.fold, params)
+        with tempfile.TemporaryDirectory(prefix="seed-eval-") as work:
+            r = evaluate_fold(pred, args.fold, fs, gs, params, Path(work), ablation=False, outputs=[])
+        rows[str(seed)] = {k: seed_row(r[k]) for k in scales}
+    return fold_spread(rows, shipped, params.train.seed)
 
 
 if __name__ == "__main__":

@@ -91,6 +91,8 @@ def test_missing_file(tmp_path):
     ("data.source=kitti", "kitti_root"),
     ("render.backend=vulkan", "render.backend"),
     ("folds=[07]", "fold '07'"),
+    ("seed_spread=[0]", "seed_spread"),   # train.seed is 0: the same model twice
+    ("seed_spread=[1,1]", "seed_spread"),
 ])
 def test_cross_field_checks(override, match):
     with pytest.raises(ConfigError, match=match):

@@ -143,14 +143,15 @@ def test_meta_describes_no_machine(two_isas: dict[str, tuple[Path, str]]) -> Non
 
 
 def test_llvmpipe_isa_pin_respects_the_user(monkeypatch: pytest.MonkeyPatch) -> None:
+    from meshedup.core import isa
     from meshedup.render import gl
 
     monkeypatch.setenv(gl.LLVMPIPE_CPU_CAPS_ENV, "avx")
     assert gl.pin_llvmpipe_isa() == "avx" and os.environ[gl.LLVMPIPE_CPU_CAPS_ENV] == "avx"
     monkeypatch.delenv(gl.LLVMPIPE_CPU_CAPS_ENV)
-    monkeypatch.setattr(gl._platform, "machine", lambda: "aarch64")
+    monkeypatch.setattr(isa.platform, "machine", lambda: "aarch64")
     assert gl.pin_llvmpipe_isa() is None and gl.LLVMPIPE_CPU_CAPS_ENV not in os.environ
-    monkeypatch.setattr(gl._platform, "machine", lambda: "x86_64")
+    monkeypatch.setattr(isa.platform, "machine", lambda: "x86_64")
     assert gl.pin_llvmpipe_isa() == gl.LLVMPIPE_CPU_CAPS == os.environ[gl.LLVMPIPE_CPU_CAPS_ENV]
 
 

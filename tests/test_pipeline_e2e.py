@@ -74,7 +74,7 @@ def test_dvc_shows_metrics_and_plots(project: Path):
     files = next(iter(shown.values()))["data"]           # the workspace (DVC names it "" or "workspace")
     assert set(files) == {"data/metrics/mean.json", "data/metrics/06.json", "data/metrics/05.json",
                           "data/metrics/00.json"}
-    for f in files.values():
+    for f in files.values():  # one seed (seed_spread: []): no "seeds" block
         assert set(f["data"]) == {"baseline", "corrected", "reference"}
     table = run(["dvc", "metrics", "show"], project).stdout
     assert max(map(len, table.splitlines())) <= 200, table
@@ -113,7 +113,7 @@ def test_exp_run_with_train_param_reruns_only_downstream(project: Path):
     res = run(["dvc", "exp", "run", "-S", "train.lr=3e-4", "-n", "lr3e-4"], project)
     kinds = {s.split("@")[0] for s in _stages_run(res.stdout)}
     assert "train" in kinds
-    assert kinds <= {"train", "evaluate", "finetune", "remesh", "realism", "report"}, kinds
+    assert kinds <= {"train", "seeds", "evaluate", "finetune", "remesh", "realism", "report"}, kinds
     rows = json.loads(run(["dvc", "exp", "show", "--json"], project).stdout)
 
     def corrected(row: dict) -> float:
@@ -128,3 +128,23 @@ def test_exp_run_with_train_param_reruns_only_downstream(project: Path):
                 project, env_extra={"COLUMNS": "200"}).stdout
     assert "corrected.rmse" in shown and "train.lr" in shown and "…" not in shown, shown
     assert max(map(len, shown.splitlines())) <= 200, shown
+
+
+def test_seed_spread_reruns_only_the_extra_seeds(project: Path):
+    """``-S seed_spread=[1]`` trains one more model per fold, leaves the shipped models alone,
+    and puts mean ± sd over the two seeds in data/metrics and the report."""
+    res = run(["dvc", "exp", "run", "-S", "seed_spread=[1]", "-n", "seeds"], project)
+    kinds = {s.split("@")[0] for s in _stages_run(res.stdout)}
+    assert kinds == {"seeds", "evaluate", "report"}, kinds
+    assert (project / "data/seeds/06/1/model.pt").is_file()
+    mean = json.loads((project / "data/metrics/mean.json").read_text())
+    sp = mean["seeds"]
+    assert sp["n"] == 2 and sp["rmse_sd"] >= 0 and math.isfinite(sp["rmse_mean"])
+    fold = json.loads((project / "data/eval/06/seeds.json").read_text())
+    assert fold["seeds"] == [0, 1]
+    b = fold["s0.5"]
+    # the shipped model's row is the evaluation's own number
+    details = json.loads((project / "data/eval/06/details.json").read_text())
+    assert b["per_seed"]["0"]["rmse"] == pytest.approx(details["s0.5"]["corrected"]["pooled"]["rmse"], rel=1e-12)
+    assert b["rmse"]["mean"] == pytest.approx((b["per_seed"]["0"]["rmse"] + b["per_seed"]["1"]["rmse"]) / 2)
+    assert "### Over training seeds" in (project / "data/report/report.md").read_text()

@@ -775,6 +775,12 @@ class Params:
     """Named partial overrides of the sections below."""
     folds: list[str]
     """Leave-one-out folds, named by the held-out sequence (paper split 1, 2, 3)."""
+    seed_spread: list[int]
+    """Further training seeds for the spread over seeds (stage ``seeds``): every fold is trained
+    again with each of these, otherwise as ``train``, and scored beside the shipped model (whose
+    seed is ``train.seed``); the report and ``data/metrics`` give mean ± sd over all of them.
+    Empty: one seed, no spread. Top level, not under ``train``, so that setting it reruns only the
+    extra trainings and not the shipped models'."""
     data: DataConfig
     synth: SynthConfig
     stereo: StereoConfig
@@ -905,6 +911,12 @@ def _check(p: Params, path: Path) -> None:
         raise ConfigError(f"{path}: render.backend must be 'pyrender' or 'raycast', got '{p.render.backend}'")
     if p.render.platform not in ("egl", "osmesa"):
         raise ConfigError(f"{path}: render.platform must be 'egl' or 'osmesa', got '{p.render.platform}'")
+    seeds = [p.train.seed, *p.seed_spread]
+    if len(set(seeds)) != len(seeds):
+        raise ConfigError(f"{path}: seed_spread {p.seed_spread} repeats a seed (train.seed is "
+                          f"{p.train.seed}): every seed of the spread must differ")
+    if any(s < 0 for s in seeds):
+        raise ConfigError(f"{path}: seed_spread and train.seed must be >= 0, got {seeds}")
     for fold in p.folds:
         if fold not in p.data.sequences:
             raise ConfigError(f"{path}: fold '{fold}' is not one of data.sequences {p.data.sequences}")

@@ -24,10 +24,16 @@ CPU_ISA_ENV = {"ONEDNN_MAX_CPU_ISA": "AVX2", "ATEN_CPU_CAPABILITY": "avx2"}
 _X86 = ("x86_64", "amd64", "i386", "i486", "i586", "i686", "x86")
 
 
+def is_x86() -> bool:
+    """True on an x86 machine (the only ones whose instruction sets are pinned here and in
+    :func:`meshedup.render.gl.pin_llvmpipe_isa`)."""
+    return platform.machine().lower() in _X86
+
+
 def pin_cpu_isa() -> dict[str, str]:
     """Set each variable of :data:`CPU_ISA_ENV` that the user has not set, on x86 only; return the
     values in effect (empty off x86 with none set)."""
-    if platform.machine().lower() in _X86:
+    if is_x86():
         for k, v in CPU_ISA_ENV.items():
             os.environ.setdefault(k, v)
     return {k: os.environ[k] for k in CPU_ISA_ENV if k in os.environ}

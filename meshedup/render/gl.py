@@ -24,7 +24,6 @@ SIMD width alone (``LP_NATIVE_VECTOR_WIDTH`` 128 vs 256) changed no pixel (tests
 from __future__ import annotations
 
 import os
-import platform as _platform
 import subprocess
 import sys
 from functools import lru_cache
@@ -33,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from meshedup.core.errors import EnvironmentUnavailable
+from meshedup.core.isa import is_x86
 
 PLATFORMS = ("egl", "osmesa")
 
@@ -47,9 +47,6 @@ LLVMPIPE_CPU_CAPS = "sse4.1"
 """The instruction set llvmpipe is pinned to on x86 (Mesa masks every feature above it: AVX, AVX2,
 FMA, F16C, AVX-512), unless ``GALLIUM_OVERRIDE_CPU_CAPS`` is already set."""
 
-_X86 = ("x86_64", "amd64", "i386", "i486", "i586", "i686", "x86")
-
-
 def pin_llvmpipe_isa() -> str | None:
     """Set ``GALLIUM_OVERRIDE_CPU_CAPS`` to :data:`LLVMPIPE_CPU_CAPS` on x86 when the user has not
     set it (Mesa reads it when the driver loads, so this must precede the first GL context);
@@ -57,7 +54,7 @@ def pin_llvmpipe_isa() -> str | None:
     current = os.environ.get(LLVMPIPE_CPU_CAPS_ENV)
     if current is not None:
         return current
-    if _platform.machine().lower() not in _X86:
+    if not is_x86():
         return None
     os.environ[LLVMPIPE_CPU_CAPS_ENV] = LLVMPIPE_CPU_CAPS
     return LLVMPIPE_CPU_CAPS

@@ -303,6 +303,58 @@ def confidence_lines(summary: Mapping[str, Any], folds: Sequence[str], scales: S
                       "oracle, 50 % kept", "AUSE", "AURG"]), _row(["---"] * 9), *rows, ""]
 
 
+def _pm(v: Mapping[str, Any], nd: int) -> str:
+    """``mean ± sd`` (``mean`` alone with one seed)."""
+    if v.get("mean") is None:
+        return "—"
+    return f"{v['mean']:.{nd}f}" + ("" if v.get("sd") is None else f" ± {v['sd']:.{nd}f}")
+
+
+def _beyond(m: Mapping[str, Any], nd: int) -> str:
+    if m.get("margin") is None:
+        return "—"
+    tag = {True: "yes", False: "**no**", None: "one seed"}[m.get("beyond_2sd")]
+    return f"{m['margin']:+.{nd}f} ({tag})"
+
+
+def seed_lines(summary: Mapping[str, Any], folds: Sequence[str], scales: Sequence[str]) -> list[str]:
+    """The spread over training seeds (meshedup.eval.seeds): each seed's RMSE and δ1 on X, their
+    mean ± sd, and the margin of the mean over the fold's strongest reference, called beyond the
+    spread only where it exceeds 2 sd. Empty without the evaluate stage's seeds.json."""
+    sp = summary.get("seeds")
+    if not sp:
+        return []
+    seeds = [str(x) for x in sp["folds"][folds[0]]["seeds"]]
+    ship = sp["folds"][folds[0]]["train_seed"]
+    who = (f"Every fold trained with seeds {', '.join(seeds)} (the shipped model: seed {ship}; the others "
+           "from `seed_spread`, stage seeds), all scored alike on the held-out sequence." if len(seeds) > 1 else
+           f"One training seed ({ship}), so no spread: `dvc exp run -S 'seed_spread=[1,2]'` trains every fold "
+           "with two more (stage seeds) and fills the columns below.")
+    L = ["### Over training seeds", "",
+         who + " *vs reference*: the strongest reference minus the network's mean "
+         "(RMSE; δ1: the network's mean minus the reference's), positive = the network is better; *yes* "
+         "where that margin exceeds twice the seed standard deviation.", "",
+         _row(["Fold", "Scale", *[f"RMSE, seed {x}" for x in seeds], "RMSE mean ± sd", "reference",
+               "RMSE vs reference", *[f"δ1, seed {x}" for x in seeds], "δ1 mean ± sd", "δ1 vs reference",
+               "surface δ1 mean ± sd"]),
+         _row(["---"] * (8 + 2 * len(seeds)))]
+    for s in scales:
+        for f in folds:
+            b = sp["folds"][f].get(s)
+            if not b:
+                continue
+            L.append(_row([f, s[1:], *[_f(b["per_seed"][x]["rmse"], 4) for x in seeds], _pm(b["rmse"], 4),
+                           f"{b['reference']} {_f(b['reference_rmse'], 4)}", _beyond(b["rmse_vs_reference"], 4),
+                           *[_f(b["per_seed"][x]["delta1"], 3) for x in seeds], _pm(b["delta1"], 3),
+                           _beyond(b["delta1_vs_reference"], 3), _pm(b["surface_delta1"], 3)]))
+        mo = sp["mean"].get(s)
+        if mo:
+            L.append(_row(["mean", s[1:], *[_f(mo["rmse"]["per_seed"][x], 4) for x in seeds], _pm(mo["rmse"], 4),
+                           _f(mo["reference_rmse"], 4), "", *[_f(mo["delta1"]["per_seed"][x], 3) for x in seeds],
+                           _pm(mo["delta1"], 3), "", ""]))
+    return L + [""]
+
+
 def markdown(summary: Mapping[str, Any], params: Params, figures: Mapping[str, Any]) -> str:
     """``report.md`` text from :func:`summarise` output and the figure paths (relative)."""
     folds = list(summary["folds"])
@@ -366,6 +418,7 @@ def markdown(summary: Mapping[str, Any], params: Params, figures: Mapping[str, A
     L.append("")
     L += bootstrap_lines(summary, folds, scales, params)
     L += confidence_lines(summary, folds, scales)
+    L += seed_lines(summary, folds, scales)
     c = summary["checks"]
     verdict = "yes" if c["corrected_beats_baseline_every_fold"] else "**no**"
     fails = [f"{f} ({', '.join(k for k, ok in v.items() if not ok)})" for f, v in c["per_fold"].items()
@@ -519,8 +572,13 @@ def mean_headline(summary: Mapping[str, Any]) -> dict[str, Any]:
     reference: the mean of each fold's strongest one), for ``data/metrics/mean.json``."""
     ts = summary["checks"]["scale"]
     per = [headline(dict(summary["folds"][f][ts])) for f in summary["folds"]]
-    return {k: {m: _mean([h[k][m] for h in per]) for m in per[0][k]}
-            for k in per[0] if all(k in h for h in per)}
+    out = {k: {m: _mean([h[k][m] for h in per]) for m in per[0][k]}
+           for k in per[0] if all(k in h for h in per)}
+    mo = (summary.get("seeds") or {}).get("mean", {}).get(ts)
+    if mo and mo["rmse"]["n"] > 1:  # mean ± sd over seeds of the mean over folds
+        out["seeds"] = {"n": mo["rmse"]["n"], **{f"{k}_{v}": mo[k][v] for k in ("rmse", "delta1")
+                                                 for v in ("mean", "sd")}}
+    return out
 
 
 def _pct(v: Any) -> str:
@@ -570,6 +628,13 @@ def build_report(eval_root: Path, params: Params, out_dir: Path,
     if not folds:
         raise StoreError("params.folds is empty: nothing to report")
     summary = summarise(folds, reduced, timing, params)
+    seed_files = {f: eval_root / f / "seeds.json" for f in folds}
+    if all(p.is_file() for p in seed_files.values()):
+        from meshedup.eval.seeds import mean_over_folds
+
+        per = {f: _load_json(p) for f, p in seed_files.items()}
+        summary["seeds"] = {"folds": per, "mean": {s: mean_over_folds(per, s) for s in summary["mean"]
+                                                   if all(s in v for v in per.values())}}
     fig_dir = out_dir / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
     figures: dict[str, Any] = {"folds": {}}
