@@ -521,7 +521,6 @@ stages:
       - evaluate
       - references
       - folds
-      - train.scale
       - train.threads
       - train.device
       - profile

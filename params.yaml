@@ -430,6 +430,7 @@ train:
   crop_height: 64
   crop_width: 96
   crops_per_frame: 12   # 3x the crops of 4: the largest validation gain found (README)
+  loss: berhu   # or laplace: the confidence's likelihood trains the correction too (needs model.confidence)
   berhu_c: 0.2
   seed: 0
   num_workers: 0

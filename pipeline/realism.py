@@ -2,7 +2,8 @@
 
 Puts the training data beside a real KITTI raw drive (``realism.drive``, by default the 3 real
 frames in ``tests/data/kitti_raw``): the drive goes through the pipeline's own stereo, fusion
-(camera truncation ``realism.camera_sdf_trunc``), rendering at ``train.scale`` and ground truth,
+(camera truncation ``realism.camera_sdf_trunc``), rendering at the models' training scale (from
+their checkpoints) and ground truth,
 (:mod:`meshedup.eval.real_drive`), then :mod:`meshedup.eval.realism` compares the camera-mesh error statistics of the two, and every
 fold's model (``<models_dir>/<fold>/model.pt``, trained on synthetic data) is scored on the
 drive: transfer from synthetic to real. Publishes ``<out_dir>/{realism.json, realism.md,
@@ -18,6 +19,7 @@ from pathlib import Path
 
 from meshedup.core import store
 from meshedup.core.config import Params
+from meshedup.core.store import StoreError
 from pipeline._stage import run_stage
 
 
@@ -35,12 +37,17 @@ def main(args: argparse.Namespace, params: Params) -> str:
     from meshedup.depth.metrics import nan_to_none
     from meshedup.learn.predict import load_fold_predictor
 
-    scale, rp = float(params.train.scale), real_drive.real_params(params)
     train_stores = [(args.features_dir / f"{s}.zarr", args.gt_dir / f"{s}.zarr") for s in params.data.sequences]
     models = {f: args.models_dir / f / "model.pt" for f in params.folds}
     for p in [x for pair in train_stores for x in pair] + list(models.values()):
         if not p.exists():
             raise FileNotFoundError(f"{p}: not found (run the stages before realism)")
+    predictors = {f: load_fold_predictor(pt, real_drive.REAL_SEQ, params) for f, pt in models.items()}
+    scales = {f: float(p.scale) for f, p in predictors.items()}  # one source: the checkpoints
+    if len(set(scales.values())) != 1:
+        raise StoreError(f"{args.models_dir}: the folds' models were trained at different scales {scales}")
+    scale = next(iter(scales.values()))
+    rp = real_drive.real_params(params, scale)
     with store.atomic_dir(args.out_dir) as tmp, tempfile.TemporaryDirectory(prefix="realism-") as work:
         features, gt, _ = real_drive.build_real(rp, tmp / "real", Path(work))
         for z in (features, gt):  # name the published folder, not the temporary one
@@ -54,8 +61,8 @@ def main(args: argparse.Namespace, params: Params) -> str:
         result["real"]["stores"] = [str(args.out_dir / "real" / features.name)]
         result["comparison"] = realism.compare(result["train"], result["real"], params.realism.spread)
         result["transfer"] = {}
-        for fold, pt in models.items():
-            m = evaluate_fold(load_fold_predictor(pt, real_drive.REAL_SEQ, params), real_drive.REAL_SEQ, features, gt, rp,
+        for fold, pred in predictors.items():
+            m = evaluate_fold(pred, real_drive.REAL_SEQ, features, gt, rp,
                               tmp / "transfer" / fold, ablation=False, outputs=[], scales=[scale])
             result["transfer"][fold] = realism.transfer_row(m, store.scale_group(scale))
         store.write_json(tmp / "realism.json", nan_to_none(result))

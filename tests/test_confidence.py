@@ -146,3 +146,28 @@ def test_sparsification_of_a_perfect_and_of_an_uninformative_confidence():
                 ([1.0], [1.0], [0.5, 0.2])):
         with raises_bug("sparsification"):
             sparsification(*bad)
+
+
+def test_the_laplace_loss_pulls_each_pixel_by_its_confidence():
+    """train.loss=laplace: the gradient on the correction is sign(r) / b per pixel (an L1 loss
+    weighted by the learnt confidence), so a pixel the network trusts 4x less pulls 4x less."""
+    pred = torch.tensor([[[0.3, -0.2, 5.0]]], requires_grad=True)
+    target = torch.zeros(1, 1, 3)
+    b = torch.tensor([[[0.1, 0.4, 1.0]]])
+    mask = torch.tensor([[[True, True, False]]])
+    laplace_nll(torch.log(b), pred - target, mask).backward()
+    assert pred.grad.tolist() == [[[pytest.approx(10.0 / 2), pytest.approx(-2.5 / 2), 0.0]]]
+
+
+def test_the_laplace_loss_trains_the_correction(stores, tmp_path):
+    """With train.loss=laplace the likelihood, not BerHu, trains the correction: the weights
+    differ from BerHu's, the logged loss is the likelihood, and it needs the confidence channel."""
+    lap = torch.load(_train(stores, tmp_path / "a", "model.confidence=true", "train.loss=laplace"),
+                     weights_only=True)
+    ber = torch.load(_train(stores, tmp_path / "b", "model.confidence=true"), weights_only=True)
+    assert not torch.equal(lap["state_dict"]["final.weight"], ber["state_dict"]["final.weight"])
+    assert all(np.isfinite(h["train/loss"]) for h in lap["history"])
+    assert lap["history"][0]["train/loss"] != pytest.approx(ber["history"][0]["train/loss"])
+    from meshedup.core.config import ConfigError
+    with pytest.raises(ConfigError, match="train.loss=laplace needs model.confidence"):
+        load_params("params.yaml", ["model.confidence=false", "train.loss=laplace"])

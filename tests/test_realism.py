@@ -95,9 +95,9 @@ def test_bad_realism_params_name_the_key(override: str, key: str) -> None:
 def test_real_params_change_only_the_camera_truncation_and_the_rendering(params) -> None:
     from meshedup.eval.real_drive import real_params
 
-    rp = real_params(params)
+    rp = real_params(params, 0.5)   # the scale comes from the models' checkpoints
     assert rp.fusion.camera_sdf_trunc == params.realism.camera_sdf_trunc
-    assert rp.render.scales == [params.train.scale] and rp.render.write_exr is False
+    assert rp.render.scales == [0.5] and rp.render.write_exr is False
     assert dataclasses.replace(rp.fusion, camera_sdf_trunc=params.fusion.camera_sdf_trunc) == params.fusion
     assert rp.stereo == params.stereo and rp.data == params.data
 

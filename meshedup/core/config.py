@@ -592,6 +592,12 @@ class TrainConfig:
     """Training crop width, pixels."""
     crops_per_frame: int
     """Random crops drawn from each training frame per epoch."""
+    loss: str
+    """What trains the correction: ``berhu`` (the paper's reverse Huber loss, quadratic beyond
+    ``berhu_c``; the confidence channel, if any, learns its Laplace scale from the detached
+    residual beside it) or ``laplace`` (needs ``model.confidence``: the heteroscedastic Laplace
+    likelihood ``|r| / b + log b`` trains both, so each pixel's pull on the correction is
+    weighted by its learnt confidence 1/b, an L1 loss that large disagreements cannot dominate)."""
     berhu_c: float
     """BerHu threshold as a fraction of the batch's max absolute error."""
     seed: int
@@ -882,6 +888,10 @@ def sequence_input(p: Params, seq: str) -> SequenceInput:
     return spec
 
 
+TRAIN_LOSSES = ("berhu", "laplace")
+"""Values of ``train.loss``."""
+
+
 def _check(p: Params, path: Path) -> None:
     """Cross-field checks that types alone cannot express."""
     if p.data.source not in ("synthetic", "kitti", "kitti_raw"):
@@ -941,6 +951,10 @@ def _check(p: Params, path: Path) -> None:
     if not p.train.gate or any(not (k >= 0) for k in p.train.gate):
         raise ConfigError(f"{path}: train.gate must be a non-empty list of k >= 0 (0 = the network "
                           f"everywhere), got {p.train.gate}")
+    if p.train.loss not in TRAIN_LOSSES:
+        raise ConfigError(f"{path}: train.loss must be one of {list(TRAIN_LOSSES)}, got '{p.train.loss}'")
+    if p.train.loss == "laplace" and not p.model.confidence:
+        raise ConfigError(f"{path}: train.loss=laplace needs model.confidence: true (the likelihood's scale)")
     if p.train.outlier_ratio != 0 and not p.train.outlier_ratio > 1:
         raise ConfigError(f"{path}: train.outlier_ratio must be 0 (off) or > 1, got {p.train.outlier_ratio}")
     sp = p.evaluate.sparsification

@@ -345,6 +345,10 @@ class EvalOutput:
         pass
 
 
+PREDICTION_PARAMS = ("profile", "data", "render", "evaluate", "references")
+"""The params sections ``pred.zarr`` records: those the evaluation reads besides the model."""
+
+
 class PredictionStore(EvalOutput):
     """``pred.zarr``: groups ``s<scale>`` with ``delta`` = Δ* and ``invdepth`` = corrected
     inverse depth (0 where clamped to the far plane), ``(frame, y, x)`` float32 A/m."""
@@ -358,7 +362,10 @@ class PredictionStore(EvalOutput):
             "fold": ctx.fold, "A": float(p.data.A), "far_invdepth": min_inv, "units": "A/m",
             "source": str(ctx.features_store), "model_features": list(ctx.predictor.features),
             "model_scale": float(ctx.predictor.scale),
-            "params": to_dict(p),
+            # the settings the evaluation used (the model's own are in model.pt): not the whole
+            # file, so that a setting the predictions do not depend on (e.g. seed_spread) leaves
+            # pred.zarr, and the remesh stage after it, as they were
+            "params": {k: v for k, v in to_dict(p).items() if k in PREDICTION_PARAMS},
             "description": "delta = predicted error Δ* (estimate of A/d_c - A/d_l; the raw network "
                            "output on every pixel); invdepth = A/d_c - Δ* (A/d_c = 0 in camera-mesh holes, "
                            "so the correction may fill them), 0 where that is <= far_invdepth = "

@@ -1,7 +1,7 @@
 """A real KITTI raw drive through the pipeline's own stages, for the ``realism`` stage.
 
 :func:`build_real` converts the drive (:mod:`meshedup.io.kitti_raw`) and runs stereo, fusion,
-rendering at ``train.scale`` and ground truth on it with :func:`real_params` (the training
+rendering at the models' training scale and ground truth on it with :func:`real_params` (the training
 data's settings but the real drive's camera truncation); :func:`relocate_attributes` makes the
 stores built in a temporary folder name the published one.
 """
@@ -17,13 +17,13 @@ REAL_SEQ = "real"
 """Sequence name of the real drive inside the realism stage (never a training sequence)."""
 
 
-def real_params(params: Params) -> Params:
+def real_params(params: Params, scale: float) -> Params:
     """The training data's params with the real drive's camera truncation, rendering only
-    ``train.scale`` and no EXR files."""
+    ``scale`` (the models' training scale, from their checkpoints) and no EXR files."""
     return dataclasses.replace(
         params,
         fusion=dataclasses.replace(params.fusion, camera_sdf_trunc=params.realism.camera_sdf_trunc),
-        render=dataclasses.replace(params.render, scales=[params.train.scale], write_exr=False))
+        render=dataclasses.replace(params.render, scales=[float(scale)], write_exr=False))
 
 
 def build_real(params: Params, out: Path, work: Path) -> tuple[Path, Path, int]:

@@ -194,8 +194,8 @@ def prepare_data(params: Params, feature_stores: Sequence[Path], gt_stores: Sequ
 def train_epoch(net: torch.nn.Module, crops: CropDataset, epoch: int, params: Params, d: Dist,
                 optim: torch.optim.Optimizer, device: torch.device) -> float:
     """One pass over the epoch's crops (shuffled by seed and epoch, this rank's share); returns
-    the mean BerHu loss of this rank's batches (the confidence's likelihood, trained with it,
-    is not in it)."""
+    the mean training loss of this rank's batches: BerHu (the confidence's likelihood, trained
+    beside it, is not in it), or with ``train.loss: laplace`` the likelihood."""
     tp = params.train
     crops.set_epoch(epoch)
     g = torch.Generator().manual_seed(tp.seed * 1_000_003 + epoch)
@@ -211,10 +211,13 @@ def train_epoch(net: torch.nn.Module, crops: CropDataset, epoch: int, params: Pa
     for x, delta, mask in loader:
         x, delta, mask = x.to(device), delta.to(device), mask.to(device)
         y = net(x)
-        loss = berhu(y[:, 0], delta, mask, tp.berhu_c)
-        total = loss
-        if y.shape[1] > 1:  # the confidence: its own loss on the detached residual
-            total = loss + laplace_nll(y[:, 1], (y[:, 0] - delta).detach(), mask)
+        if tp.loss == "laplace":  # one likelihood trains the correction and its confidence
+            loss = total = laplace_nll(y[:, 1], y[:, 0] - delta, mask)
+        else:
+            loss = berhu(y[:, 0], delta, mask, tp.berhu_c)
+            total = loss
+            if y.shape[1] > 1:  # the confidence: its own loss on the detached residual
+                total = loss + laplace_nll(y[:, 1], (y[:, 0] - delta).detach(), mask)
         optim.zero_grad(set_to_none=True)
         total.backward()
         optim.step()
