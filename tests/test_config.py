@@ -93,6 +93,8 @@ def test_missing_file(tmp_path):
     ("folds=[07]", "fold '07'"),
     ("seed_spread=[0]", "seed_spread"),   # train.seed is 0: the same model twice
     ("seed_spread=[1,1]", "seed_spread"),
+    ("model.prior=bilateral", r"model\.prior: unknown prior 'bilateral'.*'guided'"),
+    ("references.shift_filler=guided", r"references\.shift_filler: unknown filler"),
 ])
 def test_cross_field_checks(override, match):
     with pytest.raises(ConfigError, match=match):

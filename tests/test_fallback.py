@@ -76,3 +76,41 @@ def test_a_network_that_beats_its_prior_ships_itself(stores, tmp_path, monkeypat
 def test_fallback_can_be_switched_off(stores, tmp_path, monkeypatch):
     pred = _train(stores, tmp_path, monkeypatch, PRIOR_WINS, "train.fallback=false")
     assert pred.meta["fallback"] is None
+
+
+@pytest.mark.parametrize("name", ["shifted", "guided"])
+def test_a_one_number_prior_that_falls_back_ships_that_reference(stores, tmp_path, monkeypatch, name):
+    # model.prior: shifted / guided: the offset is learnt from the training sequences at
+    # train.scale, recorded in model.pt, and a model that falls back predicts exactly the
+    # evaluation's one-number reference of that offset
+    from meshedup.depth.shift import surface_offset
+    from meshedup.eval.evaluate import Batch, learnt_reference_functions
+
+    fdir, gdir = stores
+    pred = _train(stores, tmp_path, monkeypatch, PRIOR_WINS, f"model.prior={name}")
+    p = load_params("params.yaml", TINY_OVERRIDES + [f"model.prior={name}"])
+    feats, gts = mt.fold_stores(p, "06", fdir, gdir)
+    assert all("06" not in str(f) for f in feats)
+    offset = surface_offset(feats, gts, p.train.scale)
+    assert offset != 0 and pred.prior.offset == pytest.approx(offset, abs=0)
+    assert pred.prior.min_inv == pytest.approx(p.data.A / p.render.zfar)
+    frames, channels, inv_c = _frames(stores)
+    min_inv = p.data.A / p.render.zfar
+    zeros = np.zeros_like(inv_c)
+    batch = Batch(slice(0, 2), frames, channels, inv_c, zeros, zeros, zeros.astype(bool), zeros)
+    ref = dict(learnt_reference_functions(p, min_inv, offset))[name](batch)[0]
+    np.testing.assert_allclose(inv_c - pred.predict(frames, channels), ref, atol=1e-6)
+
+
+def test_the_guided_prior_needs_the_colour(stores, tmp_path, monkeypatch):
+    from meshedup.learn.data import DataError
+
+    # the network does not see the colour, but its prior is guided by it
+    pred = _train(stores, tmp_path, monkeypatch, PRIOR_WINS, "model.prior=guided",
+                  "data.features=[invdepth,area,normal]")
+    assert not any(c.startswith("rgb") for c in pred.channels)
+    frames, channels, _ = _frames(stores)
+    pred.predict(frames, channels)
+    keep = [j for j, c in enumerate(channels) if c != "rgb.G"]
+    with pytest.raises(DataError, match="rgb.G"):
+        pred.predict(frames[:, keep], [channels[j] for j in keep])

@@ -537,10 +537,12 @@ class ModelConfig:
     """Encoder-to-decoder skip connections (U-Net style, 1x1 projections added to the
     up-projection outputs at strides 16, 8, 4, 2; not in the paper; see meshedup.learn.model)."""
     prior: str
-    """Non-learnt filler the network corrects (a name of FILLER_NAMES, or
-    ``none``, the paper). With a filler, the network also sees the filled inverse depth and the
-    hole mask, and predicts the residual error of the filled depth: Δ* = A/d_c - filled + r, so
-    an output r = 0 equals the filler (meshedup.learn.prior)."""
+    """Simple method the network corrects: a filler (FILLER_NAMES), a one-number reference
+    (LEARNT_REFERENCE_NAMES: ``shifted`` or ``guided``, its offset the training sequences' median
+    camera-surface Δgt at ``train.scale``) or ``none`` (the paper). With one, the network also
+    sees the filled inverse depth and the hole mask, and predicts the residual error of the
+    filled depth: Δ* = A/d_c - filled + r, so an output r = 0 (or a model that falls back or
+    abstains) equals that method (meshedup.learn.prior)."""
     relative: bool
     """With a prior: the residual is relative to the filled inverse depth, r = filled * output
     (meshedup.learn.prior); needs ``prior`` other than ``none``."""
@@ -703,6 +705,11 @@ class RemeshConfig:
 FILLER_NAMES: tuple[str, ...] = ("nearest", "inpaint", "ipbasic")
 """Names of the non-learnt fillers (meshedup.depth.fillers.FILLERS holds their functions); the
 config checks names against this list, so it does not import the fillers."""
+
+LEARNT_REFERENCE_NAMES: tuple[str, ...] = ("shifted", "guided")
+"""Names of the one-number references (meshedup.depth.shift): the camera surface shifted by the
+training sequences' median surface error, filled (``shifted``), then colour-guided smoothed
+(``guided``). Usable as ``model.prior`` too (the offset is learnt from the training stores)."""
 
 
 @dataclass
@@ -966,12 +973,13 @@ def _check(p: Params, path: Path) -> None:
     if p.references.guided_radius < 1 or not p.references.guided_eps > 0:
         raise ConfigError(f"{path}: references.guided_radius must be >= 1 and guided_eps > 0")
     for key, names in (("references.fillers", p.references.fillers),
-                       ("references.shift_filler", [p.references.shift_filler]),
-                       ("model.prior", [] if p.model.prior == "none" else [p.model.prior])):
+                       ("references.shift_filler", [p.references.shift_filler])):
         bad = [n for n in names if n not in FILLER_NAMES]
         if bad:
-            raise ConfigError(f"{path}: {key}: unknown filler(s) {bad}; known: {sorted(FILLER_NAMES)}"
-                              + (" or 'none'" if key == "model.prior" else ""))
+            raise ConfigError(f"{path}: {key}: unknown filler(s) {bad}; known: {sorted(FILLER_NAMES)}")
+    priors = (*FILLER_NAMES, *LEARNT_REFERENCE_NAMES, "none")
+    if p.model.prior not in priors:
+        raise ConfigError(f"{path}: model.prior: unknown prior '{p.model.prior}'; known: {list(priors)}")
 
 
 def to_dict(p: Params) -> dict[str, Any]:

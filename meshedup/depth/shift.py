@@ -23,10 +23,10 @@ from typing import Sequence
 import numpy as np
 
 from meshedup.core import store
-from meshedup.core.config import ReferencesConfig
+from meshedup.core.config import LEARNT_REFERENCE_NAMES, ReferencesConfig
 from meshedup.depth.fillers import fill
 
-LEARNT_REFERENCES = ("shifted", "guided")
+LEARNT_REFERENCES = LEARNT_REFERENCE_NAMES
 """Corrector names of the one-number references, in report order."""
 
 
@@ -105,3 +105,20 @@ def guided_smooth(filled: np.ndarray, rgb: np.ndarray, cfg: ReferencesConfig) ->
     out = cv2.ximgproc.guidedFilter(guide, filled, int(cfg.guided_radius), float(cfg.guided_eps))
     # the smoother may not put surface where the filled image had none (frames without surface)
     return np.where(filled > 0, np.maximum(out, 0), 0).astype(np.float32)
+
+
+def learnt_reference(name: str, inv_c: np.ndarray, rgb: np.ndarray | None, offset: float,
+                     cfg: ReferencesConfig, A: float, min_inv: float) -> np.ndarray:
+    """The one-number reference ``name`` (``shifted`` or ``guided``) of ``(N, H, W)`` camera
+    inverse depth; ``guided`` needs ``rgb``, the frames' colour ``(N, 3, H, W)`` in 0..1 (the
+    feature stores' ``rgb`` channels). The same operations as the evaluation's references."""
+    if name not in LEARNT_REFERENCES:
+        raise ValueError(f"unknown one-number reference '{name}'; known: {list(LEARNT_REFERENCES)}")
+    filled = shifted_fill(inv_c, offset, cfg, A, min_inv)
+    if name == "shifted":
+        return filled
+    if rgb is None or np.shape(rgb) != (*np.shape(filled)[:1], 3, *np.shape(filled)[1:]):
+        raise ValueError(f"guided: colour must be (N, 3, H, W) for depth {np.shape(filled)}, "
+                         f"got {None if rgb is None else np.shape(rgb)}")
+    return np.stack([guided_smooth(f, np.moveaxis(c, 0, -1).clip(0, 1), cfg)
+                     for f, c in zip(filled, rgb)]).reshape(filled.shape).astype(np.float32)

@@ -129,6 +129,8 @@ class SequenceFrames:
                                    f"(frame, channel, y, x), got shape {self._feat.shape}")
         self._idx = store.channel_index(self._feat, store_channels, self.features_path)
         self._inv_idx = store.channel_index(self._feat, ["invdepth"], self.features_path)[0] if n_prior else None
+        self._guide_idx = (store.channel_index(self._feat, list(prior.guide_channels), self.features_path)
+                           if prior is not None and prior.guide_channels else None)
         self._valid_idx = store.channel_index(self._feat, ["valid"], self.features_path)[0]
         self._cam_idx = store.channel_index(self._feat, ["invdepth"], self.features_path)[0]
         self.n_frames, _, self.height, self.width = (int(s) for s in self._feat.shape)
@@ -163,7 +165,8 @@ class SequenceFrames:
         x = np.ascontiguousarray(block[:, self._idx], dtype=np.float32)
         if self.prior is None:
             return x, None
-        pri, offset, scale = self.prior.inputs(block[:, self._inv_idx])
+        guide = block[:, self._guide_idx] if self._guide_idx is not None else None
+        pri, offset, scale = self.prior.inputs(block[:, self._inv_idx], guide)
         return np.concatenate([x, pri], axis=1), (offset, scale)
 
     def _load_all(self) -> None:

@@ -148,7 +148,8 @@ class Predictor:
                             f"`channels`, got shape {features.shape}")
         channels = list(channels)
         own = [c for c in self.channels if c not in PRIOR_CHANNELS]
-        missing = [c for c in own + (["invdepth"] if self.prior is not None else []) if c not in channels]
+        prior_needs = ["invdepth", *self.prior.guide_channels] if self.prior is not None else []
+        missing = [c for c in own + prior_needs if c not in channels]
         if missing:
             raise DataError(f"predict: store channels lack {missing} that the model was "
                             f"trained on (model: {self.channels}; store: {channels})")
@@ -169,7 +170,9 @@ class Predictor:
             inner[:, j] = features[:, channels.index(name)]
         offset = None
         if self.prior is not None:
-            pri, off, scale = self._prior_inputs(features[:, channels.index("invdepth")])
+            guide = (features[:, [channels.index(c) for c in self.prior.guide_channels]]
+                     if self.prior.guide_channels else None)
+            pri, off, scale = self._prior_inputs(features[:, channels.index("invdepth")], guide)
             offset = (off, scale)
             inner[:, len(own):] = pri
         # in place: the same float32 operations as NormStats.apply, without its temporaries
@@ -185,13 +188,18 @@ class Predictor:
         x[:, :, :, w:] = x[:, :, :, w - 1:w]
         return x, (h, w), offset
 
-    def _prior_inputs(self, inv_c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _prior_inputs(self, inv_c: np.ndarray, guide: np.ndarray | None = None
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`Prior.inputs`, computed once for the same frames (keyed by their bytes)."""
         assert self.prior is not None
         inv_c = np.ascontiguousarray(inv_c, dtype=np.float32)
-        key = (inv_c.shape, hashlib.blake2b(inv_c.tobytes(), digest_size=16).digest())
+        h = hashlib.blake2b(inv_c.tobytes(), digest_size=16)
+        if guide is not None:
+            guide = np.ascontiguousarray(guide, dtype=np.float32)
+            h.update(guide.tobytes())
+        key = (inv_c.shape, h.digest())
         if self._prior_memo is None or self._prior_memo[0] != key:
-            self._prior_memo = (key, self.prior.inputs(inv_c))
+            self._prior_memo = (key, self.prior.inputs(inv_c, guide))
         return self._prior_memo[1]
 
     @property

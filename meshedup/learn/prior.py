@@ -1,6 +1,9 @@
 """The network's prior: a non-learnt filler whose output the network corrects (``model.prior``).
 
-With ``model.prior: <filler>`` (a name of :data:`meshedup.depth.fillers.FILLERS`):
+With ``model.prior: <filler>`` (a name of :data:`meshedup.depth.fillers.FILLERS`) or a
+one-number reference (``shifted`` or ``guided``, :mod:`meshedup.depth.shift`: the camera surface
+shifted by ``offset``, the training sequences' median camera-surface Δgt, filled, and for
+``guided`` smoothed by a filter guided by the frame's colour):
 
 - the network input gains two channels after the features, :data:`PRIOR_CHANNELS`:
   ``prior.invdepth`` (the camera inverse depth with its holes filled by the filler) and
@@ -9,7 +12,9 @@ With ``model.prior: <filler>`` (a name of :data:`meshedup.depth.fillers.FILLERS`
   ``filled - A/d_l = Δgt - offset`` with ``offset = A/d_c - filled`` (0 on surface pixels, the
   filler's Δ on holes), and the predicted error is ``Δ* = offset + r``. An output ``r = 0``
   gives exactly the filler, so "do nothing" is already as good as the strongest simple method
-  and everything the network learns is a correction on top of it.
+  and everything the network learns is a correction on top of it. With a one-number reference
+  as the prior, a model that falls back or abstains (``train.fallback``, ``train.gate``) ships
+  that reference, the strongest simple method on every synthetic and real fold.
 
 With ``model.relative: true`` (needs a prior) the residual is *relative* to the filled inverse
 depth: the network predicts ``s`` with ``r = filled * s`` (target ``(filled - A/d_l) / filled``),
@@ -26,9 +31,11 @@ from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
-from meshedup.core.config import ReferencesConfig
+from meshedup.core.channels import channels_of
+from meshedup.core.config import LEARNT_REFERENCE_NAMES, ReferencesConfig
 from meshedup.core.errors import InputError
 from meshedup.depth.fillers import fill
+from meshedup.depth.shift import learnt_reference
 
 if TYPE_CHECKING:
     from meshedup.core.config import Params
@@ -36,29 +43,51 @@ if TYPE_CHECKING:
 PRIOR_CHANNELS: tuple[str, ...] = ("prior.invdepth", "prior.hole")
 """Input channels the prior adds, after the feature channels."""
 
+GUIDE_CHANNELS: tuple[str, ...] = tuple(channels_of(["rgb"]))
+"""Store channels the ``guided`` prior reads (its guide), whether or not the network sees them."""
+
 
 @dataclass(frozen=True)
 class Prior:
-    """A network prior: the filler, its settings, the inverse-depth scale and the residual mode.
+    """A network prior: the method, its settings, the inverse-depth scale and the residual mode.
 
     One object carries what the dataset, the predictor and the checkpoint need, so the settings
-    travel together (``model.prior``, ``references``, ``data.A``, ``model.relative``)."""
+    travel together (``model.prior``, ``references``, ``data.A``, ``model.relative``; for a
+    one-number reference also its ``offset``, A/m, and the far plane ``min_inv`` = A/zfar)."""
 
     filler: str
     references: ReferencesConfig
     A: float = 1.0
     relative: bool = False
+    offset: float = 0.0
+    min_inv: float = 0.0
+
+    @property
+    def learnt(self) -> bool:
+        """A one-number reference (its offset learnt from the training sequences)."""
+        return self.filler in LEARNT_REFERENCE_NAMES
+
+    @property
+    def guide_channels(self) -> tuple[str, ...]:
+        """Store channels :meth:`inputs` needs besides ``invdepth`` (the ``guided`` prior's colour)."""
+        return GUIDE_CHANNELS if self.filler == "guided" else ()
 
     @staticmethod
-    def from_params(params: "Params") -> "Prior | None":
-        """The prior of ``params`` (None for ``model.prior: none``, the paper's formulation)."""
+    def from_params(params: "Params", offset: float = 0.0) -> "Prior | None":
+        """The prior of ``params`` (None for ``model.prior: none``, the paper's formulation);
+        ``offset``: a one-number reference's surface offset (the caller learns it from the
+        training stores, :func:`meshedup.depth.shift.surface_offset`)."""
         m = params.model
-        return None if m.prior == "none" else Prior(m.prior, params.references, float(params.data.A), m.relative)
+        if m.prior == "none":
+            return None
+        return Prior(m.prior, params.references, float(params.data.A), m.relative, float(offset),
+                     float(params.data.A) / float(params.render.zfar))
 
     @staticmethod
     def from_checkpoint(ckpt: dict[str, Any]) -> "Prior | None":
         """The prior a ``model.pt`` was trained with (its ``prior``, ``references``, ``A``,
-        ``relative`` entries; None for ``none`` or a model from before priors existed)."""
+        ``relative``, ``prior_offset`` and ``far_invdepth`` entries; None for ``none`` or a
+        model from before priors existed)."""
         name = str(ckpt.get("prior", "none"))
         if name == "none":
             return None
@@ -69,19 +98,38 @@ class Prior:
         except TypeError as exc:  # a field added or removed since the model was trained
             raise InputError(f"model's 'references' settings do not match the schema ({exc}); "
                              "retrain it") from exc
-        return Prior(name, refs, float(ckpt.get("A", 1.0)), bool(ckpt.get("relative", False)))
+        if name in LEARNT_REFERENCE_NAMES and (ckpt.get("prior_offset") is None
+                                                or ckpt.get("far_invdepth") is None):
+            raise InputError(f"model trained with prior '{name}' but without its 'prior_offset' "
+                             "and 'far_invdepth'")
+        return Prior(name, refs, float(ckpt.get("A", 1.0)), bool(ckpt.get("relative", False)),
+                     float(ckpt.get("prior_offset") or 0.0), float(ckpt.get("far_invdepth") or 0.0))
 
-    def inputs(self, inv_c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(N, H, W)`` camera inverse depth -> prior channels ``(N, 2, H, W)``, ``offset`` and
-        ``scale`` (both ``(N, H, W)``): Δ* = offset + scale * network output, where offset =
-        ``inv_c - filled`` (the filler's Δ) and scale = ``filled`` (relative; 1 where nothing
-        could be filled) or 1 (absolute)."""
+    def filled(self, inv_c: np.ndarray, guide: np.ndarray | None = None) -> np.ndarray:
+        """``(N, H, W)`` camera inverse depth -> the prior's inverse depth (holes filled; for a
+        one-number reference the surface shifted too); ``guide``: the :attr:`guide_channels`
+        of the same frames, ``(N, 3, H, W)``."""
+        if self.learnt:
+            return learnt_reference(self.filler, inv_c, guide, self.offset, self.references,
+                                    self.A, self.min_inv)
+        return fill(self.filler, inv_c, self.references, self.A)
+
+    def inputs(self, inv_c: np.ndarray, guide: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(N, H, W)`` camera inverse depth (and the guide, :meth:`filled`) -> prior channels
+        ``(N, 2, H, W)``, ``offset`` and ``scale`` (both ``(N, H, W)``): Δ* = offset + scale *
+        network output, where offset = ``inv_c - filled`` (the prior's Δ) and scale = ``filled``
+        (relative; 1 where nothing could be filled) or 1 (absolute)."""
         inv_c = np.asarray(inv_c, dtype=np.float32)
-        filled = fill(self.filler, inv_c, self.references, self.A)
+        filled = self.filled(inv_c, guide)
         hole = (inv_c <= 0).astype(np.float32)
         scale = (np.where(filled > 0, filled, 1).astype(np.float32) if self.relative
                  else np.ones_like(filled))
         return np.stack([filled, hole], axis=1), (inv_c - filled).astype(np.float32), scale
+
+    def checkpoint_entries(self) -> dict[str, float]:
+        """What ``model.pt`` records of a one-number reference beside ``prior`` and ``references``."""
+        return {"prior_offset": self.offset, "far_invdepth": self.min_inv} if self.learnt else {}
 
 
 def input_channels(feature_channels: Sequence[str], prior: Prior | None) -> list[str]:

@@ -55,7 +55,7 @@ from torch.utils.data import DataLoader
 
 from meshedup.core.config import Params, to_dict
 from meshedup.core.device import select_device
-from meshedup.depth.shift import surface_offsets
+from meshedup.depth.shift import surface_offset, surface_offsets
 from meshedup.learn.checkpoint import CHECKPOINT_NAME, resume, rng_state, run_fingerprint, save_atomic
 from meshedup.learn.data import (CropDataset, DataError, FrameDataset, SequenceFrames, collate, compute_stats,
                                  expand_features, split_frames)
@@ -229,20 +229,22 @@ def model_payload(model: FCRN, params: Params, features: Sequence[str], channels
                   stats: Any, history: Sequence[dict[str, float]], feature_stores: Sequence[Path],
                   init_from: Path | None, world: int,
                   surface_offset: dict[str, float] | None = None,
-                  fallback: str | None = None, gate: dict[str, Any] | None = None) -> dict[str, Any]:
+                  fallback: str | None = None, gate: dict[str, Any] | None = None,
+                  prior: Prior | None = None) -> dict[str, Any]:
     """``model.pt``'s contents (format: :mod:`meshedup.learn.predict`). No wall-clock times, and JSON
     round trips so that pickle's memo (shared key strings) is the same whether or not the run
     was resumed: same params and data give the same bytes. ``surface_offset``: per scale group,
     the training sequences' median camera-surface Δgt (:func:`meshedup.depth.shift.surface_offset`),
     the one number the ``shifted`` and ``guided`` references learn. ``fallback``: why the network
     ships as its prior (:func:`choose_gate`), or None. ``gate``: ``{"k": the chosen k or None,
-    "rows": the validation scores of every candidate}`` (:func:`meshedup.learn.predict.gate`)."""
+    "rows": the validation scores of every candidate}`` (:func:`meshedup.learn.predict.gate`).
+    ``prior``: the network's prior, for a one-number reference's offset and far plane."""
     pdict = to_dict(params)
     return {
         "format": MODEL_FORMAT, "state_dict": model.state_dict(), "spec": model.spec.to_dict(),
         "features": list(features), "channels": list(channels), "norm": stats.to_dict(),
         "prior": params.model.prior, "references": pdict["references"],
-        "relative": bool(params.model.relative),
+        "relative": bool(params.model.relative), **(prior.checkpoint_entries() if prior else {}),
         "scale": float(params.train.scale), "A": float(params.data.A), "infer_batch": int(params.train.infer_batch),
         "train_sequences": [str(p) for p in feature_stores],
         "history": json.loads(json.dumps([{k: v for k, v in h.items() if k != "epoch_s"} for h in history])),
@@ -298,6 +300,8 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
         features = list(init_ckpt["features"]) if init_ckpt else list(params.data.features)
     features = list(features)
     prior = Prior.from_params(params)
+    if prior is not None and prior.learnt:  # the one number, from the training sequences only
+        prior = Prior.from_params(params, surface_offset(feature_stores, gt_stores, tp.scale))
     channels = input_channels(expand_features(features), prior)
     n_epochs = tp.epochs if epochs is None else int(epochs)
     n_low = tp.epochs_low if epochs_low is None else int(epochs_low)
@@ -377,7 +381,7 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
                 log.info("gate: the correction is applied where |Δ*| > %g b (train.gate, on validation frames)", k)
             save_atomic(model_payload(model, params, features, channels, data.stats, history,
                                        feature_stores, init_from, d.world, offsets, why,
-                                       {"k": k, "rows": val.get("gates", [])}),
+                                       {"k": k, "rows": val.get("gates", [])}, prior),
                          result.model_path)
             shutil.rmtree(checkpoint_dir, ignore_errors=True)
         if d.world > 1:
