@@ -327,7 +327,6 @@ stages:
         - data.A
         - data.features
         - render.zfar
-        - train.scale
         - train.threads
         - train.device
         - profile
@@ -456,7 +455,6 @@ stages:
         - remesh
         - fusion
         - stereo.min_depth
-        - train.scale
         - data.A
         - references
       outs:
@@ -573,7 +571,6 @@ stages:
       - data.source
       - data.features
       - model
-      - train.scale
       - profile
       - profiles
     outs:

@@ -33,7 +33,8 @@ def _paths(ap: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace, params: Params) -> str:
-    from meshedup.eval.evaluate import evaluate_fold, headline, headline_scale
+    from meshedup.eval.evaluate import evaluate_fold, headline, headline_key, headline_scale
+    from meshedup.eval.seeds import headline_seeds
     from meshedup.depth.metrics import nan_to_none
     from meshedup.learn.predict import load_fold_predictor
 
@@ -51,11 +52,9 @@ def main(args: argparse.Namespace, params: Params) -> str:
             store.write_json(tmp / "seeds.json", nan_to_none(spread))
     if args.metrics is not None:
         h = headline(headline_scale(m))
-        if spread is not None and len(spread["seeds"]) > 1:  # one seed: no spread to show
-            sk = store.scale_group(m["train_scale"])
-            sk = sk if sk in spread else next(k for k in spread if k.startswith("s"))
-            h["seeds"] = {"n": spread[sk]["rmse"]["n"],
-                          **{f"{k}_{v}": spread[sk][k][v] for k in ("rmse", "delta1") for v in ("mean", "sd")}}
+        seeds = headline_seeds((spread or {}).get(headline_key(m)))
+        if seeds is not None:
+            h["seeds"] = seeds
         store.write_json(args.metrics, nan_to_none(h))
     parts = []
     for s in params.evaluate.scales:
@@ -74,7 +73,7 @@ def seed_spread(args: argparse.Namespace, params: Params, shipped: dict, fs: Pat
     import tempfile
 
     from meshedup.core.store import StoreError
-    from meshedup.eval.evaluate import evaluate_fold
+    from meshedup.eval.evaluate import evaluate_fold, scale_keys
     from meshedup.eval.seeds import fold_spread, seed_row
     from meshedup.learn.predict import load_fold_predictor
 
@@ -86,7 +85,7 @@ def seed_spread(args: argparse.Namespace, params: Params, shipped: dict, fs: Pat
     got = {k: info.get(k) for k in want}
     if got != want:
         raise StoreError(f"{listing}: made for {got}, not {want} (rerun the seeds stage)")
-    scales = [k for k in shipped if k.startswith("s") and isinstance(shipped[k], dict) and "baseline" in shipped[k]]
+    scales = scale_keys(shipped)
     rows = {str(params.train.seed): {k: seed_row(shipped[k]) for k in scales}}
     for seed in info["seeds"]:
         pred = load_fold_predictor(args.seeds / str(seed) / "model.pt", args.fold, params)

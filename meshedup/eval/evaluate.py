@@ -691,12 +691,21 @@ def headline(res: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def scale_keys(metrics: Mapping[str, Any]) -> list[str]:
+    """The scale groups (``s<scale>``) of an :func:`evaluate_fold` result, by increasing scale."""
+    return sorted((k for k in metrics if k.startswith("s") and isinstance(metrics[k], dict)
+                   and "baseline" in metrics[k]), key=lambda k: float(k[1:]))
+
+
+def headline_key(metrics: Mapping[str, Any]) -> str:
+    """The scale group of the headline: the model's training scale, else the smallest scale."""
+    key = store.scale_group(metrics["train_scale"])
+    return key if key in metrics else scale_keys(metrics)[0]
+
+
 def headline_scale(metrics: dict[str, Any]) -> dict[str, Any]:
     """The result at the model's training scale (the paper's headline table), else the first."""
-    key = store.scale_group(metrics["train_scale"])
-    if key not in metrics:
-        key = next(k for k in metrics if k.startswith("s") and isinstance(metrics[k], dict) and "baseline" in metrics[k])
-    return metrics[key]
+    return metrics[headline_key(metrics)]
 
 
 COMPACT_POOLED = ("rmse", "delta1", "delta2", "delta3", "abs_rel", "rmse_m")
@@ -708,9 +717,8 @@ def compact(metrics: dict[str, Any]) -> dict[str, Any]:
     """The few numbers worth a column in ``dvc metrics show`` / ``dvc exp show`` (``metrics.json``);
     everything is in ``details.json``."""
     out: dict[str, Any] = {"fold": metrics["fold"]}
-    for key, res in metrics.items():
-        if not (key.startswith("s") and isinstance(res, dict) and "baseline" in res):
-            continue
+    for key in scale_keys(metrics):
+        res = metrics[key]
         names = [c for c in res if isinstance(res[c], dict) and "pooled" in res[c] and c != "zero"]
         out[key] = {c: {"pooled": {k: res[c]["pooled"][k] for k in COMPACT_POOLED},
                         "per_image": {k: res[c]["per_image"][k] for k in COMPACT_PER_IMAGE}}

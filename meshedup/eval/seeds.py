@@ -96,3 +96,13 @@ def mean_over_folds(folds: Mapping[str, Mapping[str, Any]], scale_key: str) -> d
     refs = [folds[f][scale_key]["reference_rmse"] for f in names]
     out["reference_rmse"] = None if None in refs else float(np.mean(refs))
     return out
+
+
+def headline_seeds(block: Mapping[str, Any] | None) -> dict[str, Any] | None:
+    """The ``seeds`` entry of a ``data/metrics`` headline from one scale's spread (a block of
+    :func:`fold_spread` or :func:`mean_over_folds`): ``{n, rmse_mean, rmse_sd, delta1_mean,
+    delta1_sd}``; None without a block or with a single seed (no spread to show)."""
+    if not block or block["rmse"]["n"] <= 1:
+        return None
+    return {"n": block["rmse"]["n"],
+            **{f"{k}_{v}": block[k][v] for k in ("rmse", "delta1") for v in ("mean", "sd")}}

@@ -22,9 +22,10 @@ from meshedup.core import store
 
 from meshedup.eval import figures as viz
 from meshedup.core.config import Params, sequence_input
-from meshedup.eval.evaluate import correctors, headline
+from meshedup.eval.evaluate import correctors, headline, scale_keys
 from meshedup.depth.scoring import LASER_NAME
 from meshedup.depth.shift import LEARNT_REFERENCES
+from meshedup.eval.seeds import headline_seeds
 from meshedup.core.store import StoreError
 
 TABLE_KEYS = ("rmse", "delta1", "delta2", "delta3")
@@ -66,25 +67,20 @@ def _mean(values: Sequence[Any]) -> float | None:
     return float(np.mean(vals)) if len(vals) == len(values) and vals else None
 
 
-def _scale_keys(m: Mapping[str, Any]) -> list[str]:
-    return sorted((k for k in m if k.startswith("s") and isinstance(m[k], dict) and "baseline" in m[k]),
-                  key=lambda k: float(k[1:]))
-
-
 def summarise(folds: Mapping[str, Mapping[str, Any]], reduced: Mapping[str, Mapping[str, Any] | None],
               timing: Mapping[str, Mapping[str, Any] | None], params: Params) -> dict[str, Any]:
     """Per-fold and mean metrics at each scale, ablation, Table II, timing and the checks."""
     ev = params.evaluate
     names = list(folds)
-    scales = _scale_keys(folds[names[0]])
+    scales = scale_keys(folds[names[0]])
     # the models' training scale comes from their checkpoints, as each fold's evaluation recorded it
     trained = {f: folds[f].get("train_scale") for f in names}
     if len(set(trained.values())) != 1 or None in trained.values():
         raise StoreError(f"folds were trained at different (or unrecorded) scales: {trained}")
     train_scale = store.scale_group(next(iter(trained.values())))
     for f in names[1:]:
-        if _scale_keys(folds[f]) != scales:
-            raise StoreError(f"fold {f}: scales {_scale_keys(folds[f])} differ from fold {names[0]}'s {scales}")
+        if scale_keys(folds[f]) != scales:
+            raise StoreError(f"fold {f}: scales {scale_keys(folds[f])} differ from fold {names[0]}'s {scales}")
     out: dict[str, Any] = {"folds": {}, "mean": {}, "splits": {f"split{i + 1}": f for i, f in enumerate(names)}}
     corrs = [c for c in correctors(params) if all(c in folds[f][s] for f in names for s in scales)]
     out["correctors"] = corrs
@@ -574,10 +570,9 @@ def mean_headline(summary: Mapping[str, Any]) -> dict[str, Any]:
     per = [headline(dict(summary["folds"][f][ts])) for f in summary["folds"]]
     out = {k: {m: _mean([h[k][m] for h in per]) for m in per[0][k]}
            for k in per[0] if all(k in h for h in per)}
-    mo = (summary.get("seeds") or {}).get("mean", {}).get(ts)
-    if mo and mo["rmse"]["n"] > 1:  # mean ± sd over seeds of the mean over folds
-        out["seeds"] = {"n": mo["rmse"]["n"], **{f"{k}_{v}": mo[k][v] for k in ("rmse", "delta1")
-                                                 for v in ("mean", "sd")}}
+    seeds = headline_seeds((summary.get("seeds") or {}).get("mean", {}).get(ts))
+    if seeds is not None:  # mean ± sd over seeds of the mean over folds
+        out["seeds"] = seeds
     return out
 
 
@@ -643,7 +638,7 @@ def build_report(eval_root: Path, params: Params, out_dir: Path,
         viz.ablation_figure(abl, fig_dir / "ablation.png")
         figures["ablation"] = "figures/ablation.png"
     figures["per_range"] = []
-    for sk in _scale_keys(folds[next(iter(folds))]):
+    for sk in scale_keys(folds[next(iter(folds))]):
         rows = pooled_ranges([eval_root / f / "plots" / f"per_range_{sk}.json" for f in folds])
         if rows:
             name = f"figures/per_range_{sk}.png"
