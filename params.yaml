@@ -402,7 +402,7 @@ model:
   crelu: true
   refine: 16   # full-resolution refinement head (meshedup/model.py); chosen on training-data validation (README)
   skips: true      # encoder-decoder skips (meshedup/model.py); chosen on training-data validation (README)
-  prior: nearest   # a references.fillers name: the network corrects that filler's output (README)
+  prior: guided   # the network corrects this method's output: guided (the one-number reference), shifted, a references.fillers name, or none (docs/configuration.md)
   relative: true   # the residual is relative to the filled inverse depth (README)
   confidence: true   # per-pixel confidence channel (Laplace scale of the residual); gates the correction
 

@@ -64,7 +64,7 @@ def test_fold_never_reads_held_out_store(stores: tuple[Path, Path], tmp_path: Pa
     saved = torch.load(res.model_path, weights_only=True)
     from meshedup.learn.prior import Prior, input_channels
 
-    prior = Prior.from_params(p)
+    prior = Prior.from_params(p, saved.get("prior_offset") or 0.0)  # a one-number prior's offset too
     ch = input_channels(expand_features(FEATURES), prior)
     src = [SequenceFrames(fdir / f"{s}.zarr", gdir / f"{s}.zarr", 0.25, ch, 100.0, prior) for s in ("00", "05")]
     tr = [split_frames(s.n_frames, p.train.val_fraction)[0] for s in src]

@@ -326,7 +326,7 @@ def test_predictor_folds_batchnorm_and_fills_once_per_batch(stores: tuple[Path, 
     frames, channels = np.asarray(arr[:2]), list(arr.attrs["channels"])
     calls = []
     real_inputs = Prior.inputs
-    monkeypatch.setattr(Prior, "inputs", lambda self, inv: calls.append(1) or real_inputs(self, inv))
+    monkeypatch.setattr(Prior, "inputs", lambda self, inv, guide=None: calls.append(1) or real_inputs(self, inv, guide))
     x, (h, w), (off, scale) = pred.input_tensor(frames, channels)
     xp, _ = pad_to_stride(torch.from_numpy(np.ascontiguousarray(x[:, :, :h, :w])))
     assert torch.equal(xp, torch.from_numpy(x))          # padded as pad_to_stride pads

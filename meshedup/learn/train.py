@@ -300,9 +300,9 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
         features = list(init_ckpt["features"]) if init_ckpt else list(params.data.features)
     features = list(features)
     prior = Prior.from_params(params)
+    channels = input_channels(expand_features(features), prior)
     if prior is not None and prior.learnt:  # the one number, from the training sequences only
         prior = Prior.from_params(params, surface_offset(feature_stores, gt_stores, tp.scale))
-    channels = input_channels(expand_features(features), prior)
     n_epochs = tp.epochs if epochs is None else int(epochs)
     n_low = tp.epochs_low if epochs_low is None else int(epochs_low)
     lr0 = tp.lr if lr is None else float(lr)
