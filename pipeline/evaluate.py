@@ -90,7 +90,8 @@ def seed_spread(args: argparse.Namespace, params: Params, shipped: dict, fs: Pat
     for seed in info["seeds"]:
         pred = load_fold_predictor(args.seeds / str(seed) / "model.pt", args.fold, params)
         with tempfile.TemporaryDirectory(prefix="seed-eval-") as work:
-            r = evaluate_fold(pred, args.fold, fs, gs, params, Path(work), ablation=False, outputs=[])
+            r = evaluate_fold(pred, args.fold, fs, gs, params, Path(work), ablation=False, outputs=[],
+                              references=False)  # the shipped model's evaluation scored them
         rows[str(seed)] = {k: seed_row(r[k]) for k in scales}
     return fold_spread(rows, shipped, params.train.seed)
 

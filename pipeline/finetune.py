@@ -46,7 +46,7 @@ def main(args: argparse.Namespace, params: Params) -> str:
     with store.atomic_dir(args.eval_dir) as tmp:
         m = evaluate_fold(predictor, args.fold, args.features_dir / f"{args.fold}.zarr",
                           args.gt_dir / f"{args.fold}.zarr", params, tmp, ablation=False,
-                          outputs=[], scales=[predictor.scale])
+                          outputs=[], scales=[predictor.scale], references=False)
     r = m[store.scale_group(predictor.scale)]["corrected"]["pooled"]
     return (f"{args.out_model_dir}: fine-tuned on {seqs} with {list(ev.reduced_features)} for "
             f"{ev.finetune_epochs} epochs; held-out {args.fold}: δ1 {r['delta1']:.3f}, RMSE {r['rmse']:.4f}")

@@ -56,6 +56,18 @@ def test_perfect_corrector_scores_zero_rmse_and_delta_one(tmp_path):
     assert details["s0.5"]["zero"]["pooled"] == details["s0.5"]["baseline"]["pooled"]
 
 
+def test_without_references_the_model_scores_the_same(tmp_path):
+    # references=False (the reduced model, the other seeds): the uncorrected mesh and the model
+    # only, with the same numbers as beside the references
+    full, *_ = _run(tmp_path / "a", ConstantPredictor(0.003), ablation=False, outputs=[])
+    bare, *_ = _run(tmp_path / "b", ConstantPredictor(0.003), ablation=False, outputs=[], references=False)
+    for s in ("s0.25", "s0.5"):
+        assert bare[s]["corrected"] == full[s]["corrected"] and bare[s]["baseline"] == full[s]["baseline"]
+        assert bare[s]["sets"]["corrected"] == full[s]["sets"]["corrected"]
+        assert not {"nearest", "median", "zero", "strongest_reference", "bootstrap"} & set(bare[s])
+        assert "bootstrap" in full[s]
+
+
 def test_metrics_match_hand_computation_on_the_fixture(tmp_path):
     m, *_ = _run(tmp_path, ConstantPredictor(0.0), ablation=False, outputs=[])
     # rebuild the baseline of s0.25 directly from the fixture's definition

@@ -564,7 +564,8 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
                   params: Params, out_dir: Path, *, ablation: bool = True,
                   outputs: Sequence[EvalOutput] | None = None,
                   scales: Sequence[float] | None = None, truth_store: Path | None = None,
-                  surface_offset: Mapping[str, float] | None = None) -> dict[str, Any]:
+                  surface_offset: Mapping[str, float] | None = None,
+                  references: bool = True) -> dict[str, Any]:
     """Score the fold's held-out sequence; write outputs under ``out_dir``; return the metrics.
 
     Always writes ``details.json`` (every metric), ``metrics.json`` (the headline subset,
@@ -574,6 +575,9 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
     temporary directory that the caller publishes atomically. ``surface_offset``: per scale
     group, the training data's median surface Δgt for the one-number references (default: the
     model's, ``predictor.meta["surface_offset"]``; scales without one score without them).
+    ``references``: score the references too (False: only the uncorrected mesh and the model,
+    for a second model of a fold whose references the first one's evaluation already scored:
+    the fine-tuned reduced model, the other seeds; no bootstrap then).
     """
     ev, A = params.evaluate, float(params.data.A)
     min_inv = A / float(params.render.zfar)
@@ -600,8 +604,9 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
     metrics["median_surface_error"] = {k: float(v) for k, v in surface_offset.items()}
     for scale in scales:
         offset = surface_offset.get(store.scale_group(scale))
-        names = correctors(params, learnt=offset is not None)
-        fns = corrector_functions(params, min_inv, None if offset is None else float(offset))
+        names = correctors(params, learnt=offset is not None) if references else ["baseline", "corrected"]
+        fns = [(n, f) for n, f in corrector_functions(params, min_inv, None if offset is None else float(offset))
+               if n in names]
         inp = open_scale(features_store, gt_store, scale)
         truth = open_truth(truth_store, scale, (inp.n, inp.h, inp.w))
         board = Scoreboard(names, A, ev.thresholds, ev.depth_cap, ev.range_edges, truth=truth is not None)
