@@ -18,9 +18,11 @@ from omegaconf import OmegaConf
 ROOT = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
 
-# The whole pipeline on a tiny configuration: 4 frames of 310x94 (quarter-size KITTI),
-# sparse lidar, a tiny network, one epoch per phase.
+# The whole pipeline on a tiny configuration: two sequences (so two folds) of 4 frames of
+# 310x94 (quarter-size KITTI), sparse lidar, a tiny network, one epoch per phase.
 TINY: dict[str, object] = {
+    "data.sequences": ["00", "06"],
+    "folds": ["06", "00"],
     "synth.frames": 4,
     "synth.image_width": 310,
     "synth.image_height": 94,

@@ -38,13 +38,13 @@ def project(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_outputs_exist_and_metrics_are_finite(project: Path):
-    for seq in ("00", "05", "06"):
+    for seq in ("00", "06"):
         assert (project / f"data/raw/{seq}/dataset/poses/{seq}.txt").is_file()
         assert (project / f"data/fused/{seq}/camera.ply").is_file()
         assert (project / f"data/features/{seq}.zarr/zarr.json").is_file()
         assert (project / f"data/gt/{seq}.zarr/zarr.json").is_file()
         assert (project / f"data/truth/{seq}.zarr/zarr.json").is_file()
-    for fold in ("06", "05", "00"):
+    for fold in ("06", "00"):
         assert (project / f"data/models/{fold}/model.pt").is_file()
         assert (project / f"data/eval/{fold}/metrics.json").is_file()
         for mesh in ("corrected", "control", "reference"):
@@ -53,8 +53,8 @@ def test_outputs_exist_and_metrics_are_finite(project: Path):
     assert (project / "data/report/report.md").read_text().strip()
     assert "## Meshes: re-fusion" in (project / "data/report/report.md").read_text()
     real = json.loads((project / "data/realism/realism.json").read_text())
-    assert real["real"]["frames"] == 2 and real["train"]["frames"] == 3 * 4
-    assert set(real["transfer"]) == {"06", "05", "00"}
+    assert real["real"]["frames"] == 2 and real["train"]["frames"] == 2 * 4
+    assert set(real["transfer"]) == {"06", "00"}
     assert {r["statistic"] for r in real["comparison"]} >= {"hole_share", "surface_delta1", "delta_p50"}
     assert "## Realism" in (project / "data/report/report.md").read_text()
     assert "### Transfer" in (project / "data/report/report.md").read_text()
@@ -72,8 +72,7 @@ def test_second_repro_runs_nothing(project: Path):
 def test_dvc_shows_metrics_and_plots(project: Path):
     shown = json.loads(run(["dvc", "metrics", "show", "--json"], project).stdout)
     files = next(iter(shown.values()))["data"]           # the workspace (DVC names it "" or "workspace")
-    assert set(files) == {"data/metrics/mean.json", "data/metrics/06.json", "data/metrics/05.json",
-                          "data/metrics/00.json"}
+    assert set(files) == {"data/metrics/mean.json", "data/metrics/06.json", "data/metrics/00.json"}
     for f in files.values():  # one seed (seed_spread: []): no "seeds" block
         assert set(f["data"]) == {"baseline", "corrected", "reference"}
     table = run(["dvc", "metrics", "show"], project).stdout
