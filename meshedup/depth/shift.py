@@ -107,18 +107,21 @@ def guided_smooth(filled: np.ndarray, rgb: np.ndarray, cfg: ReferencesConfig) ->
     return np.where(filled > 0, np.maximum(out, 0), 0).astype(np.float32)
 
 
+def guided_frames(filled: np.ndarray, rgb: np.ndarray | None, cfg: ReferencesConfig) -> np.ndarray:
+    """:func:`guided_smooth` of each of ``(N, H, W)`` filled inverse depths, guided by the frames'
+    colour ``rgb`` ``(N, 3, H, W)`` (a feature store's ``rgb`` channels; clipped to 0..1)."""
+    if rgb is None or np.shape(rgb) != (len(filled), 3, *np.shape(filled)[1:]):
+        raise ValueError(f"guided: colour must be (N, 3, H, W) for depth {np.shape(filled)}, "
+                         f"got {None if rgb is None else np.shape(rgb)}")
+    return np.stack([guided_smooth(f, np.moveaxis(c, 0, -1).clip(0, 1), cfg) for f, c in zip(filled, rgb)])
+
+
 def learnt_reference(name: str, inv_c: np.ndarray, rgb: np.ndarray | None, offset: float,
                      cfg: ReferencesConfig, A: float, min_inv: float) -> np.ndarray:
     """The one-number reference ``name`` (``shifted`` or ``guided``) of ``(N, H, W)`` camera
-    inverse depth; ``guided`` needs ``rgb``, the frames' colour ``(N, 3, H, W)`` in 0..1 (the
-    feature stores' ``rgb`` channels). The same operations as the evaluation's references."""
+    inverse depth; ``guided`` needs ``rgb`` (:func:`guided_frames`). The evaluation's references
+    are the same functions."""
     if name not in LEARNT_REFERENCES:
         raise ValueError(f"unknown one-number reference '{name}'; known: {list(LEARNT_REFERENCES)}")
     filled = shifted_fill(inv_c, offset, cfg, A, min_inv)
-    if name == "shifted":
-        return filled
-    if rgb is None or np.shape(rgb) != (*np.shape(filled)[:1], 3, *np.shape(filled)[1:]):
-        raise ValueError(f"guided: colour must be (N, 3, H, W) for depth {np.shape(filled)}, "
-                         f"got {None if rgb is None else np.shape(rgb)}")
-    return np.stack([guided_smooth(f, np.moveaxis(c, 0, -1).clip(0, 1), cfg)
-                     for f, c in zip(filled, rgb)]).reshape(filled.shape).astype(np.float32)
+    return filled if name == "shifted" else guided_frames(filled, rgb, cfg)

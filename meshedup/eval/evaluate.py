@@ -45,7 +45,7 @@ from meshedup.depth.fillers import fill
 from meshedup.depth.bootstrap import BootstrapError, paired_bootstrap
 from meshedup.depth.scoring import Scoreboard
 from meshedup.depth.sparsification import sparsification
-from meshedup.depth.shift import LEARNT_REFERENCES, guided_smooth, shifted_fill
+from meshedup.depth.shift import LEARNT_REFERENCES, guided_frames, shifted_fill
 from meshedup.core.channels import channels_of
 from meshedup.core.store import StoreError
 
@@ -227,12 +227,17 @@ def _check_delta(d: np.ndarray, shape: tuple[int, ...], what: str) -> np.ndarray
     return d
 
 
-def _rgb(feats: np.ndarray, channels: list[str]) -> np.ndarray:
-    """``(C, H, W)`` frame -> ``(H, W, 3)`` colour in 0..1 (grey zeros if absent)."""
+def _rgb_frames(feats: np.ndarray, channels: list[str]) -> np.ndarray:
+    """``(N, C, H, W)`` frames -> their ``(N, 3, H, W)`` colour (zeros if absent)."""
     names = channels_of(["rgb"])
     if all(c in channels for c in names):
-        return np.stack([feats[channels.index(c)] for c in names], -1).clip(0, 1)
-    return np.zeros(feats.shape[1:] + (3,), np.float32)
+        return feats[:, [channels.index(c) for c in names]]
+    return np.zeros((feats.shape[0], 3, *feats.shape[2:]), np.float32)
+
+
+def _rgb(feats: np.ndarray, channels: list[str]) -> np.ndarray:
+    """``(C, H, W)`` frame -> ``(H, W, 3)`` colour in 0..1 (grey zeros if absent)."""
+    return np.moveaxis(_rgb_frames(feats[None], channels)[0], 0, -1).clip(0, 1)
 
 
 @dataclass
@@ -274,7 +279,7 @@ def learnt_reference_functions(params: Params, min_inv: float, offset: float) ->
         return correct(b.inv_c, b.inv_c - filled(b), min_inv)
 
     def guided(b: Batch) -> Corrected:
-        sm = np.stack([guided_smooth(f, _rgb(x, b.channels), cfg) for f, x in zip(filled(b), b.features)])
+        sm = guided_frames(filled(b), _rgb_frames(b.features, b.channels), cfg)
         return correct(b.inv_c, b.inv_c - sm, min_inv)
 
     return [("shifted", shifted), ("guided", guided)]
