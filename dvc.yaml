@@ -4,6 +4,8 @@
 # checks); tests/test_dvc_deps.py walks the imports and fails on a missing one.
 stages:
   synthesize:
+    # real inputs (data.inputs, realism.drive) are read where they are; DVC does not watch
+    # them: `dvc repro -f synthesize@<seq>` after one changes on disk
     foreach: ${data.sequences}
     do:
       cmd: python -m pipeline.synthesize ${item} data/raw/${item}
@@ -30,6 +32,11 @@ stages:
         - data.kitti_raw
         - data.inputs
         - data.real_root
+        - realism.sequence
+        - realism.drive
+        - realism.calib_dir
+        - realism.first
+        - realism.last
         - synth
         - render.platform
       outs:
@@ -64,7 +71,7 @@ stages:
   fuse:
     foreach: ${data.sequences}
     do:
-      cmd: python -m pipeline.fuse data/raw/${item} data/stereo/${item}.zarr data/fused/${item} --timing data/fused/${item}.timing.json
+      cmd: python -m pipeline.fuse ${item} data/raw/${item} data/stereo/${item}.zarr data/fused/${item} --timing data/fused/${item}.timing.json
       deps:
         - pipeline/__init__.py
         - pipeline/_stage.py
@@ -88,6 +95,9 @@ stages:
         - data/stereo/${item}.zarr
       params:
         - fusion
+        - data.inputs   # a sequence's own camera truncation (config.sequence_fusion)
+        - realism.sequence
+        - realism.camera_sdf_trunc
         - stereo.min_depth
         - stereo.max_depth
         - render.platform
@@ -216,6 +226,7 @@ stages:
       params:
         - data.features
         - data.sequences
+        - realism.sequence
         - data.A
         - model
         - references
@@ -270,6 +281,7 @@ stages:
         - seed_spread
         - data.features
         - data.sequences
+        - realism.sequence
         - data.A
         - model
         - references
@@ -454,6 +466,7 @@ stages:
       params:
         - remesh
         - fusion
+        - data.inputs   # the fold's own camera truncation, as fused
         - stereo.min_depth
         - data.A
         - references
@@ -461,13 +474,10 @@ stages:
         - data/corrected/${item}
 
   realism:
-    # the real drive (params realism.drive) is read where it is; like data.source kitti, DVC
-    # does not watch it: `dvc repro -f realism` after it changes
+    # compares the training sequences with the real drive of realism.sequence (built by the data
+    # stages above, like every sequence) and scores every fold's model on it
     cmd: python -m pipeline.realism data/features data/gt data/models data/realism
     deps:
-      - pipeline/__init__.py
-      - pipeline/_stage.py
-      - pipeline/realism.py
       - meshedup/__init__.py
       - meshedup/core/__init__.py
       - meshedup/core/channels.py
@@ -477,7 +487,6 @@ stages:
       - meshedup/core/isa.py
       - meshedup/core/progress.py
       - meshedup/core/store.py
-      - meshedup/core/workers.py
       - meshedup/depth/__init__.py
       - meshedup/depth/bootstrap.py
       - meshedup/depth/fillers.py
@@ -488,34 +497,22 @@ stages:
       - meshedup/eval/__init__.py
       - meshedup/eval/evaluate.py
       - meshedup/eval/figures.py
-      - meshedup/eval/real_drive.py
       - meshedup/eval/realism.py
-      - meshedup/io/__init__.py
-      - meshedup/io/exr.py
-      - meshedup/io/kitti.py
-      - meshedup/io/kitti_raw.py
       - meshedup/learn/__init__.py
       - meshedup/learn/data.py
       - meshedup/learn/model.py
       - meshedup/learn/predict.py
       - meshedup/learn/prior.py
-      - meshedup/recon/__init__.py
-      - meshedup/recon/fusion.py
-      - meshedup/recon/preview.py
-      - meshedup/recon/quality.py
-      - meshedup/recon/stereo.py
-      - meshedup/render
-      - meshedup/targets/__init__.py
-      - meshedup/targets/groundtruth.py
+      - pipeline/__init__.py
+      - pipeline/_stage.py
+      - pipeline/realism.py
       - data/features
       - data/gt
       - data/models
     params:
       - realism
       - data
-      - stereo
-      - fusion
-      - render
+      - render.zfar
       - evaluate
       - references
       - folds
@@ -524,7 +521,6 @@ stages:
       - profile
       - profiles
     outs:
-      - data/realism/real
       - data/realism/transfer
       - data/realism/realism.json:
           cache: false
@@ -569,6 +565,10 @@ stages:
       - references
       - data.A
       - data.source
+      - data.sequences
+      - data.inputs
+      - data.kitti_raw
+      - realism.sequence
       - data.features
       - model
       - profile

@@ -75,10 +75,13 @@ data:
       first: 0
       last: 50
       step: 2
+  # every sequence the data stages build; the last is realism.sequence, the real drive scored for
+  # transfer (never trained on, never a fold)
   sequences:
   - '00'
   - '05'
   - '06'
+  - real
   A: 1.0
   features:
   - rgb
@@ -528,6 +531,7 @@ remesh:   # re-fusion of corrected inverse depth, mesh scores (meshedup/eval/rem
   figure_points: 200000
 
 realism:   # training data against a real drive, and transfer to it (meshedup/eval/realism.py, stage realism)
+  sequence: real   # the drive's sequence name: one of data.sequences, built by the same stages
   drive: tests/data/kitti_raw/2011_09_26/2011_09_26_drive_0013_sync   # 3 real frames in the repository
   calib_dir:
   first: 0

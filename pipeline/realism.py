@@ -1,24 +1,22 @@
 """Stage realism: ``python -m pipeline.realism <features_dir> <gt_dir> <models_dir> <out_dir>``.
 
-Puts the training data beside a real KITTI raw drive (``realism.drive``, by default the 3 real
-frames in ``tests/data/kitti_raw``): the drive goes through the pipeline's own stereo, fusion
-(camera truncation ``realism.camera_sdf_trunc``), rendering at the models' training scale (from
-their checkpoints) and ground truth,
-(:mod:`meshedup.eval.real_drive`), then :mod:`meshedup.eval.realism` compares the camera-mesh error statistics of the two, and every
-fold's model (``<models_dir>/<fold>/model.pt``, trained on synthetic data) is scored on the
-drive: transfer from synthetic to real. Publishes ``<out_dir>/{realism.json, realism.md,
-real/{fused/, features.zarr, gt.zarr}, transfer/<fold>/}`` atomically; the drive's images are
-read where they are (the odometry copy is a temporary folder).
+Puts the training data beside a real KITTI raw drive: the sequence ``realism.sequence`` (the
+drive ``realism.drive``, by default the 3 real frames in ``tests/data/kitti_raw``), which the
+data stages built like every other sequence (synthesize, stereo, fuse with camera truncation
+``realism.camera_sdf_trunc``, render, groundtruth). :mod:`meshedup.eval.realism` compares the
+camera-mesh error statistics of the training sequences and of the drive at the models' scale
+(from their checkpoints), and every fold's model (``<models_dir>/<fold>/model.pt``) is scored
+on the drive: transfer to real data. Publishes ``<out_dir>/{realism.json, realism.md,
+transfer/<fold>/}`` atomically; nothing is built here.
 """
 
 from __future__ import annotations
 
 import argparse
-import tempfile
 from pathlib import Path
 
 from meshedup.core import store
-from meshedup.core.config import Params
+from meshedup.core.config import ConfigError, Params, sequence_input, training_sequences
 from meshedup.core.store import StoreError
 from pipeline._stage import run_stage
 
@@ -31,38 +29,40 @@ def _paths(ap: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace, params: Params) -> str:
-    from meshedup.eval import real_drive
     from meshedup.eval import realism
     from meshedup.eval.evaluate import evaluate_fold
     from meshedup.depth.metrics import nan_to_none
     from meshedup.learn.predict import load_fold_predictor
 
-    train_stores = [(args.features_dir / f"{s}.zarr", args.gt_dir / f"{s}.zarr") for s in params.data.sequences]
+    real = params.realism.sequence
+    if real not in params.data.sequences:
+        raise ConfigError(f"realism.sequence '{real}' is not one of data.sequences {params.data.sequences}: "
+                          "add it, so that the data stages build the real drive this stage scores")
+    train_seqs = training_sequences(params)
+    pair = lambda s: (args.features_dir / f"{s}.zarr", args.gt_dir / f"{s}.zarr")  # noqa: E731
+    train_stores = [pair(s) for s in train_seqs]
+    features, gt = pair(real)
     models = {f: args.models_dir / f / "model.pt" for f in params.folds}
-    for p in [x for pair in train_stores for x in pair] + list(models.values()):
+    for p in [x for pr in train_stores for x in pr] + [features, gt] + list(models.values()):
         if not p.exists():
             raise FileNotFoundError(f"{p}: not found (run the stages before realism)")
-    predictors = {f: load_fold_predictor(pt, real_drive.REAL_SEQ, params) for f, pt in models.items()}
+    predictors = {f: load_fold_predictor(pt, real, params) for f, pt in models.items()}
     scales = {f: float(p.scale) for f, p in predictors.items()}  # one source: the checkpoints
     if len(set(scales.values())) != 1:
         raise StoreError(f"{args.models_dir}: the folds' models were trained at different scales {scales}")
     scale = next(iter(scales.values()))
-    rp = real_drive.real_params(params, scale)
-    with store.atomic_dir(args.out_dir) as tmp, tempfile.TemporaryDirectory(prefix="realism-") as work:
-        features, gt, _ = real_drive.build_real(rp, tmp / "real", Path(work))
-        for z in (features, gt):  # name the published folder, not the temporary one
-            real_drive.relocate_attributes(z, str(tmp), str(args.out_dir))
-        result = {"scale": scale, "drive": params.realism.drive,
-                  "camera_sdf_trunc": params.realism.camera_sdf_trunc,
-                  "train_source": params.data.source, "train_sequences": list(params.data.sequences),
+    drive = sequence_input(params, real)
+    with store.atomic_dir(args.out_dir) as tmp:
+        result = {"scale": scale, "sequence": real, "drive": drive.drive,
+                  "camera_sdf_trunc": drive.camera_sdf_trunc,
+                  "train_source": params.data.source, "train_sequences": train_seqs,
                   "spread": list(params.realism.spread),
                   "train": realism.dataset_stats(train_stores, scale, params),
                   "real": realism.dataset_stats([(features, gt)], scale, params)}
-        result["real"]["stores"] = [str(args.out_dir / "real" / features.name)]
         result["comparison"] = realism.compare(result["train"], result["real"], params.realism.spread)
         result["transfer"] = {}
         for fold, pred in predictors.items():
-            m = evaluate_fold(pred, real_drive.REAL_SEQ, features, gt, rp,
+            m = evaluate_fold(pred, real, features, gt, params,
                               tmp / "transfer" / fold, ablation=False, outputs=[], scales=[scale])
             result["transfer"][fold] = realism.transfer_row(m, store.scale_group(scale))
         store.write_json(tmp / "realism.json", nan_to_none(result))

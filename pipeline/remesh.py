@@ -5,15 +5,18 @@ Re-fusion of the held-out sequence's inverse depth along the virtual cameras at 
 (control = camera mesh uncorrected, reference = the strongest filler, corrected = the network's
 output) into ``control.ply``, ``reference.ply``, ``corrected.ply``, and the mesh metrics of those
 and of the camera and laser meshes against the true scene (or the laser mesh on real data):
-``metrics.json``, ``errors/<mesh>.ply``, ``errors.png`` (meshedup.eval.remesh). Published atomically.
+``metrics.json``, ``errors/<mesh>.ply``, ``errors.png`` (meshedup.eval.remesh). The re-fusion
+uses the sequence's own fusion settings, as its fuse stage did (:func:`meshedup.core.config.sequence_fusion`).
+Published atomically.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
-from meshedup.core.config import Params
+from meshedup.core.config import Params, sequence_fusion
 from meshedup.eval.remesh import Inputs, run
 from meshedup.core.store import atomic_dir
 from pipeline._stage import run_stage
@@ -34,6 +37,7 @@ def main(args: argparse.Namespace, params: Params) -> str:
     inp = Inputs(features=args.features, pred=args.eval_dir / "pred.zarr",
                  details=args.eval_dir / "details.json", fused=args.fused, raw=args.raw_dir,
                  truth_store=args.truth)
+    params = dataclasses.replace(params, fusion=sequence_fusion(params, args.fold))
     with atomic_dir(args.out) as tmp:
         m = run(inp, tmp, params, args.fold)
     tau = f"{min(params.remesh.taus, key=lambda t: abs(t - params.fusion.completeness_tol)):g}"

@@ -21,7 +21,7 @@ VENV_BIN = Path(sys.executable).parent
 # The whole pipeline on a tiny configuration: two sequences (so two folds) of 4 frames of
 # 310x94 (quarter-size KITTI), sparse lidar, a tiny network, one epoch per phase.
 TINY: dict[str, object] = {
-    "data.sequences": ["00", "06"],
+    "data.sequences": ["00", "06", "real"],   # real: the real drive of realism.sequence
     "folds": ["06", "00"],
     "synth.frames": 4,
     "synth.image_width": 310,

@@ -88,7 +88,7 @@ def test_truncated_velodyne(raw, tmp_path):
     out = tmp_path / "fused"
     stereo = tmp_path / "stereo.zarr"
     assert stage("stereo", tmp_path / "raw", stereo).returncode == 0
-    assert_fails(stage("fuse", tmp_path / "raw", stereo, out), str(bin1), "multiple of 16")
+    assert_fails(stage("fuse", "00", tmp_path / "raw", stereo, out), str(bin1), "multiple of 16")
     assert_no_output(out)
 
 
@@ -102,7 +102,7 @@ def test_nan_pose(raw, tmp_path):
     # stereo needs no poses; fusion does: the NaN pose is reported wherever it is read
     fused = tmp_path / "fused"
     if stereo_res.returncode == 0:
-        res = stage("fuse", tmp_path / "raw", out, fused)
+        res = stage("fuse", "00", tmp_path / "raw", out, fused)
         assert_fails(res, str(seq.poses_path), "NaN")
         assert_no_output(fused)
     else:
@@ -140,7 +140,7 @@ def test_corrupt_feature_shard_found_by_groundtruth(raw, tmp_path):
     stereo = tmp_path / "stereo.zarr"
     feats = tmp_path / "features.zarr"
     assert stage("stereo", raw, stereo).returncode == 0
-    assert stage("fuse", raw, stereo, fused).returncode == 0
+    assert stage("fuse", "00", raw, stereo, fused).returncode == 0
     res = stage("render", raw, fused, feats, tmp_path / "exr")
     assert res.returncode == 0, res.stderr
     shard = next(p for p in sorted((feats / "s0.5" / "features").rglob("*"))

@@ -189,7 +189,7 @@ def run(raw: Path, stereo: Path, out: Path, *overrides: str) -> None:
     from pipeline._stage import run_stage
 
     run_stage("fuse", stage._paths, stage.main,
-              ["--params", str(PARAMS), str(raw), str(stereo), str(out),
+              ["--params", str(PARAMS), "00", str(raw), str(stereo), str(out),
                "fusion.preview_width=160", "fusion.preview_height=90", "fusion.preview_focal=90",
                *overrides])
 

@@ -208,7 +208,7 @@ def test_synthesize_stage_converts_each_sequence_from_its_entry(tmp_path):
 
 
 @pytest.mark.parametrize("override, match", [
-    (["data.source=kitti_raw"], r"one data\.kitti_raw entry per data\.sequences"),
+    (["data.source=kitti_raw"], r"one data\.kitti_raw entry per training sequence"),
     (["data.source=kitti_raw", "data.sequences=[a]", "folds=[a]",
       "data.kitti_raw=[{drive:/x,first:3,last:2}]"], r"data\.kitti_raw\[0\]: frame range 3\.\.2"),
     (["data.source=kitti_raw", "data.sequences=[a]", "folds=[a]", "data.kitti_raw=[{first:0}]"],

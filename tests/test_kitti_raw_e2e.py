@@ -36,7 +36,7 @@ def real_params(odometry_root: Path) -> dict[str, object]:
     return {
         **{k: v for k, v in TINY.items() if k.startswith(KEEP) and k != "train.scale"},
         "data.source": "synthetic",   # every sequence below names its own source
-        "data.sequences": list(SEQS),
+        "data.sequences": [*SEQS, "real"],   # real: the realism drive (the default snippet)
         "folds": ["13b"],
         "data.inputs": {"13a": {"source": "kitti_raw", "drive": DRIVE, "first": 0, "last": 0},
                         "13b": {"source": "kitti", "root": str(odometry_root), "seq": "13",

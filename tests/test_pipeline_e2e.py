@@ -52,6 +52,15 @@ def test_outputs_exist_and_metrics_are_finite(project: Path):
         assert json.loads((project / f"data/corrected/{fold}/metrics.json").read_text())["meshes"]
     assert (project / "data/report/report.md").read_text().strip()
     assert "## Meshes: re-fusion" in (project / "data/report/report.md").read_text()
+    # the real drive went through the data stages like every sequence, and trained nothing
+    import torch
+    assert (project / "data/features/real.zarr/zarr.json").is_file() and (project / "data/gt/real.zarr").is_dir()
+    assert json.loads((project / "data/fused/real/report.json").read_text())["camera"]["triangles"] > 0
+    assert not (project / "data/realism/real").exists()
+    for fold in ("06", "00"):
+        trained_on = torch.load(project / f"data/models/{fold}/model.pt", map_location="cpu",
+                                weights_only=False)["train_sequences"]
+        assert [Path(s).name for s in trained_on] == [f"{'00' if fold == '06' else '06'}.zarr"]
     real = json.loads((project / "data/realism/realism.json").read_text())
     assert real["real"]["frames"] == 2 and real["train"]["frames"] == 2 * 4
     assert set(real["transfer"]) == {"06", "00"}

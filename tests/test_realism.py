@@ -92,14 +92,46 @@ def test_bad_realism_params_name_the_key(override: str, key: str) -> None:
         load_params(PARAMS, [override])
 
 
-def test_real_params_change_only_the_camera_truncation_and_the_rendering(params) -> None:
-    from meshedup.eval.real_drive import real_params
+def test_the_real_drive_is_a_sequence_of_its_own_built_by_the_data_stages(params) -> None:
+    """The realism drive is the sequence ``realism.sequence``: its input is ``realism.drive``
+    (a KITTI raw drive, relative to the project), fused with the real drive's camera truncation;
+    every other setting is the training data's, and it is never trained on."""
+    from meshedup.core.config import sequence_fusion, sequence_input, training_sequences
+    from meshedup.learn.train import fold_stores
 
-    rp = real_params(params, 0.5)   # the scale comes from the models' checkpoints
-    assert rp.fusion.camera_sdf_trunc == params.realism.camera_sdf_trunc
-    assert rp.render.scales == [0.5] and rp.render.write_exr is False
-    assert dataclasses.replace(rp.fusion, camera_sdf_trunc=params.fusion.camera_sdf_trunc) == params.fusion
-    assert rp.stereo == params.stereo and rp.data == params.data
+    real = params.realism.sequence
+    assert real in params.data.sequences and real not in params.folds
+    spec = sequence_input(params, real)
+    assert (spec.source, spec.drive, spec.first, spec.last, spec.step) == (
+        "kitti_raw", params.realism.drive, params.realism.first, params.realism.last, 1)
+    f = sequence_fusion(params, real)
+    assert f.camera_sdf_trunc == params.realism.camera_sdf_trunc != params.fusion.camera_sdf_trunc
+    assert dataclasses.replace(f, camera_sdf_trunc=params.fusion.camera_sdf_trunc) == params.fusion
+    assert sequence_fusion(params, params.folds[0]) == params.fusion
+    assert training_sequences(params) == [s for s in params.data.sequences if s != real]
+    feats, _ = fold_stores(params, params.folds[0], Path("f"), Path("g"))
+    assert Path(f"f/{real}.zarr") not in feats and len(feats) == len(params.data.sequences) - 2
+
+
+def test_a_sequence_input_may_name_its_camera_truncation() -> None:
+    from meshedup.core.config import sequence_fusion
+
+    seqs = "data.sequences=[street,'00',real]"
+    p = load_params(PARAMS, [seqs, "folds=[street,'00']",
+                             "+data.inputs.street={source: synthetic, camera_sdf_trunc: 1.25}"])
+    assert sequence_fusion(p, "street").camera_sdf_trunc == 1.25
+    assert sequence_fusion(p, "00").camera_sdf_trunc == p.fusion.camera_sdf_trunc
+    with pytest.raises(ConfigError, match=r"data\.inputs\.street\.camera_sdf_trunc"):
+        load_params(PARAMS, [seqs, "+data.inputs.street={source: synthetic, camera_sdf_trunc: 0}"])
+
+
+@pytest.mark.parametrize("overrides, key", [
+    (["folds=[real,'05']"], "fold 'real' is realism.sequence"),
+    (["+data.inputs.real={source: kitti, root: x}"], r"data\.inputs\.real: 'real' is realism\.sequence"),
+])
+def test_the_real_drive_is_named_in_the_config_errors(overrides: list[str], key: str) -> None:
+    with pytest.raises(ConfigError, match=key):
+        load_params(PARAMS, overrides)
 
 
 def test_stage_names_a_missing_model(tmp_path: Path) -> None:
@@ -109,9 +141,13 @@ def test_stage_names_a_missing_model(tmp_path: Path) -> None:
 
     for d in ("features", "gt", "models"):
         (tmp_path / d).mkdir()
-    res = subprocess.run([sys.executable, "-m", "pipeline.realism", str(tmp_path / "features"),
-                          str(tmp_path / "gt"), str(tmp_path / "models"), str(tmp_path / "out")],
-                         cwd=PARAMS.parent, capture_output=True, text=True, timeout=120)
+    cmd = [sys.executable, "-m", "pipeline.realism", str(tmp_path / "features"),
+           str(tmp_path / "gt"), str(tmp_path / "models"), str(tmp_path / "out")]
+    res = subprocess.run(cmd, cwd=PARAMS.parent, capture_output=True, text=True, timeout=120)
     assert res.returncode == 2
     assert "features/00.zarr: not found" in res.stderr
+    assert not (tmp_path / "out").exists()
+    res = subprocess.run([*cmd, "data.sequences=['00','05','06']"], cwd=PARAMS.parent,
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and "realism.sequence 'real' is not one of data.sequences" in res.stderr
     assert not (tmp_path / "out").exists()

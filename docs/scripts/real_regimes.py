@@ -16,7 +16,7 @@ from meshedup.learn.predict import load_fold_predictor
 from meshedup.learn.train import fold_stores, train_model
 from meshedup.core import store
 
-OV = ["data.sequences=[13a,13b,'09','04']", "folds=[13a,13b,'09','04']", "data.real_root=/abs/path/to/realkitti",
+OV = ["data.sequences=[13a,13b,'09','04',real]", "folds=[13a,13b,'09','04']", "data.real_root=/abs/path/to/realkitti",
       "fusion.camera_sdf_trunc=1.5"] + sys.argv[2:]
 p = load_params("params.yaml", OV)
 SYN = Path("../main/data/models")   # the synthetic default run's data/models

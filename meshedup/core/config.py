@@ -16,6 +16,7 @@ owned by the modules named in their docstring; add fields here, never numbers in
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Optional, Sequence
@@ -73,6 +74,9 @@ class SequenceInput:
     """Last frame, inclusive (None: the source's last frame)."""
     step: int = 1
     """Take every ``step``-th frame of the range (1: all)."""
+    camera_sdf_trunc: Optional[float] = None
+    """This sequence's ``fusion.camera_sdf_trunc``, metres (None: ``fusion.camera_sdf_trunc``);
+    :func:`sequence_fusion` gives a sequence's fusion settings."""
 
 
 @dataclass
@@ -95,7 +99,9 @@ class DataConfig:
     """Folder that relative paths of ``inputs`` start from (the real KITTI data, kept outside
     the repository); None: relative to the working directory."""
     sequences: list[str]
-    """Sequence names (two digits as in KITTI, or any name of letters and digits)."""
+    """Every sequence the data stages build (two digits as in KITTI, or any name of letters and
+    digits), the real drive of ``realism.sequence`` included: it goes through the same stages but
+    is never trained on (:func:`training_sequences`)."""
     A: float
     """Inverse-depth scale: inverse depth is A/d with d in metres (A = 1 gives 1/m)."""
     features: list[str]
@@ -748,10 +754,14 @@ class ReferencesConfig:
 @dataclass
 class RealismConfig:
     """Synthetic against real statistics and transfer to real data (meshedup.eval.realism, stage
-    ``realism``): a KITTI raw drive goes through the same stages as the training data (at
-    ``train.scale``), its camera-mesh error statistics are compared with the training
-    sequences', and every fold's model is scored on it."""
+    ``realism``): a KITTI raw drive, the sequence ``sequence``, goes through the same stages as
+    the training data, its camera-mesh error statistics are compared with the training
+    sequences' (at the models' scale), and every fold's model is scored on it."""
 
+    sequence: str
+    """Name of the real drive's sequence. Listed in ``data.sequences`` (as the realism stage
+    needs), the data stages build it like every other sequence (from ``drive``, not from
+    ``data.inputs`` or ``data.source``); it is never a training sequence nor a fold."""
     drive: str
     """KITTI raw synced drive folder (``<date>/<date>_drive_XXXX_sync``), relative to the project
     root or absolute; the default is the 3-frame real snippet kept in ``tests/data/kitti_raw``."""
@@ -762,7 +772,7 @@ class RealismConfig:
     last: Optional[int]
     """Last frame, inclusive (None: the drive's last)."""
     camera_sdf_trunc: float
-    """``fusion.camera_sdf_trunc`` for the real drive, metres (its grazing road needs a wider
+    """``fusion.camera_sdf_trunc`` for the real drive's sequence, metres (its grazing road needs a wider
     camera truncation than the synthetic default, README "Camera-mesh completeness"); every
     other setting is the training data's."""
     spread: list[float]
@@ -863,17 +873,24 @@ def sequence_input(p: Params, seq: str) -> SequenceInput:
     ``data.kitti_root`` or its ``data.kitti_raw`` entry). Relative paths are joined to
     ``data.real_root``. ConfigError naming the key if the entry is incomplete."""
     d = p.data
+    if seq == p.realism.sequence:  # the real drive: from the realism section, paths from the project
+        r = p.realism
+        return SequenceInput("kitti_raw", drive=r.drive, calib_dir=r.calib_dir, first=r.first,
+                             last=r.last, camera_sdf_trunc=r.camera_sdf_trunc)
     if seq in d.inputs:
         s = d.inputs[seq]
         key = f"data.inputs.{seq}"
-        spec = SequenceInput(s.source, s.root, s.seq, s.drive, s.calib_dir, s.first, s.last, s.step)
+        spec = SequenceInput(s.source, s.root, s.seq, s.drive, s.calib_dir, s.first, s.last, s.step,
+                             s.camera_sdf_trunc)
     elif d.source == "kitti":
         key, spec = "data.kitti_root", SequenceInput("kitti", root=d.kitti_root)
     elif d.source == "kitti_raw":
-        if seq not in d.sequences:
-            raise ConfigError(f"data.kitti_raw: sequence '{seq}' is not one of data.sequences {d.sequences}")
-        r = d.kitti_raw[d.sequences.index(seq)]
-        key = f"data.kitti_raw[{d.sequences.index(seq)}]"
+        pool = training_sequences(p)
+        if seq not in pool:
+            raise ConfigError(f"data.kitti_raw: sequence '{seq}' is not one of the training "
+                              f"sequences {pool}")
+        r = d.kitti_raw[pool.index(seq)]
+        key = f"data.kitti_raw[{pool.index(seq)}]"
         spec = SequenceInput("kitti_raw", drive=r.drive, calib_dir=r.calib_dir, first=r.first,
                              last=r.last, step=r.step)
     else:
@@ -886,6 +903,8 @@ def sequence_input(p: Params, seq: str) -> SequenceInput:
     if spec.first < 0 or (spec.last is not None and spec.last < spec.first) or spec.step < 1:
         raise ConfigError(f"{key}: frame range {spec.first}..{spec.last} step {spec.step} is empty, "
                           "negative or has a step < 1")
+    if spec.camera_sdf_trunc is not None and not spec.camera_sdf_trunc > 0:
+        raise ConfigError(f"{key}.camera_sdf_trunc must be > 0 (or null), got {spec.camera_sdf_trunc}")
     if d.real_root:
         base = Path(d.real_root).expanduser()
         for attr in ("root", "drive", "calib_dir"):
@@ -893,6 +912,19 @@ def sequence_input(p: Params, seq: str) -> SequenceInput:
             if v and not Path(v).expanduser().is_absolute():
                 setattr(spec, attr, str(base / v))
     return spec
+
+
+def training_sequences(p: Params) -> list[str]:
+    """The sequences models are trained and evaluated on: ``data.sequences`` without the real
+    drive of ``realism.sequence`` (built by the same stages, only scored for transfer)."""
+    return [s for s in p.data.sequences if s != p.realism.sequence]
+
+
+def sequence_fusion(p: Params, seq: str) -> FusionConfig:
+    """``fusion`` as sequence ``seq`` is fused: with its own camera truncation where its input
+    names one (``data.inputs.<seq>.camera_sdf_trunc``; the real drive's ``realism.camera_sdf_trunc``)."""
+    t = sequence_input(p, seq).camera_sdf_trunc
+    return p.fusion if t is None else dataclasses.replace(p.fusion, camera_sdf_trunc=float(t))
 
 
 TRAIN_LOSSES = ("berhu", "laplace")
@@ -906,10 +938,15 @@ def _check(p: Params, path: Path) -> None:
                           f"got '{p.data.source}'")
     if p.data.source == "kitti" and not p.data.kitti_root:
         raise ConfigError(f"{path}: data.source=kitti needs data.kitti_root")
+    r = p.realism
+    if r.sequence in p.data.inputs:
+        raise ConfigError(f"{path}: data.inputs.{r.sequence}: '{r.sequence}' is realism.sequence, "
+                          "whose input is realism.drive; name the entry otherwise")
     if p.data.source == "kitti_raw":
-        if len(p.data.kitti_raw) != len(p.data.sequences):
+        pool = training_sequences(p)
+        if len(p.data.kitti_raw) != len(pool):
             raise ConfigError(f"{path}: data.source=kitti_raw needs one data.kitti_raw entry per "
-                              f"data.sequences {p.data.sequences}, got {len(p.data.kitti_raw)}")
+                              f"training sequence {pool}, got {len(p.data.kitti_raw)}")
         for i, d in enumerate(p.data.kitti_raw):
             if d.first < 0 or (d.last is not None and d.last < d.first):
                 raise ConfigError(f"{path}: data.kitti_raw[{i}]: frame range {d.first}..{d.last} "
@@ -935,6 +972,9 @@ def _check(p: Params, path: Path) -> None:
     if any(s < 0 for s in seeds):
         raise ConfigError(f"{path}: seed_spread and train.seed must be >= 0, got {seeds}")
     for fold in p.folds:
+        if fold == r.sequence:
+            raise ConfigError(f"{path}: fold '{fold}' is realism.sequence, the real drive scored "
+                              "for transfer only: it cannot be a fold")
         if fold not in p.data.sequences:
             raise ConfigError(f"{path}: fold '{fold}' is not one of data.sequences {p.data.sequences}")
     if p.data.A <= 0:
@@ -944,7 +984,6 @@ def _check(p: Params, path: Path) -> None:
                           "sample_spacing > 0")
     if not p.remesh.taus or min(p.remesh.taus) <= 0:
         raise ConfigError(f"{path}: remesh.taus must be a non-empty list of thresholds > 0")
-    r = p.realism
     if r.first < 0 or (r.last is not None and r.last < r.first):
         raise ConfigError(f"{path}: realism: frame range {r.first}..{r.last} is empty or negative")
     if len(r.spread) != 2 or not 0.0 <= r.spread[0] < r.spread[1] <= 1.0:

@@ -14,7 +14,7 @@ feature store and its ground-truth store at one scale, frame by frame:
 *within* when the training data's median of per-frame values lies between the real data's
 per-frame quantiles ``realism.spread``. Pooled values (all pixels of all frames) are given too.
 
-The real drive itself goes through the pipeline in :mod:`meshedup.eval.real_drive`.
+The real drive itself is the sequence ``realism.sequence``, built by the data stages.
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ and :mod:`meshedup.learn.validation` (validation scores, the fallback checks, th
 Entry points (the pieces — data set-up, resume, one epoch, the model.pt payload — are
 functions of their own, testable alone):
 
-- :func:`train_fold` — one leave-one-out fold: trains on ``data.sequences`` minus the fold,
+- :func:`train_fold` — one leave-one-out fold: trains on the training sequences minus the fold,
   reading ``<features_dir>/<seq>.zarr`` and ``<gt_dir>/<seq>.zarr`` (the held-out sequence's
   stores are never opened), writes ``<model_dir>/model.pt``.
 - :func:`train_model` — the same on explicit store lists; also for fine-tuning (``init_from``).
@@ -53,7 +53,7 @@ import torch
 import torch.distributed as dist
 from torch.utils.data import DataLoader
 
-from meshedup.core.config import Params, to_dict
+from meshedup.core.config import Params, to_dict, training_sequences
 from meshedup.core.device import select_device
 from meshedup.depth.shift import surface_offset, surface_offsets
 from meshedup.learn.checkpoint import CHECKPOINT_NAME, resume, rng_state, run_fingerprint, save_atomic
@@ -393,13 +393,15 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
 
 
 def fold_stores(params: Params, fold: str, features_dir: Path, gt_dir: Path) -> tuple[list[Path], list[Path]]:
-    """Feature and gt store paths of the training sequences of ``fold`` (all but the fold)."""
-    seqs = list(params.data.sequences)
+    """Feature and gt store paths of the training sequences of ``fold``: every training sequence
+    (:func:`meshedup.core.config.training_sequences`, not the real drive of ``realism.sequence``)
+    but the fold."""
+    seqs = training_sequences(params)
     if fold not in seqs:
-        raise DataError(f"fold '{fold}' is not one of data.sequences {seqs}")
+        raise DataError(f"fold '{fold}' is not one of the training sequences {seqs}")
     train = [s for s in seqs if s != fold]
     if not train:
-        raise DataError(f"fold '{fold}': the training set is empty (data.sequences = {seqs})")
+        raise DataError(f"fold '{fold}': the training set is empty (training sequences {seqs})")
     return ([Path(features_dir) / f"{s}.zarr" for s in train], [Path(gt_dir) / f"{s}.zarr" for s in train])
 
 

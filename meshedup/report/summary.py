@@ -21,7 +21,7 @@ import numpy as np
 from meshedup.core import store
 
 from meshedup.eval import figures as viz
-from meshedup.core.config import Params, sequence_input
+from meshedup.core.config import Params, sequence_input, training_sequences
 from meshedup.eval.evaluate import correctors, headline, scale_keys
 from meshedup.depth.scoring import LASER_NAME
 from meshedup.depth.shift import LEARNT_REFERENCES
@@ -224,9 +224,9 @@ def _metric_cells(m: Mapping[str, Any]) -> list[str]:
 
 
 def data_sources(params: Params) -> str:
-    """Where the sequences come from, e.g. ```synthetic``` or ```13a, 13b, 09: kitti_raw; 04: kitti```."""
+    """Where the training sequences come from, e.g. ```synthetic``` or ```13a, 13b, 09: kitti_raw; 04: kitti```."""
     by: dict[str, list[str]] = {}
-    for seq in params.data.sequences:
+    for seq in training_sequences(params):
         by.setdefault(sequence_input(params, seq).source, []).append(seq)
     if len(by) == 1:
         return f"`{next(iter(by))}`"

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from meshedup.io import kitti
-from meshedup.core.config import Params, SynthConfig, to_dict
+from meshedup.core.config import Params, SynthConfig, sequence_input, to_dict
 from meshedup.core.errors import InputError
 from meshedup.core.store import write_json
 from meshedup.synth.camera import CameraRig, add_noise, make_calib, to_grey
@@ -154,7 +154,8 @@ def generate_sequence(params: Params, seq: str, out_dir: Path,
     Args:
         params: the whole params (synth section and render.platform used).
         seq: sequence name, a key of ``synth.seeds`` or a number (:func:`seed_of`); its seed
-            must differ from those of ``data.sequences`` (:func:`check_seeds`).
+            must differ from those of the other synthetic sequences of ``data.sequences``
+            (:func:`check_seeds`).
         out_dir: destination (the caller publishes it atomically).
         wrap: wraps the frame iterator (e.g. a progress bar).
 
@@ -166,7 +167,8 @@ def generate_sequence(params: Params, seq: str, out_dir: Path,
         draws the same pixels.
     """
     cfg = params.synth
-    check_seeds(cfg, [*params.data.sequences, seq])
+    synthetic = [s for s in params.data.sequences if sequence_input(params, s).source == "synthetic"]
+    check_seeds(cfg, [*synthetic, seq])
     out_dir = Path(out_dir)
     seqd = plan_sequence(cfg, seq)
     root = out_dir / "dataset"
