@@ -4,9 +4,9 @@
 Fine-tunes the fold's model (``<model_dir>/model.pt``) with only the feature groups
 ``evaluate.reduced_features`` for ``evaluate.finetune_epochs`` epochs at the low learning rate
 ``train.lr_low`` (it starts from trained weights; the first convolution keeps the filters of the
-kept channels) on the fold's *training* sequences (every sequence of ``data.sequences`` except
+kept channels) on the fold's *training* sequences (every training sequence except
 the fold), publishes ``<out_model_dir>/model.pt``, then scores it on the held-out sequence at
-``train.scale`` in the same harness as stage evaluate, publishing ``<eval_dir>/metrics.json``.
+the model's training scale (its checkpoint's) in the same harness as stage evaluate, publishing ``<eval_dir>/metrics.json``.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Stage ``remesh@<fold>``: ``python -m pipeline.remesh <fold> <features.zarr> <eval_dir>
 <fused_dir> <raw_dir> <out_dir> [--truth truth.zarr] [overrides]``.
 
-Re-fusion of the held-out sequence's inverse depth along the virtual cameras at ``train.scale``
+Re-fusion of the held-out sequence's inverse depth along the virtual cameras at the model's training scale
 (control = camera mesh uncorrected, reference = the strongest filler, corrected = the network's
 output) into ``control.ply``, ``reference.ply``, ``corrected.ply``, and the mesh metrics of those
 and of the camera and laser meshes against the true scene (or the laser mesh on real data):
