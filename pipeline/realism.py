@@ -6,7 +6,8 @@ data stages built like every other sequence (synthesize, stereo, fuse with camer
 ``realism.camera_sdf_trunc``, render, groundtruth). :mod:`meshedup.eval.realism` compares the
 camera-mesh error statistics of the training sequences and of the drive at the models' scale
 (from their checkpoints), and every fold's model (``<models_dir>/<fold>/model.pt``) is scored
-on the drive: transfer to real data. Publishes ``<out_dir>/{realism.json, realism.md,
+on the drive: transfer to real data; a model trained on frames of the drive is marked (its
+training sequences that hold them, :func:`meshedup.eval.realism.seen_in_training`). Publishes ``<out_dir>/{realism.json, realism.md,
 transfer/<fold>/}`` atomically; nothing is built here.
 """
 
@@ -64,7 +65,8 @@ def main(args: argparse.Namespace, params: Params) -> str:
         for fold, pred in predictors.items():
             m = evaluate_fold(pred, real, features, gt, params,
                               tmp / "transfer" / fold, ablation=False, outputs=[], scales=[scale])
-            result["transfer"][fold] = realism.transfer_row(m, store.scale_group(scale))
+            result["transfer"][fold] = {**realism.transfer_row(m, store.scale_group(scale)),
+                                        "seen_in_training": realism.seen_in_training(params, fold, result["real"]["frames"])}
         store.write_json(tmp / "realism.json", nan_to_none(result))
         (tmp / "realism.md").write_text("\n".join(realism.markdown(result)) + "\n")
     n_in = sum(r["within"] for r in result["comparison"])

@@ -96,3 +96,7 @@ def test_real_snippet_runs_through_the_whole_pipeline(tmp_path):
         # the camera mesh has holes under the laser surface (the network's job), so holes exist
         assert m["baseline"]["holes"]["delta1"] == 0 and m["corrected"]["holes"]["delta1"] > 0
     assert "13b" in (proj / "data/report/report.md").read_text()
+    # the realism drive is the snippet itself: fold 13b's model was trained on its frame 0 (13a)
+    real = json.loads((proj / "data/realism/realism.json").read_text())
+    assert real["transfer"]["13b"]["seen_in_training"] == ["13a (frames 0..0)"]
+    assert "| 13b (seen) | corrected |" in (proj / "data/report/report.md").read_text()

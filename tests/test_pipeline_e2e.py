@@ -64,6 +64,7 @@ def test_outputs_exist_and_metrics_are_finite(project: Path):
     real = json.loads((project / "data/realism/realism.json").read_text())
     assert real["real"]["frames"] == 2 and real["train"]["frames"] == 2 * 4
     assert set(real["transfer"]) == {"06", "00"}
+    assert all(v["seen_in_training"] == [] for v in real["transfer"].values())   # synthetic training
     assert {r["statistic"] for r in real["comparison"]} >= {"hole_share", "surface_delta1", "delta_p50"}
     assert "## Realism" in (project / "data/report/report.md").read_text()
     assert "### Transfer" in (project / "data/report/report.md").read_text()

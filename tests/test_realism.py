@@ -151,3 +151,18 @@ def test_stage_names_a_missing_model(tmp_path: Path) -> None:
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 2 and "realism.sequence 'real' is not one of data.sequences" in res.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_a_model_trained_on_frames_of_the_realism_drive_is_marked_seen() -> None:
+    """Frame arithmetic of the overlap: the realism drive (frames 0..2 of drive 0013) against
+    kitti_raw training sequences of the same drive folder (found by name wherever it lies) and
+    of another drive; a step that skips every shared frame shares none."""
+    seqs = "data.sequences=[13a,13b,'09',odd,real]"
+    p = load_params(PARAMS, [seqs, "folds=[13a,13b,'09',odd]",
+                             "+data.inputs.odd={source: kitti_raw, "
+                             "drive: elsewhere/2011_09_26_drive_0013_sync, first: 1, last: 9, step: 4}"])
+    assert realism.seen_in_training(p, "13b", frames=3) == ["13a (frames 0..2)", "odd (frames 1..1)"]
+    assert realism.seen_in_training(p, "13a", frames=3) == ["odd (frames 1..1)"]
+    assert realism.seen_in_training(p, "13a", frames=1) == []  # frame 0 only: odd takes 1, 5, 9
+    assert realism.seen_in_training(p, "odd", frames=100) == ["13a (frames 0..70)", "13b (frames 72..98)"]
+    assert all("09" not in s for s in realism.seen_in_training(p, "13b", frames=100))  # another drive

@@ -15,6 +15,8 @@ feature store and its ground-truth store at one scale, frame by frame:
 per-frame quantiles ``realism.spread``. Pooled values (all pixels of all frames) are given too.
 
 The real drive itself is the sequence ``realism.sequence``, built by the data stages.
+:func:`seen_in_training` names a model's training sequences that hold frames of that drive, so
+that a transfer score on frames a model was trained on is marked as such.
 """
 
 from __future__ import annotations
@@ -26,9 +28,33 @@ import numpy as np
 from scipy import ndimage
 
 from meshedup.core import store
-from meshedup.core.config import Params, RealismConfig
+from meshedup.core.config import Params, RealismConfig, sequence_input, training_sequences
 from meshedup.eval.evaluate import open_scale
 
+
+def seen_in_training(params: Params, fold: str, frames: int) -> list[str]:
+    """The training sequences of ``fold``'s model (every training sequence but the fold) that
+    take a frame of the realism drive, whose sequence holds ``frames`` frames from
+    ``realism.first`` on: a ``kitti_raw`` input of the same drive folder
+    (``<date>_drive_XXXX_sync``, wherever it lies) whose frames ``first, first + step, ...,
+    last`` meet that range. Each entry reads ``"<seq> (frames a..b)"``, the shared frames'
+    first and last. An odometry sequence cut from a raw drive (odometry 04 is raw
+    2011_09_30_drive_0016) is not recognised: KITTI names them apart."""
+    real = sequence_input(params, params.realism.sequence)
+    name = Path(real.drive).name
+    r_lo, r_hi = real.first, real.first + frames - 1
+    seen = []
+    for s in training_sequences(params):
+        if s == fold:
+            continue
+        t = sequence_input(params, s)
+        if t.source != "kitti_raw" or Path(t.drive).name != name:
+            continue
+        lo = t.first + -(-max(0, r_lo - t.first) // t.step) * t.step  # first taken frame >= r_lo
+        hi = r_hi if t.last is None else min(t.last, r_hi)
+        if lo <= hi:
+            seen.append(f"{s} (frames {lo}..{t.first + (hi - t.first) // t.step * t.step})")
+    return seen
 
 
 def depth_edges(inv_l: np.ndarray, laser: np.ndarray, ratio: float, grow_px: int) -> np.ndarray:
@@ -217,8 +243,10 @@ def markdown(result: dict[str, Any]) -> list[str]:
         first = transfer[next(iter(transfer))]
         fixed = [k for k in ("baseline", "median") if k in first]
         rows = [("–", k, first[k]) for k in fixed + sorted(k for k in first if k not in
-                                                            (*fixed, "corrected", "strongest_reference"))]
-        rows += [(fold, "corrected", v["corrected"]) for fold, v in transfer.items()]
+                                                            (*fixed, "corrected", "strongest_reference",
+                                                             "seen_in_training"))]
+        rows += [(f"{fold} (seen)" if v.get("seen_in_training") else fold, "corrected", v["corrected"])
+                 for fold, v in transfer.items()]
         for label, k, v in rows:  # the non-learnt rows are the same for every model: shown once
             s, h = v.get("surface") or {}, v.get("holes") or {}
             lines.append(f"| {label} | {k} | {_f(v['all']['rmse'])} | {_f(v['all']['delta1'], 3)} | "
@@ -226,4 +254,8 @@ def markdown(result: dict[str, Any]) -> list[str]:
                          f"{_f(h.get('delta1'), 3)} |")
         s, h = first["baseline"].get("surface") or {}, first["baseline"].get("holes") or {}
         lines += ["", f"Pixels: camera surface {s.get('pixels', 0)}, camera holes {h.get('pixels', 0)}.", ""]
+        seen = {f: v["seen_in_training"] for f, v in transfer.items() if v.get("seen_in_training")}
+        if seen:
+            lines += ["*(seen)*: the model was trained on frames of this drive, so its row is not a "
+                      "transfer score: " + "; ".join(f"{f}: {', '.join(v)}" for f, v in seen.items()) + ".", ""]
     return lines
