@@ -416,7 +416,7 @@ train:
   # ship the prior, not a network that does not beat it on validation frames with any gate
   fallback: true
   # apply the correction where |r| > k b (b: its confidence's expected error); k chosen on
-  # validation frames among these (0 = everywhere)
+  # validation frames among these (0 = everywhere), at each evaluated scale on its own
   gate:
   - 0.0
   - 0.5

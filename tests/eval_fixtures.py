@@ -89,7 +89,8 @@ class OraclePredictor:
         self.channels = list(CHANNELS)
         self.calls: list[tuple[int, tuple[str, ...]]] = []
 
-    def predict(self, features: np.ndarray, channels: Sequence[str], disabled: Sequence[str] = ()) -> np.ndarray:
+    def predict(self, features: np.ndarray, channels: Sequence[str], disabled: Sequence[str] = (),
+                scale: float | None = None) -> np.ndarray:
         assert features.ndim == 4 and features.dtype == np.float32
         self.calls.append((features.shape[0], tuple(disabled)))
         ch = list(channels)
@@ -106,6 +107,7 @@ class ConstantPredictor(OraclePredictor):
         super().__init__(features)
         self.value = value
 
-    def predict(self, features: np.ndarray, channels: Sequence[str], disabled: Sequence[str] = ()) -> np.ndarray:
+    def predict(self, features: np.ndarray, channels: Sequence[str], disabled: Sequence[str] = (),
+                scale: float | None = None) -> np.ndarray:
         n, _, h, w = features.shape
         return np.full((n, h, w), self.value, np.float32)

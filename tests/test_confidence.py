@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from fixtures_learning import TINY_OVERRIDES, write_sequences
+from fixtures_learning import TINY_OVERRIDES, build_groundtruth, learnable_frames, write_feature_store, write_sequences
 from meshedup.core import store
 from meshedup.core.config import load_params
 from meshedup.depth.fillers import fill
@@ -123,6 +123,41 @@ def test_the_shipped_gate_keeps_the_prior_where_the_network_abstains(stores, tmp
     np.testing.assert_allclose(pr.delta[~pr.applied], prior[~pr.applied], atol=1e-7)
     np.testing.assert_array_equal(pr.delta[pr.applied], pr.raw[pr.applied])
     np.testing.assert_array_equal(p.predict(frames, channels), pr.delta)
+
+
+def test_the_gate_is_chosen_at_every_evaluated_scale(tmp_path):
+    """A model trained at 0.25 carries a gate chosen on the same validation frames read at 0.5
+    (the same candidates k), and is applied at 0.5 as that scale's choice says: a fallback
+    there gives the prior at 0.5 and leaves 0.25 as it was; a fallback at the training scale
+    gives the prior at every scale."""
+    fdir, gdir = tmp_path / "features", tmp_path / "gt"
+    for k, s in enumerate(("00", "05", "06")):
+        write_feature_store(fdir / f"{s}.zarr", {0.25: learnable_frames(4, 36, 44, seed=k),
+                                                 0.5: learnable_frames(4, 72, 88, seed=10 + k)})
+        build_groundtruth(fdir / f"{s}.zarr", gdir / f"{s}.zarr", 1.0)
+    path = _train((fdir, gdir), tmp_path, "model.confidence=true", "train.fallback=false")
+    ck = torch.load(path, weights_only=True)
+    half = ck["gate"]["scales"]["s0.5"]
+    assert set(ck["gate"]["scales"]) == {"s0.5"} and half["fallback"] is None
+    assert [r["k"] for r in half["rows"]] == [r["k"] for r in ck["gate"]["rows"]]
+    assert half["rows"] != ck["gate"]["rows"]  # scored on other pixels
+    ck["gate"]["k"], half["k"] = 0.0, 1.0
+    torch.save(ck, path)
+    p = Predictor.load(path)
+    assert (p.gate_k, p.gate_at(0.25), p.gate_at(0.5)) == (0.0, 0.0, 1.0)
+    arr = store.open_group(fdir / "06.zarr", "s0.5")["features"]
+    frames, channels = np.asarray(arr[:2]), list(arr.attrs["channels"])
+    gated = p.predict_all(frames, channels, scale=0.5)
+    assert not gated.applied.all() and p.predict_all(frames, channels).applied.all()
+    half["fallback"], half["k"] = "rmse worse at 0.5", None
+    torch.save(ck, path)
+    p = Predictor.load(path)
+    assert (p.gate_at(0.25), p.gate_at(0.5)) == (0.0, None)
+    assert not p.predict_all(frames, channels, scale=0.5).applied.any()
+    ck["fallback"], half["fallback"], half["k"] = "rmse worse at 0.25", None, 0.0
+    torch.save(ck, path)
+    p = Predictor.load(path)
+    assert p.gate_at(0.25) is None and p.gate_at(0.5) is None
 
 
 def test_sparsification_of_a_perfect_and_of_an_uninformative_confidence():

@@ -141,6 +141,7 @@ def test_correct_writes_corrected_depth_and_mesh(project: dict, tmp_path: Path, 
     # the model card: what it was trained on, at which scale, with which gate
     assert summary["model"]["train_sequences"] == ["00", "05"] and summary["model"]["scale"] == 0.25
     assert summary["model"]["gate_k"] == p.gate_k and "val/rmse" in summary["model"]["validation"]
+    assert summary["scale"] == 0.25 and summary["model"]["gate_k_applied"] == p.gate_at(0.25)
     assert summary["view_check"]["frames_in_view"] == N
     # per-vertex confidence in the PLY, beside the geometry open3d reads
     from meshedup.apps.correct import read_vertex_attributes

@@ -177,7 +177,7 @@ def test_figure_indices_are_evenly_spaced():
 @pytest.mark.parametrize("bad", ["shape", "nan"])
 def test_bad_predictor_output_is_an_error(tmp_path, bad):
     class Bad(OraclePredictor):
-        def predict(self, features, channels, disabled=()):
+        def predict(self, features, channels, disabled=(), scale=None):
             n, _, h, w = features.shape
             return np.zeros((n, h, w + 1), np.float32) if bad == "shape" else np.full((n, h, w), np.nan, np.float32)
 

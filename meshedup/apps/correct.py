@@ -276,7 +276,7 @@ def run(inp: Inputs, out: Path, params: Params, scale: Optional[float] = None,
     n = len(rig)
     grp = store.scale_group(scale)
     sources = {"model": str(inp.model), "mesh": str(inp.mesh), **rig.sources}
-    card = model_card(predictor.meta, predictor.scale)
+    card = {**model_card(predictor.meta, predictor.scale), "gate_k_applied": predictor.gate_at(scale)}
     pred_path = out / "pred.zarr"
     store.create_group(pred_path, {
         "A": A, "far_invdepth": min_inv, "units": "A/m", "inputs": sources,
@@ -313,7 +313,7 @@ def run(inp: Inputs, out: Path, params: Params, scale: Optional[float] = None,
             valid = feats[valid_c] > 0
             norm.add(feats, valid)
             inv_c = feats[inv_ci]
-            pr = predictor.predict_all(feats[None], CHANNELS)
+            pr = predictor.predict_all(feats[None], CHANNELS, scale=scale)
             delta, applied = pr.raw[0], pr.applied[0]
             corr, clamped = correct(inv_c, delta, min_inv)
             # where the gate abstains the input stays as it was: its surface, its holes

@@ -59,19 +59,21 @@ def surface_offset(feature_stores: Sequence[Path], gt_stores: Sequence[Path], sc
     return float(np.median(vals))
 
 
+def held_scales(feature_stores: Sequence[Path], gt_stores: Sequence[Path],
+                scales: Sequence[float]) -> list[float]:
+    """The ``scales`` that every feature and ground-truth store holds a group (``s<scale>``) of."""
+    def has(path: Path, grp: str) -> bool:
+        return grp in store.open_group(path).group_keys()
+
+    return [s for s in scales if all(has(p, store.scale_group(s)) for p in [*feature_stores, *gt_stores])]
+
+
 def surface_offsets(feature_stores: Sequence[Path], gt_stores: Sequence[Path],
                     scales: Sequence[float]) -> dict[str, float]:
     """:func:`surface_offset` per scale group (``s<scale>``), for the ``scales`` that every store
     was rendered at (a model trained on fewer scales carries fewer offsets)."""
-    def has(path: Path, grp: str) -> bool:
-        return grp in store.open_group(path).group_keys()
-
-    out = {}
-    for s in scales:
-        grp = store.scale_group(s)
-        if all(has(f, grp) for f in feature_stores) and all(has(g, grp) for g in gt_stores):
-            out[grp] = surface_offset(feature_stores, gt_stores, s)
-    return out
+    return {store.scale_group(s): surface_offset(feature_stores, gt_stores, s)
+            for s in held_scales(feature_stores, gt_stores, scales)}
 
 
 def shifted_fill(inv_c: np.ndarray, offset: float, cfg: ReferencesConfig, A: float,

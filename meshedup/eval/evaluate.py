@@ -626,11 +626,11 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
             b = read_batch(inp, slice(start, min(start + ev.batch_frames, inp.n)), features_store, gt_store,
                            truth, truth_store)
             if conf is not None:
-                pr = predictor.predict_all(b.features, inp.channels)
+                pr = predictor.predict_all(b.features, inp.channels, scale=scale)
                 conf.add(pr, b.delta_gt, b.mask)
                 b.delta_pred = _check_delta(pr.delta, b.inv_c.shape, f"fold {fold} s{scale:g}")
             else:
-                b.delta_pred = _check_delta(predictor.predict(b.features, inp.channels), b.inv_c.shape,
+                b.delta_pred = _check_delta(predictor.predict(b.features, inp.channels, scale=scale), b.inv_c.shape,
                                             f"fold {fold} s{scale:g}")
             preds = {name: fn(b) for name, fn in fns}
             clamped_total += int(preds["corrected"][1].sum())
@@ -649,7 +649,7 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
         scored["truth"] = truth is not None
         res, per_range = scale_result(scored, names, params, inp)
         if conf is not None:
-            res["confidence"] = conf.result(ev.sparsification, predictor.gate_k)
+            res["confidence"] = conf.result(ev.sparsification, predictor.gate_at(scale))
         if res.get("strongest_reference"):
             res["bootstrap"] = bootstrap_vs_reference(board, res["strongest_reference"], ev)
         metrics[store.scale_group(scale)] = res

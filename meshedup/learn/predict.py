@@ -17,6 +17,9 @@
   correction is applied where ``|r| > k * b`` (:func:`gate`), ``k`` chosen on the validation
   frames of the training sequences (``rows``; meshedup.learn.validation.choose_gate); ``k`` None
   with ``fallback`` (why, one line): the network did not beat its prior and ships as the prior.
+  ``gate["scales"]``: ``{"s<scale>": {"k", "fallback", "rows"}}``, the same choice on the same
+  validation frames read at each other evaluated scale (:meth:`Predictor.gate_at`); a model
+  that falls back at its training scale falls back at every scale.
 
 Example::
 
@@ -36,6 +39,7 @@ import numpy as np
 import torch
 
 from meshedup.learn.data import DataError, NormStats, expand_features
+from meshedup.core import store
 from meshedup.core.errors import InputError
 from meshedup.learn.prior import PRIOR_CHANNELS, Prior, input_channels
 from meshedup.learn.model import FCRN, FCRNSpec, STRIDE, fold_batchnorm
@@ -204,10 +208,23 @@ class Predictor:
 
     @property
     def gate_k(self) -> float | None:
-        """The shipped gate's k (None: the prior everywhere; 0: the network everywhere)."""
+        """The shipped gate's k at the training scale (None: the prior everywhere; 0: the
+        network everywhere)."""
+        return self.gate_at(None)
+
+    def gate_at(self, scale: float | None) -> float | None:
+        """The gate's k for frames at feature scale ``scale`` (None: the training scale): that
+        scale's own choice where the model has one (``gate["scales"]``), else the training
+        scale's; None (the prior everywhere) whenever the model falls back."""
         if self.meta.get("fallback"):
             return None
         g = self.meta.get("gate") or {}
+        if scale is not None and not np.isclose(scale, self.scale):
+            e = (g.get("scales") or {}).get(store.scale_group(scale))
+            if e is not None:
+                g = e
+                if e.get("fallback"):
+                    return None
         return float(g["k"]) if g.get("k") is not None else 0.0
 
     @property
@@ -215,26 +232,28 @@ class Predictor:
         return bool(self.model.spec.confidence)
 
     def predict(self, features: np.ndarray, channels: Sequence[str],
-                disabled: Sequence[str] = ()) -> np.ndarray:
+                disabled: Sequence[str] = (), scale: float | None = None) -> np.ndarray:
         """Δ* for full frames, as the model ships: gated (:meth:`predict_all`).
 
         Args:
             features: ``(N, C_store, H, W)`` float32, a feature store's ``features`` frames.
             channels: the store's channel names (its ``channels`` attribute), ``C_store`` long.
             disabled: feature groups to switch off (set to their training mean).
+            scale: the frames' feature scale, for its gate (:meth:`gate_at`; None: the training scale's).
         Returns:
             ``(N, H, W)`` float32, predicted inverse-depth error Δ* (A/m, the model's A) on
             every pixel (mask it yourself); corrected inverse depth = ``invdepth - Δ*``.
         """
-        return self.predict_all(features, channels, disabled).delta
+        return self.predict_all(features, channels, disabled, scale).delta
 
     def predict_all(self, features: np.ndarray, channels: Sequence[str],
-                    disabled: Sequence[str] = ()) -> "Prediction":
+                    disabled: Sequence[str] = (), scale: float | None = None) -> "Prediction":
         """Every output for full frames (:class:`Prediction`, each ``(N, H, W)``, A/m): Δ* as it
         ships (gated), the network's Δ* everywhere, its confidence and where it is applied.
 
         Gated: the prior's Δ where the network abstains (:func:`gate` with :attr:`gate_k`), the
-        network's elsewhere; with a fallback model, the prior's everywhere."""
+        network's elsewhere; with a fallback model, the prior's everywhere. ``scale``: the
+        frames' feature scale, whose gate applies (:meth:`gate_at`)."""
         x, (h, w), offset = self.input_tensor(features, channels, disabled)
         n = x.shape[0]
         out = np.empty((n, h, w), dtype=np.float32)
@@ -245,7 +264,7 @@ class Predictor:
                 out[s:s + self.batch] = y[:, 0].float().cpu().numpy()
                 if b is not None:
                     b[s:s + self.batch] = torch.exp(y[:, 1]).float().cpu().numpy()
-        k = self.gate_k
+        k = self.gate_at(scale)
         if k == 0.0:
             gated, applied = out, np.ones(out.shape, bool)
         else:

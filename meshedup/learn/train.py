@@ -53,9 +53,10 @@ import torch
 import torch.distributed as dist
 from torch.utils.data import DataLoader
 
+from meshedup.core import store
 from meshedup.core.config import Params, to_dict, training_sequences
 from meshedup.core.device import select_device
-from meshedup.depth.shift import surface_offset, surface_offsets
+from meshedup.depth.shift import held_scales, surface_offset, surface_offsets
 from meshedup.learn.checkpoint import CHECKPOINT_NAME, resume, rng_state, run_fingerprint, save_atomic
 from meshedup.learn.data import (CropDataset, DataError, FrameDataset, SequenceFrames, collate, compute_stats,
                                  expand_features, split_frames)
@@ -189,6 +190,31 @@ def prepare_data(params: Params, feature_stores: Sequence[Path], gt_stores: Sequ
              len(crops), sum(map(len, train_frames)), sum(map(len, val_frames)),
              "cached" if all(s.cached for s in sources) else "lazy", time.perf_counter() - t0)
     return TrainData(sources, train_frames, val_frames, stats, crops, val_loader, val_depth)
+
+
+def scale_gates(model: FCRN, params: Params, feature_stores: Sequence[Path], gt_stores: Sequence[Path],
+                channels: Sequence[str], prior: Prior | None, data: TrainData, device: torch.device,
+                ks: Sequence[float]) -> dict[str, dict[str, Any]]:
+    """The gate and fallback of every evaluated scale (``evaluate.scales``, those every
+    training store holds) but the training scale: chosen as the training scale's
+    (:func:`choose_gate` over ``ks``) on the same validation frames of the training sequences,
+    read at that scale. ``{"s<scale>": {"k",
+    "fallback", "rows"}}``; the model is applied at a scale only as that scale's validation
+    allows (a network trained at 0.25 can beat its prior there and lower δ1 at 0.5)."""
+    tp = params.train
+    out: dict[str, dict[str, Any]] = {}
+    for sc in held_scales(feature_stores, gt_stores, params.evaluate.scales):
+        if np.isclose(sc, tp.scale):
+            continue
+        sources = [SequenceFrames(f, g, sc, list(channels), 0.0, prior, tp.outlier_ratio)
+                   for f, g in zip(feature_stores, gt_stores)]
+        loader = DataLoader(FrameDataset(sources, data.val_frames, data.stats), batch_size=tp.infer_batch,
+                            collate_fn=collate)
+        val = validate(model, loader, device, tp.berhu_c, data.val_depth, ks)
+        k, why = choose_gate(val, tp.fallback)
+        log.info("gate at scale %g: %s", sc, f"the prior ({why})" if why else f"|Δ*| > {k:g} b")
+        out[store.scale_group(sc)] = {"k": k, "fallback": why, "rows": val.get("gates", [])}
+    return out
 
 
 def train_epoch(net: torch.nn.Module, crops: CropDataset, epoch: int, params: Params, d: Dist,
@@ -379,9 +405,11 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
                             "model.pt ships the prior (train.fallback)", why)
             else:
                 log.info("gate: the correction is applied where |Δ*| > %g b (train.gate, on validation frames)", k)
+            per_scale = {} if why else scale_gates(model, params, feature_stores, gt_stores, channels, prior,
+                                                   data, device, ks)
             save_atomic(model_payload(model, params, features, channels, data.stats, history,
                                        feature_stores, init_from, d.world, offsets, why,
-                                       {"k": k, "rows": val.get("gates", [])}, prior),
+                                       {"k": k, "rows": val.get("gates", []), "scales": per_scale}, prior),
                          result.model_path)
             shutil.rmtree(checkpoint_dir, ignore_errors=True)
         if d.world > 1:
