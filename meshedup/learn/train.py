@@ -198,11 +198,13 @@ def scale_gates(model: FCRN, params: Params, feature_stores: Sequence[Path], gt_
     """The gate and fallback of every evaluated scale (``evaluate.scales``, those every
     training store holds) but the training scale: chosen as the training scale's
     (:func:`choose_gate` over ``ks``) on the same validation frames of the training sequences,
-    read at that scale. ``{"s<scale>": {"k",
-    "fallback", "rows"}}``; the model is applied at a scale only as that scale's validation
-    allows (a network trained at 0.25 can beat its prior there and lower δ1 at 0.5)."""
+    read at that scale: ``{"s<scale>": {"k", "fallback", "rows"}}``. The model is applied at a scale only as that scale's validation
+    allows (a network trained at 0.25 can beat its prior there and lower δ1 at 0.5). Without
+    validation frames there is nothing to choose on: ``{}``, the training scale's choice."""
     tp = params.train
     out: dict[str, dict[str, Any]] = {}
+    if not any(data.val_frames):  # nothing to choose on: the training scale's choice stands
+        return out
     for sc in held_scales(feature_stores, gt_stores, params.evaluate.scales):
         if np.isclose(sc, tp.scale):
             continue
@@ -211,7 +213,7 @@ def scale_gates(model: FCRN, params: Params, feature_stores: Sequence[Path], gt_
         loader = DataLoader(FrameDataset(sources, data.val_frames, data.stats), batch_size=tp.infer_batch,
                             collate_fn=collate)
         val = validate(model, loader, device, tp.berhu_c, data.val_depth, ks)
-        k, why = choose_gate(val, tp.fallback)
+        k, why = choose_gate(val, tp.fallback) if val else (0.0, None)
         log.info("gate at scale %g: %s", sc, f"the prior ({why})" if why else f"|Δ*| > {k:g} b")
         out[store.scale_group(sc)] = {"k": k, "fallback": why, "rows": val.get("gates", [])}
     return out
