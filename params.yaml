@@ -513,8 +513,14 @@ references:   # non-learnt hole fillers scored beside the network (meshedup/dept
   ipbasic_extend_top: true
   # one-number references (meshedup/depth/shift.py): the camera surface shifted by the training
   # sequences' median surface error, holes filled by shift_filler; `guided` then smooths it with
-  # a colour-guided filter
+  # a colour-guided filter, `guided_fill` smooths only the holes (the shifted surface kept)
   shift_filler: inpaint   # the strongest filler on X on every synthetic fold
+  # the offset is the first share of the median whose shift, learnt without a training sequence,
+  # lowers no training sequence's camera-surface δ1 (leave one sequence out; none: 0; []: unchecked)
+  offset_check:
+  - 1.0
+  - 0.5
+  - 0.25
   guided_radius: 2
   guided_eps: 0.01
 

@@ -78,17 +78,19 @@ def test_fallback_can_be_switched_off(stores, tmp_path, monkeypatch):
     assert pred.meta["fallback"] is None
 
 
-@pytest.mark.parametrize("name", ["shifted", "guided"])
+@pytest.mark.parametrize("name", ["shifted", "guided", "guided_fill"])
 def test_a_one_number_prior_that_falls_back_ships_that_reference(stores, tmp_path, monkeypatch, name):
-    # model.prior: shifted / guided: the offset is learnt from the training sequences at
-    # train.scale, recorded in model.pt, and a model that falls back predicts exactly the
-    # evaluation's one-number reference of that offset
+    # model.prior: shifted / guided / guided_fill: the offset is learnt from the training
+    # sequences at train.scale, recorded in model.pt, and a model that falls back predicts
+    # exactly the evaluation's one-number reference of that offset (the leave-one-out check
+    # off: these random fixtures' offsets do not transfer between sequences, tests/test_shift.py)
     from meshedup.depth.shift import surface_offset
     from meshedup.eval.evaluate import Batch, learnt_reference_functions
 
     fdir, gdir = stores
-    pred = _train(stores, tmp_path, monkeypatch, PRIOR_WINS, f"model.prior={name}")
-    p = load_params("params.yaml", TINY_OVERRIDES + [f"model.prior={name}"])
+    unchecked = [f"model.prior={name}", "references.offset_check=[]"]
+    pred = _train(stores, tmp_path, monkeypatch, PRIOR_WINS, *unchecked)
+    p = load_params("params.yaml", TINY_OVERRIDES + unchecked)
     feats, gts = mt.fold_stores(p, "06", fdir, gdir)
     assert all("06" not in str(f) for f in feats)
     offset = surface_offset(feats, gts, p.train.scale)

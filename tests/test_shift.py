@@ -14,7 +14,7 @@ from eval_fixtures import PLANE_INV, ConstantPredictor, write_fold
 from meshedup.core.channels import CHANNELS
 from meshedup.core.config import load_params
 from meshedup.core.store import StoreError
-from meshedup.depth.shift import guided_smooth, shifted_fill, surface_offset
+from meshedup.depth.shift import checked_offset, guided_smooth, learnt_reference, shifted_fill, surface_offset
 from meshedup.eval.evaluate import evaluate_fold
 from meshedup.learn.train import fold_stores
 
@@ -140,7 +140,7 @@ def test_evaluation_scores_the_one_number_references_with_the_offset(tmp_path):
         assert r["sets"]["shifted"]["surface"]["delta1"] == 1.0
         assert r["guided"]["pooled"]["rmse"] < 1e-4
         assert r["strongest_reference"] in ("shifted", "guided")
-    assert m["median_surface_error"] == offsets
+    assert m["one_number_offset"] == offsets
 
 
 def test_evaluation_without_an_offset_scores_no_one_number_reference(tmp_path):
@@ -149,3 +149,58 @@ def test_evaluation_without_an_offset_scores_no_one_number_reference(tmp_path):
     out.mkdir()
     m = evaluate_fold(ConstantPredictor(0.0), "06", fs, gs, PARAMS, out, outputs=[], ablation=False)
     assert "shifted" not in m["s0.25"] and "guided" not in m["s0.25"]
+
+
+# ----------------------------------------------------------------------------- the offset's check
+def _surface(inv_l: float, offset: float, n: int = 400) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-surface samples of a plane at inverse depth ``inv_l`` whose camera surface lies
+    ``offset`` off (Δgt = offset everywhere), ``(inv_c, Δgt)`` as surface_samples gives them."""
+    return (np.full(n, inv_l + offset, np.float32), np.full(n, offset, np.float32))
+
+
+def test_a_surface_offset_shared_by_every_training_sequence_passes_the_check():
+    # both sequences 0.05 off at inverse depth 0.2 (depth ratio 0.25/0.2 = 1.25: δ1 = 0 as it
+    # is); shifted by the other's median they are exact (δ1 = 1): the whole median is kept
+    samples = [_surface(0.2, 0.05), _surface(0.2, 0.05)]
+    off, rec = checked_offset(samples, [1.0, 0.5], 0.001, 1.25, ["a", "b"])
+    assert off == pytest.approx(0.05) and rec["share"] == 1.0 and rec["checked"]
+    assert rec["held_out"]["a"]["delta1_before"] == 0.0 and rec["held_out"]["a"]["delta1_after"] == 1.0
+
+
+def test_an_offset_that_does_not_transfer_between_sequences_shrinks_to_zero():
+    # a: a plane at 0.1, exact (Δgt = 0); b: a plane at 0.25 whose camera surface is 0.06 off
+    # (ratio 0.31 / 0.25 = 1.24 < 1.25: δ1 = 1 as it is). Left out, a gets b's median (0.06)
+    # times the share, b gets a's (0): b never changes, a decides
+    a, b = _surface(0.1, 0.0), _surface(0.25, 0.06)
+    off, rec = checked_offset([a, b], [1.0, 0.5, 0.25], 0.001, 1.25, ["a", "b"])
+    # share s moves a by 0.06 s: ratios 0.1 / 0.04 = 2.5, 0.1 / 0.07 = 1.43, 0.1 / 0.085 = 1.18,
+    # so shares 1 and 0.5 lower a's δ1 (1 -> 0) and 0.25 does not; the offset is 0.25 x the
+    # pooled median (0.03)
+    assert rec["share"] == 0.25 and off == pytest.approx(0.25 * np.median(np.r_[a[1], b[1]]))
+    assert rec["held_out"]["a"]["delta1_after"] == rec["held_out"]["a"]["delta1_before"] == 1.0
+    # no share passing: the offset is 0
+    off0, rec0 = checked_offset([a, b], [1.0, 0.5], 0.001, 1.25, ["a", "b"])
+    assert off0 == 0.0 and rec0["share"] == 0.0
+
+
+def test_the_check_is_off_without_shares_or_with_one_training_sequence():
+    a, b = _surface(0.1, 0.0), _surface(0.25, 0.06)
+    med = float(np.median(np.r_[a[1], b[1]]))
+    assert checked_offset([a, b], [], 0.001, 1.25)[0] == pytest.approx(med)
+    off, rec = checked_offset([b], [1.0, 0.5], 0.001, 1.25)
+    assert off == pytest.approx(0.06) and not rec["checked"] and rec["share"] == 1.0
+
+
+def test_the_guided_fill_keeps_the_shifted_surface_and_smooths_only_the_holes():
+    rng = np.random.default_rng(0)
+    inv = rng.uniform(0.05, 0.5, (1, 24, 32)).astype(np.float32)
+    inv[0, 8:14, 10:20] = 0  # a hole
+    rgb = rng.uniform(0, 1, (1, 3, 24, 32)).astype(np.float32)
+    min_inv = PARAMS.data.A / PARAMS.render.zfar
+    shifted = learnt_reference("shifted", inv, rgb, float(OFFSET), CFG, 1.0, min_inv)
+    guided = learnt_reference("guided", inv, rgb, float(OFFSET), CFG, 1.0, min_inv)
+    fill_only = learnt_reference("guided_fill", inv, rgb, float(OFFSET), CFG, 1.0, min_inv)
+    surf = inv > 0
+    np.testing.assert_array_equal(fill_only[surf], shifted[surf])
+    np.testing.assert_array_equal(fill_only[~surf], guided[~surf])
+    assert not np.array_equal(guided[surf], shifted[surf])  # the guided one does smooth the surface

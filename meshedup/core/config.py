@@ -544,8 +544,8 @@ class ModelConfig:
     up-projection outputs at strides 16, 8, 4, 2; not in the paper; see meshedup.learn.model)."""
     prior: str
     """Simple method the network corrects: a filler (FILLER_NAMES), a one-number reference
-    (LEARNT_REFERENCE_NAMES: ``shifted`` or ``guided``, its offset the training sequences' median
-    camera-surface Δgt at ``train.scale``) or ``none`` (the paper). With one, the network also
+    (LEARNT_REFERENCE_NAMES: ``shifted``, ``guided`` or ``guided_fill``, its offset the training
+    sequences' checked median camera-surface Δgt at ``train.scale``) or ``none`` (the paper). With one, the network also
     sees the filled inverse depth and the hole mask, and predicts the residual error of the
     filled depth: Δ* = A/d_c - filled + r, so an output r = 0 (or a model that falls back or
     abstains) equals that method (meshedup.learn.prior)."""
@@ -712,10 +712,11 @@ FILLER_NAMES: tuple[str, ...] = ("nearest", "inpaint", "ipbasic")
 """Names of the non-learnt fillers (meshedup.depth.fillers.FILLERS holds their functions); the
 config checks names against this list, so it does not import the fillers."""
 
-LEARNT_REFERENCE_NAMES: tuple[str, ...] = ("shifted", "guided")
+LEARNT_REFERENCE_NAMES: tuple[str, ...] = ("shifted", "guided", "guided_fill")
 """Names of the one-number references (meshedup.depth.shift): the camera surface shifted by the
-training sequences' median surface error, filled (``shifted``), then colour-guided smoothed
-(``guided``). Usable as ``model.prior`` too (the offset is learnt from the training stores)."""
+training sequences' surface offset, filled (``shifted``), then colour-guided smoothed everywhere
+(``guided``) or in the holes only, the shifted surface kept (``guided_fill``). Usable as
+``model.prior`` too (the offset is learnt from the training stores)."""
 
 
 @dataclass
@@ -749,6 +750,11 @@ class ReferencesConfig:
     """``guided`` reference: guided-filter window radius, pixels (>= 1)."""
     guided_eps: float
     """``guided`` reference: guided-filter regularisation, grey-level units squared (grey in 0..1)."""
+    offset_check: list[float]
+    """Leave-one-sequence-out check of the surface offset: candidate shares of the training
+    sequences' median surface Δgt, largest first; the offset is the first share whose shift, learnt
+    without a training sequence, lowers the camera-surface δ1 of none of them (none passing: 0;
+    ``[]``: the median unchecked; fewer than two training sequences: the median, unchecked)."""
 
 
 @dataclass
@@ -1011,6 +1017,9 @@ def _check(p: Params, path: Path) -> None:
                           f"in (0, 1), got {p.evaluate.bootstrap_samples}, {p.evaluate.bootstrap_level}")
     if p.references.guided_radius < 1 or not p.references.guided_eps > 0:
         raise ConfigError(f"{path}: references.guided_radius must be >= 1 and guided_eps > 0")
+    oc = p.references.offset_check
+    if any(not 0 < a <= 1 for a in oc) or any(b >= a for a, b in zip(oc, oc[1:])):
+        raise ConfigError(f"{path}: references.offset_check must be decreasing shares in (0, 1], got {oc}")
     for key, names in (("references.fillers", p.references.fillers),
                        ("references.shift_filler", [p.references.shift_filler])):
         bad = [n for n in names if n not in FILLER_NAMES]

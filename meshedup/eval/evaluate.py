@@ -266,23 +266,33 @@ Corrector = Callable[[Batch], Corrected]
 
 def learnt_reference_functions(params: Params, min_inv: float, offset: float) -> list[tuple[str, Corrector]]:
     """The one-number references of :mod:`meshedup.depth.shift` for a surface ``offset`` (A/m):
-    ``shifted`` (surface shifted, holes filled) and ``guided`` (that, colour-guided smoothing)."""
+    ``shifted`` (surface shifted, holes filled), ``guided`` (that, colour-guided smoothing) and
+    ``guided_fill`` (the smoothing in the holes only, the shifted surface kept)."""
     cfg, A = params.references, float(params.data.A)
-    last: list[Any] = [None, None]  # (batch, its shifted fill): both references start from it
+    # (batch, its shifted fill, batch, its smoothing): the references share them
+    last: list[Any] = [None, None, None, None]
 
     def filled(b: Batch) -> np.ndarray:
         if last[0] is not b:  # holding the batch keeps its identity unique
-            last[:] = [b, shifted_fill(b.inv_c, offset, cfg, A, min_inv)]
+            last[0:2] = [b, shifted_fill(b.inv_c, offset, cfg, A, min_inv)]
         return last[1]
 
     def shifted(b: Batch) -> Corrected:
         return correct(b.inv_c, b.inv_c - filled(b), min_inv)
 
-    def guided(b: Batch) -> Corrected:
-        sm = guided_frames(filled(b), _rgb_frames(b.features, b.channels), cfg)
-        return correct(b.inv_c, b.inv_c - sm, min_inv)
+    def smooth(b: Batch) -> np.ndarray:
+        if last[2] is not b:
+            last[2:] = [b, guided_frames(filled(b), _rgb_frames(b.features, b.channels), cfg)]
+        return last[3]
 
-    return [("shifted", shifted), ("guided", guided)]
+    def guided(b: Batch) -> Corrected:
+        return correct(b.inv_c, b.inv_c - smooth(b), min_inv)
+
+    def guided_fill(b: Batch) -> Corrected:
+        out = np.where(b.inv_c > 0, filled(b), smooth(b))
+        return correct(b.inv_c, b.inv_c - out, min_inv)
+
+    return [("shifted", shifted), ("guided", guided), ("guided_fill", guided_fill)]
 
 
 def corrector_functions(params: Params, min_inv: float,
@@ -578,7 +588,7 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
     :func:`default_outputs`: ``pred.zarr``, ``figures/``, ``timing.json``) add the rest.
     ``ablation``: score the feature ablation at the training scale. ``out_dir`` should be a
     temporary directory that the caller publishes atomically. ``surface_offset``: per scale
-    group, the training data's median surface Δgt for the one-number references (default: the
+    group, the training data's checked median surface Δgt for the one-number references (default: the
     model's, ``predictor.meta["surface_offset"]``; scales without one score without them).
     ``references``: score the references too (False: only the uncorrected mesh and the model,
     for a second model of a fold whose references the first one's evaluation already scored:
@@ -606,7 +616,8 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
     if surface_offset is None:
         surface_offset = (getattr(predictor, "meta", None) or {}).get("surface_offset") or {}
     # not "s..." (scale groups are the keys starting with "s")
-    metrics["median_surface_error"] = {k: float(v) for k, v in surface_offset.items()}
+    metrics["one_number_offset"] = {k: float(v) for k, v in surface_offset.items()}
+    metrics["one_number_offset_check"] = (getattr(predictor, "meta", None) or {}).get("surface_offset_check") or {}
     for scale in scales:
         offset = surface_offset.get(store.scale_group(scale))
         names = correctors(params, learnt=offset is not None) if references else ["baseline", "corrected"]

@@ -134,7 +134,7 @@ class Predictor:
         dev = torch.device(device)
         model = serving_model(model, dev, channels_last)
         meta = {k: ckpt.get(k) for k in ("train_sequences", "history", "params", "A", "surface_offset",
-                                         "fallback", "gate")}
+                                         "surface_offset_check", "fallback", "gate")}
         return cls(model, features, channels, float(ckpt["scale"]), stats, dev,
                    int(batch or ckpt.get("infer_batch", 4)), meta, prior, bool(channels_last))
 

@@ -1,9 +1,10 @@
 """The network's prior: a non-learnt filler whose output the network corrects (``model.prior``).
 
 With ``model.prior: <filler>`` (a name of :data:`meshedup.depth.fillers.FILLERS`) or a
-one-number reference (``shifted`` or ``guided``, :mod:`meshedup.depth.shift`: the camera surface
-shifted by ``offset``, the training sequences' median camera-surface Δgt, filled, and for
-``guided`` smoothed by a filter guided by the frame's colour):
+one-number reference (``shifted``, ``guided`` or ``guided_fill``, :mod:`meshedup.depth.shift`:
+the camera surface shifted by ``offset``, the training sequences' checked median camera-surface
+Δgt, filled, and for ``guided`` smoothed by a filter guided by the frame's colour, for
+``guided_fill`` smoothed in the holes only):
 
 - the network input gains two channels after the features, :data:`PRIOR_CHANNELS`:
   ``prior.invdepth`` (the camera inverse depth with its holes filled by the filler) and
@@ -69,8 +70,8 @@ class Prior:
 
     @property
     def guide_channels(self) -> tuple[str, ...]:
-        """Store channels :meth:`inputs` needs besides ``invdepth`` (the ``guided`` prior's colour)."""
-        return GUIDE_CHANNELS if self.filler == "guided" else ()
+        """Store channels :meth:`inputs` needs besides ``invdepth`` (a guided prior's colour)."""
+        return GUIDE_CHANNELS if self.filler in ("guided", "guided_fill") else ()
 
     @staticmethod
     def from_params(params: "Params", offset: float = 0.0) -> "Prior | None":

@@ -258,12 +258,14 @@ def model_payload(model: FCRN, params: Params, features: Sequence[str], channels
                   init_from: Path | None, world: int,
                   surface_offset: dict[str, float] | None = None,
                   fallback: str | None = None, gate: dict[str, Any] | None = None,
-                  prior: Prior | None = None) -> dict[str, Any]:
+                  prior: Prior | None = None, offset_check: dict[str, Any] | None = None) -> dict[str, Any]:
     """``model.pt``'s contents (format: :mod:`meshedup.learn.predict`). No wall-clock times, and JSON
     round trips so that pickle's memo (shared key strings) is the same whether or not the run
     was resumed: same params and data give the same bytes. ``surface_offset``: per scale group,
-    the training sequences' median camera-surface Δgt (:func:`meshedup.depth.shift.surface_offset`),
-    the one number the ``shifted`` and ``guided`` references learn. ``fallback``: why the network
+    the training sequences' checked median camera-surface Δgt (:func:`meshedup.depth.shift.surface_offset`),
+    the one number the ``shifted``, ``guided`` and ``guided_fill`` references learn;
+    ``offset_check``: per scale group, its leave-one-sequence-out check
+    (:func:`meshedup.depth.shift.checked_offset`). ``fallback``: why the network
     ships as its prior (:func:`choose_gate`), or None. ``gate``: ``{"k": the chosen k or None,
     "rows": the validation scores of every candidate}`` (:func:`meshedup.learn.predict.gate`).
     ``prior``: the network's prior, for a one-number reference's offset and far plane."""
@@ -280,9 +282,17 @@ def model_payload(model: FCRN, params: Params, features: Sequence[str], channels
         "init_from": str(init_from) if init_from else None,
         "world_size": world,
         "surface_offset": {k: float(v) for k, v in (surface_offset or {}).items()},
+        "surface_offset_check": json.loads(json.dumps(offset_check or {})),
         "fallback": fallback,
         "gate": json.loads(json.dumps(gate or {"k": None if fallback else 0.0, "rows": []})),
     }
+
+
+def offset_check_args(params: Params) -> tuple[list[float], float, float]:
+    """``shares, min_inv, threshold`` of :func:`meshedup.depth.shift.surface_offset`'s check:
+    ``references.offset_check``, A/``render.zfar`` and δ1's ratio ``evaluate.thresholds[0]``."""
+    return (list(params.references.offset_check), float(params.data.A) / float(params.render.zfar),
+            float(params.evaluate.thresholds[0]))
 
 
 # ----------------------------------------------------------------------------- training
@@ -330,7 +340,8 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
     prior = Prior.from_params(params)
     channels = input_channels(expand_features(features), prior)
     if prior is not None and prior.learnt:  # the one number, from the training sequences only
-        prior = Prior.from_params(params, surface_offset(feature_stores, gt_stores, tp.scale))
+        prior = Prior.from_params(params, surface_offset(feature_stores, gt_stores, tp.scale,
+                                                         *offset_check_args(params)))
     n_epochs = tp.epochs if epochs is None else int(epochs)
     n_low = tp.epochs_low if epochs_low is None else int(epochs_low)
     lr0 = tp.lr if lr is None else float(lr)
@@ -397,7 +408,8 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
             cb.on_end()
         if finished and d.main:
             result.model_path = out_dir / "model.pt"
-            offsets = surface_offsets(feature_stores, gt_stores, params.evaluate.scales)
+            offsets, checks = surface_offsets(feature_stores, gt_stores, params.evaluate.scales,
+                                              *offset_check_args(params))
             ks = list(tp.gate) if model.spec.confidence else []
             val = (validate(model, data.val_loader, device, tp.berhu_c, data.val_depth, ks) if ks
                    else (history[-1] if history else {}))
@@ -411,7 +423,8 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
                                                    data, device, ks)
             save_atomic(model_payload(model, params, features, channels, data.stats, history,
                                        feature_stores, init_from, d.world, offsets, why,
-                                       {"k": k, "rows": val.get("gates", []), "scales": per_scale}, prior),
+                                       {"k": k, "rows": val.get("gates", []), "scales": per_scale}, prior,
+                                       checks),
                          result.model_path)
             shutil.rmtree(checkpoint_dir, ignore_errors=True)
         if d.world > 1:

@@ -372,6 +372,7 @@ def markdown(summary: Mapping[str, Any], params: Params, figures: Mapping[str, A
               "ipbasic": "IP-Basic morphological fill (reference)",
               "shifted": "Camera mesh shifted by the training median error, inpainted (one-number reference)",
               "guided": "Shifted, colour-guided filter (one-number reference)",
+              "guided_fill": "Shifted, colour-guided fill of the holes (one-number reference)",
               "corrected": "**CNN corrected (ours)**"}
     L += [f"## Table I — depth error correction (mean of folds, scale {ts[1:]})", "",
           "X = pixels with a laser surface (the paper's valid set); *surface* = X where the camera mesh has a "
@@ -453,8 +454,9 @@ def markdown(summary: Mapping[str, Any], params: Params, figures: Mapping[str, A
           "`zero`: Δ = 0 through the correction code path (must equal the baseline); `median`: "
           f"Δ = A/d_c − median_{params.evaluate.median_filter}×{params.evaluate.median_filter}(A/d_c), "
           "a non-learned smoother; `nearest`, `inpaint`, `ipbasic`: hole fillers (meshedup/depth/fillers.py); "
-          "`shifted`, `guided`: the camera surface shifted by the training sequences' median surface error, "
-          "holes filled, and that smoothed by a colour-guided filter (meshedup/depth/shift.py). "
+          "`shifted`, `guided`, `guided_fill`: the camera surface shifted by the training sequences' median "
+          "surface error (checked leaving one training sequence out), holes filled, and that smoothed by "
+          "a colour-guided filter everywhere or in the holes only (meshedup/depth/shift.py). "
           "Per-image = mean over frames of each frame's metric.", "",
           _row(["Scale", "Corrector", "RMSE", "δ1", "δ2", "δ3", "RMSE per-image", "δ1 per-image"]),
           _row(["---"] * 8)]
