@@ -415,6 +415,7 @@ train:
   outlier_ratio: 0
   # ship the prior, not a network that does not beat it on validation frames with any gate
   fallback: true
+  gate_on: frames   # what gate and fallback are chosen on: frames (each training sequence's last val_fraction) or sequences (each held out in turn; one training more each)
   # apply the correction where |r| > k b (b: its confidence's expected error); k chosen on
   # validation frames among these (0 = everywhere), at each evaluated scale on its own
   gate:

@@ -582,6 +582,14 @@ class TrainConfig:
     validation RMSE among those that beat the prior is chosen on the validation frames of the
     training sequences and stored in ``model.pt`` (0 = the network everywhere;
     meshedup.learn.predict.gate)."""
+    gate_on: str
+    """What ``gate`` and ``fallback`` are chosen on: ``frames`` (the last ``val_fraction`` of each
+    training sequence's frames, scored by the shipped network) or ``sequences`` (cross-validation
+    over the training sequences: each is held out in turn, a network trained as this one on the
+    others and scored on all of its frames; the scores pooled over them choose k and the
+    fallback for the shipped network, trained on all of them). ``sequences`` needs two or more
+    training sequences and trains one more network per training sequence
+    (meshedup.learn.train.cross_validate)."""
     epochs: int
     """Epochs at learning rate ``lr``."""
     epochs_low: int
@@ -935,6 +943,8 @@ def sequence_fusion(p: Params, seq: str) -> FusionConfig:
 
 TRAIN_LOSSES = ("berhu", "laplace")
 """Values of ``train.loss``."""
+GATE_ON = ("frames", "sequences")
+"""Values of ``train.gate_on``."""
 
 
 def _check(p: Params, path: Path) -> None:
@@ -1005,6 +1015,8 @@ def _check(p: Params, path: Path) -> None:
                           f"everywhere), got {p.train.gate}")
     if p.train.loss not in TRAIN_LOSSES:
         raise ConfigError(f"{path}: train.loss must be one of {list(TRAIN_LOSSES)}, got '{p.train.loss}'")
+    if p.train.gate_on not in GATE_ON:
+        raise ConfigError(f"{path}: train.gate_on must be one of {list(GATE_ON)}, got '{p.train.gate_on}'")
     if p.train.loss == "laplace" and not p.model.confidence:
         raise ConfigError(f"{path}: train.loss=laplace needs model.confidence: true (the likelihood's scale)")
     if p.train.outlier_ratio != 0 and not p.train.outlier_ratio > 1:

@@ -44,7 +44,7 @@ import json
 import logging
 import shutil
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -65,7 +65,7 @@ from meshedup.learn.losses import berhu, laplace_nll
 from meshedup.learn.model import FCRN, INPUT_CONVS, count_parameters, model_from_config
 from meshedup.learn.predict import MODEL_FORMAT, load_checkpoint
 from meshedup.learn.prior import PRIOR_CHANNELS, Prior, input_channels
-from meshedup.learn.validation import ValDepth, choose_gate, validate
+from meshedup.learn.validation import ValDepth, choose_gate, validate, validate_pooled
 
 log = logging.getLogger("meshedup.learn.train")
 
@@ -84,6 +84,12 @@ class TrainResult:
     """Epochs run by this invocation (after a resume: fewer than the schedule)."""
     finished: bool = False
     """True when the whole schedule is complete."""
+    stats: Any = None
+    """:class:`meshedup.learn.data.NormStats` of the training frames (the network's input normalisation)."""
+    prior: Prior | None = None
+    """The network's prior, with its offset learnt from the training sequences."""
+    val_depth: ValDepth | None = None
+    """How validation scores this network's δ1 (:class:`meshedup.learn.validation.ValDepth`)."""
 
 
 def _init_from(model: FCRN, path: Path, channels: Sequence[str]) -> None:
@@ -213,10 +219,62 @@ def scale_gates(model: FCRN, params: Params, feature_stores: Sequence[Path], gt_
         loader = DataLoader(FrameDataset(sources, data.val_frames, data.stats), batch_size=tp.infer_batch,
                             collate_fn=collate)
         val = validate(model, loader, device, tp.berhu_c, data.val_depth, ks)
-        k, why = choose_gate(val, tp.fallback) if val else (0.0, None)
-        log.info("gate at scale %g: %s", sc, f"the prior ({why})" if why else f"|Δ*| > {k:g} b")
-        out[store.scale_group(sc)] = {"k": k, "fallback": why, "rows": val.get("gates", [])}
+        entry = out[store.scale_group(sc)] = gate_entry(val, tp.fallback)
+        log.info("gate at scale %g: %s", sc,
+                 f"the prior ({entry['fallback']})" if entry["fallback"] else f"|Δ*| > {entry['k']:g} b")
     return out
+
+
+def gate_entry(val: dict[str, Any], fallback: bool) -> dict[str, Any]:
+    """One scale's gate record from its validation scores: ``{"k", "fallback", "rows"}``
+    (:func:`choose_gate`; no scores: the network everywhere)."""
+    k, why = choose_gate(val, fallback) if val else (0.0, None)
+    return {"k": k, "fallback": why, "rows": val.get("gates", [])}
+
+
+def cross_validate(params: Params, feature_stores: Sequence[Path], gt_stores: Sequence[Path],
+                   features: Sequence[str], channels: Sequence[str], init_from: Path | None,
+                   schedule: tuple[int, int, float], work_dir: Path, ks: Sequence[float],
+                   main: bool) -> dict[str, Any] | None:
+    """Cross-validation over the training sequences (``train.gate_on: sequences``): each training
+    sequence is held out in turn, a network is trained as the shipped one (same params,
+    ``schedule`` = epochs, epochs_low, lr, and ``init_from``) on the others, in ``work_dir/<seq>``,
+    and scored on every frame of the sequence it did not see, at every evaluated scale all the
+    stores hold. Returns ``{"scales": {"s<scale>": scores pooled over the held sequences
+    (:func:`validate_pooled`, with the gate rows of ``ks``)}, "sequences": [each held sequence's
+    own scores at the training scale]}`` on the main rank, None on the others (the trainings
+    are collective; scoring is the main rank's). Nothing here opens a store outside
+    ``feature_stores`` and ``gt_stores``."""
+    tp = params.train
+    inner = replace(params, train=replace(tp, gate_on="frames"))  # no cross-validation inside
+    scales = held_scales(feature_stores, gt_stores, params.evaluate.scales)
+    parts: dict[float, list[Any]] = {sc: [] for sc in scales}
+    per_seq = []
+    device = select_device(tp.device, tp.threads)
+    n_epochs, n_low, lr0 = schedule
+    for i, (f, g) in enumerate(zip(feature_stores, gt_stores)):
+        rest_f = [p for j, p in enumerate(feature_stores) if j != i]
+        rest_g = [p for j, p in enumerate(gt_stores) if j != i]
+        log.info("cross-validation: training without %s (%d of %d)", f.stem, i + 1, len(feature_stores))
+        res = train_model(inner, rest_f, rest_g, Path(work_dir) / f.stem, features=features, init_from=init_from,
+                          epochs=n_epochs, epochs_low=n_low, lr=lr0)
+        if not main:
+            continue
+        model = res.model.to(device)
+        for sc in scales:
+            src = SequenceFrames(f, g, sc, list(channels), 0.0, res.prior, tp.outlier_ratio)
+            loader = DataLoader(FrameDataset([src], [list(range(src.n_frames))], res.stats),
+                                batch_size=tp.infer_batch, collate_fn=collate)
+            parts[sc].append((model, loader, res.val_depth))
+            if np.isclose(sc, tp.scale):
+                own = validate(model, loader, device, tp.berhu_c, res.val_depth)
+                per_seq.append({"held": f.stem, **{k[4:]: v for k, v in own.items() if k != "val/loss"}})
+                log.info("cross-validation: without %s, on it: %s", f.stem,
+                         ", ".join(f"{k} {v:.4g}" for k, v in own.items()))
+    if not main:
+        return None
+    pooled = {store.scale_group(sc): validate_pooled(ps, device, tp.berhu_c, ks) for sc, ps in parts.items()}
+    return {"scales": pooled, "sequences": per_seq}
 
 
 def train_epoch(net: torch.nn.Module, crops: CropDataset, epoch: int, params: Params, d: Dist,
@@ -333,6 +391,9 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
         raise DataError("train_model: the training set is empty (no feature stores)")
     if len(feature_stores) != len(gt_stores):
         raise DataError(f"train_model: {len(feature_stores)} feature stores but {len(gt_stores)} gt stores")
+    if tp.gate_on == "sequences" and len(feature_stores) < 2:
+        raise DataError(f"train.gate_on=sequences needs two or more training sequences, got "
+                        f"{[str(p) for p in feature_stores]}")
     init_ckpt = load_checkpoint(init_from) if init_from else None
     if features is None:
         features = list(init_ckpt["features"]) if init_ckpt else list(params.data.features)
@@ -403,28 +464,43 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
         finished = (start + run) >= total
         if d.world > 1:
             history = broadcast_object(history, d)
-        result = TrainResult(model.cpu().eval(), history, None, run, finished)
+        result = TrainResult(model.cpu().eval(), history, None, run, finished, data.stats, prior, data.val_depth)
         for cb in cbs:
             cb.on_end()
+        ks = list(tp.gate) if model.spec.confidence else []
+        cv = None
+        if finished and tp.gate_on == "sequences":
+            cv = cross_validate(params, feature_stores, gt_stores, features, channels, init_from,
+                                (n_epochs, n_low, lr0), checkpoint_dir / "cv", ks, d.main)
         if finished and d.main:
             result.model_path = out_dir / "model.pt"
             offsets, checks = surface_offsets(feature_stores, gt_stores, params.evaluate.scales,
                                               *offset_check_args(params))
-            ks = list(tp.gate) if model.spec.confidence else []
-            val = (validate(model, data.val_loader, device, tp.berhu_c, data.val_depth, ks) if ks
-                   else (history[-1] if history else {}))
+            if cv is not None:  # chosen on the training sequences the cross-validation held out
+                val = cv["scales"].get(store.scale_group(tp.scale), {})
+            else:  # chosen on the shipped network's validation frames
+                val = (validate(model, data.val_loader, device, tp.berhu_c, data.val_depth, ks) if ks
+                       else (history[-1] if history else {}))
             k, why = choose_gate(val, tp.fallback) if val else (0.0, None)
+            on = "held-out training sequences" if cv is not None else "validation frames"
             if why:
-                log.warning("the network does not beat its prior on the validation frames (%s): "
-                            "model.pt ships the prior (train.fallback)", why)
+                log.warning("the network does not beat its prior on the %s (%s): "
+                            "model.pt ships the prior (train.fallback)", on, why)
             else:
-                log.info("gate: the correction is applied where |Δ*| > %g b (train.gate, on validation frames)", k)
-            per_scale = {} if why else scale_gates(model, params, feature_stores, gt_stores, channels, prior,
-                                                   data, device, ks)
+                log.info("gate: the correction is applied where |Δ*| > %g b (train.gate, on the %s)", k, on)
+            if why:
+                per_scale = {}
+            elif cv is not None:
+                per_scale = {sg: gate_entry(v, tp.fallback) for sg, v in cv["scales"].items()
+                             if sg != store.scale_group(tp.scale)}
+            else:
+                per_scale = scale_gates(model, params, feature_stores, gt_stores, channels, prior, data, device, ks)
+            gate = {"k": k, "rows": val.get("gates", []), "scales": per_scale, "on": tp.gate_on,
+                    "scores": {n: v for n, v in val.items() if n.startswith("val/")}}
+            if cv is not None:
+                gate["sequences"] = cv["sequences"]
             save_atomic(model_payload(model, params, features, channels, data.stats, history,
-                                       feature_stores, init_from, d.world, offsets, why,
-                                       {"k": k, "rows": val.get("gates", []), "scales": per_scale}, prior,
-                                       checks),
+                                       feature_stores, init_from, d.world, offsets, why, gate, prior, checks),
                          result.model_path)
             shutil.rmtree(checkpoint_dir, ignore_errors=True)
         if d.world > 1:

@@ -36,7 +36,6 @@ class ValDepth:
     """``model.relative``: outputs and targets are relative to ``base`` (scaled back for scoring)."""
 
 
-@torch.no_grad()
 def validate(model: FCRN, loader: DataLoader, device: torch.device, c_fraction: float,
              depth: ValDepth | None = None, gates: Sequence[float] = ()) -> dict[str, Any]:
     """BerHu (mean over batches) and pooled RMSE of the network output and of an output of 0 on
@@ -50,50 +49,65 @@ def validate(model: FCRN, loader: DataLoader, device: torch.device, c_fraction: 
     (:func:`meshedup.learn.predict.gate`: the output where ``|out| > k * b``, else 0 = the prior)
     for each ``k``, under ``"gates"`` as a list of rows (``k``, ``rmse``, ``delta1``,
     ``delta1_surface``, ``applied``: the share of valid pixels corrected)."""
+    return validate_pooled([(model, loader, depth)], device, c_fraction, gates)
+
+
+@torch.no_grad()
+def validate_pooled(parts: Sequence[tuple[FCRN, DataLoader, ValDepth | None]], device: torch.device,
+                    c_fraction: float, gates: Sequence[float] = ()) -> dict[str, Any]:
+    """:func:`validate` pooled over ``parts``, each a network scored on its own frames with its
+    own normalisation (``(model, loader, depth)``): every pixel of every part counts once, as if
+    one network had been scored on all the frames. Cross-validation over sequences pools the
+    networks that did not see each sequence this way (:func:`meshedup.learn.train.cross_validate`).
+    ``depth`` is given for every part or for none."""
     from meshedup.learn.predict import gate as gate_fn
 
-    was_training = model.training
-    model.eval()
+    if len({d is None for _, _, d in parts}) > 1:
+        raise ValueError("validate_pooled: depth must be given for every part or for none")
+    scored = bool(parts) and parts[0][2] is not None
     losses = []
     # per output (the network's, 0, each gate) and set: squared error, δ1 hits, pixels, applied
     outs = ["net", "zero", *[f"k{i}" for i in range(len(gates))]]
     acc = {o: {k: np.zeros(4) for k in ("", "_surface", "_hole")} for o in outs}
-    for x, delta, mask in loader:
-        x, delta, mask = x.to(device), delta.to(device), mask.to(device)
-        y = model(x)
-        pred = y[:, 0]
-        if not mask.any():
-            continue
-        losses.append(float(berhu(pred, delta, mask, c_fraction)))
-        p, t = pred[mask].cpu().numpy().astype(np.float64), delta[mask].cpu().numpy().astype(np.float64)
-        cand = {"net": p, "zero": np.zeros_like(p)}
-        if gates:
-            if y.shape[1] < 2:
-                raise ValueError("validate: gates need a network with a confidence channel (model.confidence)")
-            b = torch.exp(y[:, 1])[mask].cpu().numpy().astype(np.float64)
-            cand.update({f"k{i}": gate_fn(p, b, k) for i, k in enumerate(gates)})
-        if depth is None:
+    for model, loader, depth in parts:
+        was_training = model.training
+        model.eval()
+        for x, delta, mask in loader:
+            x, delta, mask = x.to(device), delta.to(device), mask.to(device)
+            y = model(x)
+            pred = y[:, 0]
+            if not mask.any():
+                continue
+            losses.append(float(berhu(pred, delta, mask, c_fraction)))
+            p, t = pred[mask].cpu().numpy().astype(np.float64), delta[mask].cpu().numpy().astype(np.float64)
+            cand = {"net": p, "zero": np.zeros_like(p)}
+            if gates:
+                if y.shape[1] < 2:
+                    raise ValueError("validate: gates need a network with a confidence channel (model.confidence)")
+                b = torch.exp(y[:, 1])[mask].cpu().numpy().astype(np.float64)
+                cand.update({f"k{i}": gate_fn(p, b, k) for i, k in enumerate(gates)})
+            if depth is None:
+                for o, v in cand.items():
+                    acc[o][""] += [((v - t) ** 2).sum(), 0, v.size, (v != 0).sum()]
+                continue
+            base = (x[:, depth.channel] * depth.std + depth.mean)[mask].cpu().numpy()
+            scale = np.where(base > 0, base, 1.0) if depth.relative else 1.0
+            t = t * scale
+            if depth.hole_channel is not None:
+                hole = (x[:, depth.hole_channel] * depth.hole_std + depth.hole_mean)[mask].cpu().numpy() > 0.5
+            else:
+                hole = base <= 1e-6  # no surface: inverse depth 0 (up to normalisation round-off)
+            inv_l = base - t
+            keep = inv_l > 0
             for o, v in cand.items():
-                acc[o][""] += [((v - t) ** 2).sum(), 0, v.size, (v != 0).sum()]
-            continue
-        base = (x[:, depth.channel] * depth.std + depth.mean)[mask].cpu().numpy()
-        scale = np.where(base > 0, base, 1.0) if depth.relative else 1.0
-        t = t * scale
-        if depth.hole_channel is not None:
-            hole = (x[:, depth.hole_channel] * depth.hole_std + depth.hole_mean)[mask].cpu().numpy() > 0.5
-        else:
-            hole = base <= 1e-6  # no surface: inverse depth 0 (up to normalisation round-off)
-        inv_l = base - t
-        keep = inv_l > 0
-        for o, v in cand.items():
-            applied = v != 0
-            v = v * scale
-            cv, _ = correct(base[keep], v[keep], depth.min_invdepth)
-            hit = depth_ratio(cv, inv_l[keep]) < depth.threshold
-            for key, sel in (("", np.ones_like(hole)), ("_surface", ~hole), ("_hole", hole)):
-                k = sel[keep]
-                acc[o][key] += [((v - t)[keep][k] ** 2).sum(), hit[k].sum(), k.sum(), applied[keep][k].sum()]
-    model.train(was_training)
+                applied = v != 0
+                v = v * scale
+                cv, _ = correct(base[keep], v[keep], depth.min_invdepth)
+                hit = depth_ratio(cv, inv_l[keep]) < depth.threshold
+                for key, sel in (("", np.ones_like(hole)), ("_surface", ~hole), ("_hole", hole)):
+                    k = sel[keep]
+                    acc[o][key] += [((v - t)[keep][k] ** 2).sum(), hit[k].sum(), k.sum(), applied[keep][k].sum()]
+        model.train(was_training)
     if not losses:
         return {}
     out: dict[str, Any] = {"val/loss": float(np.mean(losses))}
@@ -101,7 +115,7 @@ def validate(model: FCRN, loader: DataLoader, device: torch.device, c_fraction: 
         (se, h, n, _), (se0, h0, _, _) = acc["net"][key], acc["zero"][key]
         if n:
             out[f"val/rmse{key}"], out[f"val/rmse{key}_zero"] = float(np.sqrt(se / n)), float(np.sqrt(se0 / n))
-            if depth is not None:  # plain floats: the history goes into weights-only checkpoints
+            if scored:  # plain floats: the history goes into weights-only checkpoints
                 out[f"val/delta1{key}"], out[f"val/delta1{key}_zero"] = float(h / n), float(h0 / n)
     if gates:
         rows = []
@@ -111,7 +125,7 @@ def validate(model: FCRN, loader: DataLoader, device: torch.device, c_fraction: 
                 se, h, n, ap = acc[f"k{i}"][key]
                 if n:
                     row[f"rmse{key}"] = float(np.sqrt(se / n))
-                    if depth is not None:
+                    if scored:
                         row[f"delta1{key}"] = float(h / n)
                     if key == "":
                         row["applied"] = float(ap / n)
