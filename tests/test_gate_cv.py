@@ -101,6 +101,7 @@ def test_cross_validation_never_reads_the_held_out_sequence(stores, tmp_path):
     assert [s["held"] for s in gate["sequences"]] == [f.stem for f in feats] and len(feats) == 2
     for s in gate["sequences"]:
         assert 0 <= s["delta1_zero"] <= 1 and s["rmse_zero"] > 0
+        assert [r["k"] for r in s["gates"]] == list(p.train.gate)
     scores = {**gate["scores"], "gates": gate["rows"]}
     k, why = mv.choose_gate(scores, p.train.fallback)
     assert (gate["k"], load_checkpoint(res.model_path)["fallback"]) == (k, why)

@@ -242,7 +242,7 @@ def cross_validate(params: Params, feature_stores: Sequence[Path], gt_stores: Se
     and scored on every frame of the sequence it did not see, at every evaluated scale all the
     stores hold. Returns ``{"scales": {"s<scale>": scores pooled over the held sequences
     (:func:`validate_pooled`, with the gate rows of ``ks``)}, "sequences": [each held sequence's
-    own scores at the training scale]}`` on the main rank, None on the others (the trainings
+    own scores and gate rows at the training scale]}`` on the main rank, None on the others (the trainings
     are collective; scoring is the main rank's). Nothing here opens a store outside
     ``feature_stores`` and ``gt_stores``."""
     tp = params.train
@@ -267,8 +267,9 @@ def cross_validate(params: Params, feature_stores: Sequence[Path], gt_stores: Se
                                 batch_size=tp.infer_batch, collate_fn=collate)
             parts[sc].append((model, loader, res.val_depth))
             if np.isclose(sc, tp.scale):
-                own = validate(model, loader, device, tp.berhu_c, res.val_depth)
-                per_seq.append({"held": f.stem, **{k[4:]: v for k, v in own.items() if k != "val/loss"}})
+                own = validate(model, loader, device, tp.berhu_c, res.val_depth, ks)
+                per_seq.append({"held": f.stem, "gates": own.pop("gates", []),
+                                **{k[4:]: v for k, v in own.items() if k != "val/loss"}})
                 log.info("cross-validation: without %s, on it: %s", f.stem,
                          ", ".join(f"{k} {v:.4g}" for k, v in own.items()))
     if not main:
