@@ -482,21 +482,19 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
             else:  # chosen on the shipped network's validation frames
                 val = (validate(model, data.val_loader, device, tp.berhu_c, data.val_depth, ks) if ks
                        else (history[-1] if history else {}))
-            k, why = choose_gate(val, tp.fallback) if val else (0.0, None)
+            chosen = gate_entry(val, tp.fallback)
+            k, why = chosen["k"], chosen["fallback"]
             on = "held-out training sequences" if cv is not None else "validation frames"
             if why:
                 log.warning("the network does not beat its prior on the %s (%s): "
                             "model.pt ships the prior (train.fallback)", on, why)
+                per_scale = {}
             else:
                 log.info("gate: the correction is applied where |Δ*| > %g b (train.gate, on the %s)", k, on)
-            if why:
-                per_scale = {}
-            elif cv is not None:
-                per_scale = {sg: gate_entry(v, tp.fallback) for sg, v in cv["scales"].items()
-                             if sg != store.scale_group(tp.scale)}
-            else:
-                per_scale = scale_gates(model, params, feature_stores, gt_stores, channels, prior, data, device, ks)
-            gate = {"k": k, "rows": val.get("gates", []), "scales": per_scale, "on": tp.gate_on,
+                per_scale = ({sg: gate_entry(v, tp.fallback) for sg, v in cv["scales"].items()
+                              if sg != store.scale_group(tp.scale)} if cv is not None else
+                             scale_gates(model, params, feature_stores, gt_stores, channels, prior, data, device, ks))
+            gate = {"k": k, "rows": chosen["rows"], "scales": per_scale, "on": tp.gate_on,
                     "scores": {n: v for n, v in val.items() if n.startswith("val/")}}
             if cv is not None:
                 gate["sequences"] = cv["sequences"]

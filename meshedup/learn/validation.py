@@ -60,8 +60,6 @@ def validate_pooled(parts: Sequence[tuple[FCRN, DataLoader, ValDepth | None]], d
     one network had been scored on all the frames. Cross-validation over sequences pools the
     networks that did not see each sequence this way (:func:`meshedup.learn.train.cross_validate`).
     ``depth`` is given for every part or for none."""
-    from meshedup.learn.predict import gate as gate_fn
-
     if len({d is None for _, _, d in parts}) > 1:
         raise ValueError("validate_pooled: depth must be given for every part or for none")
     scored = bool(parts) and parts[0][2] is not None
@@ -70,44 +68,7 @@ def validate_pooled(parts: Sequence[tuple[FCRN, DataLoader, ValDepth | None]], d
     outs = ["net", "zero", *[f"k{i}" for i in range(len(gates))]]
     acc = {o: {k: np.zeros(4) for k in ("", "_surface", "_hole")} for o in outs}
     for model, loader, depth in parts:
-        was_training = model.training
-        model.eval()
-        for x, delta, mask in loader:
-            x, delta, mask = x.to(device), delta.to(device), mask.to(device)
-            y = model(x)
-            pred = y[:, 0]
-            if not mask.any():
-                continue
-            losses.append(float(berhu(pred, delta, mask, c_fraction)))
-            p, t = pred[mask].cpu().numpy().astype(np.float64), delta[mask].cpu().numpy().astype(np.float64)
-            cand = {"net": p, "zero": np.zeros_like(p)}
-            if gates:
-                if y.shape[1] < 2:
-                    raise ValueError("validate: gates need a network with a confidence channel (model.confidence)")
-                b = torch.exp(y[:, 1])[mask].cpu().numpy().astype(np.float64)
-                cand.update({f"k{i}": gate_fn(p, b, k) for i, k in enumerate(gates)})
-            if depth is None:
-                for o, v in cand.items():
-                    acc[o][""] += [((v - t) ** 2).sum(), 0, v.size, (v != 0).sum()]
-                continue
-            base = (x[:, depth.channel] * depth.std + depth.mean)[mask].cpu().numpy()
-            scale = np.where(base > 0, base, 1.0) if depth.relative else 1.0
-            t = t * scale
-            if depth.hole_channel is not None:
-                hole = (x[:, depth.hole_channel] * depth.hole_std + depth.hole_mean)[mask].cpu().numpy() > 0.5
-            else:
-                hole = base <= 1e-6  # no surface: inverse depth 0 (up to normalisation round-off)
-            inv_l = base - t
-            keep = inv_l > 0
-            for o, v in cand.items():
-                applied = v != 0
-                v = v * scale
-                cv, _ = correct(base[keep], v[keep], depth.min_invdepth)
-                hit = depth_ratio(cv, inv_l[keep]) < depth.threshold
-                for key, sel in (("", np.ones_like(hole)), ("_surface", ~hole), ("_hole", hole)):
-                    k = sel[keep]
-                    acc[o][key] += [((v - t)[keep][k] ** 2).sum(), hit[k].sum(), k.sum(), applied[keep][k].sum()]
-        model.train(was_training)
+        _accumulate(model, loader, device, c_fraction, depth, gates, acc, losses)
     if not losses:
         return {}
     out: dict[str, Any] = {"val/loss": float(np.mean(losses))}
@@ -132,6 +93,54 @@ def validate_pooled(parts: Sequence[tuple[FCRN, DataLoader, ValDepth | None]], d
             rows.append(row)
         out["gates"] = rows
     return out
+
+
+@torch.no_grad()
+def _accumulate(model: FCRN, loader: DataLoader, device: torch.device, c_fraction: float,
+                depth: ValDepth | None, gates: Sequence[float], acc: dict[str, dict[str, np.ndarray]],
+                losses: list[float]) -> None:
+    """Add one network's scores on its ``loader`` to ``acc`` (per output and pixel set: squared
+    error, δ1 hits, pixels, corrected pixels) and its batches' BerHu to ``losses``."""
+    from meshedup.learn.predict import gate as gate_fn
+
+    was_training = model.training
+    model.eval()
+    for x, delta, mask in loader:
+        x, delta, mask = x.to(device), delta.to(device), mask.to(device)
+        y = model(x)
+        pred = y[:, 0]
+        if not mask.any():
+            continue
+        losses.append(float(berhu(pred, delta, mask, c_fraction)))
+        p, t = pred[mask].cpu().numpy().astype(np.float64), delta[mask].cpu().numpy().astype(np.float64)
+        cand = {"net": p, "zero": np.zeros_like(p)}
+        if gates:
+            if y.shape[1] < 2:
+                raise ValueError("validate: gates need a network with a confidence channel (model.confidence)")
+            b = torch.exp(y[:, 1])[mask].cpu().numpy().astype(np.float64)
+            cand.update({f"k{i}": gate_fn(p, b, k) for i, k in enumerate(gates)})
+        if depth is None:
+            for o, v in cand.items():
+                acc[o][""] += [((v - t) ** 2).sum(), 0, v.size, (v != 0).sum()]
+            continue
+        base = (x[:, depth.channel] * depth.std + depth.mean)[mask].cpu().numpy()
+        scale = np.where(base > 0, base, 1.0) if depth.relative else 1.0
+        t = t * scale
+        if depth.hole_channel is not None:
+            hole = (x[:, depth.hole_channel] * depth.hole_std + depth.hole_mean)[mask].cpu().numpy() > 0.5
+        else:
+            hole = base <= 1e-6  # no surface: inverse depth 0 (up to normalisation round-off)
+        inv_l = base - t
+        keep = inv_l > 0
+        for o, v in cand.items():
+            applied = v != 0
+            v = v * scale
+            cv, _ = correct(base[keep], v[keep], depth.min_invdepth)
+            hit = depth_ratio(cv, inv_l[keep]) < depth.threshold
+            for key, sel in (("", np.ones_like(hole)), ("_surface", ~hole), ("_hole", hole)):
+                k = sel[keep]
+                acc[o][key] += [((v - t)[keep][k] ** 2).sum(), hit[k].sum(), k.sum(), applied[keep][k].sum()]
+    model.train(was_training)
 
 
 FALLBACK_CHECKS = (("rmse", "lower"), ("delta1", "not lower"), ("delta1_surface", "not lower"))
