@@ -411,6 +411,7 @@ model:
 
 train:
   scale: 0.25
+  per_scale: false   # also train a network at every other evaluate.scales scale, applied there (the paper trains per scale)
   # leave camera-surface pixels off by more than this depth factor out of training (0 = none)
   outlier_ratio: 0
   # ship the prior, not a network that does not beat it on validation frames with any gate

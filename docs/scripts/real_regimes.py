@@ -1,13 +1,14 @@
 """Training regimes on the real leave-one-out folds: an experiment run by hand, not a stage.
 
 Run from a project checkout whose data/ holds the real leave-one-out's data stages (the
-`dvc exp run -n real-loo ...` of docs/kitti.md), with the default run's synthetic models in
-SYN (edit the paths below):  python docs/scripts/real_regimes.py synthetic|pretrained [overrides]
+`dvc exp run -n real-loo ...` of docs/kitti.md), with a synthetic run's data/models in SYN:
+  python docs/scripts/real_regimes.py synthetic|pretrained SYN data.real_root=/abs/path [overrides]
+(the overrides of the real-loo command, e.g. train.loss=laplace model.prior=guided_fill).
 
 Regimes:
-synthetic only (the default run's three fold models, trained on synthetic streets) and
-synthetic pre-training then real fine-tuning (a synthetic model as the start of the real
-fold's training, the real-only schedule). Writes data/regimes/<regime>/<fold>/..."""
+synthetic only (the synthetic run's three fold models, trained on synthetic streets) and
+synthetic pre-training then real fine-tuning (the synthetic fold-06 model as the start of the
+real fold's training, the real-only schedule and gate). Writes data/regimes/<regime>[/seed<N>]/<fold>/... and data/regimes/<regime>[/seed<N>].md."""
 import sys, json, time
 from pathlib import Path
 from meshedup.core.config import load_params
@@ -16,11 +17,12 @@ from meshedup.learn.predict import load_fold_predictor
 from meshedup.learn.train import fold_stores, train_model
 from meshedup.core import store
 
-OV = ["data.sequences=[13a,13b,'09','04',real]", "folds=[13a,13b,'09','04']", "data.real_root=/abs/path/to/realkitti",
-      "fusion.camera_sdf_trunc=1.5"] + sys.argv[2:]
+OV = ["data.sequences=[13a,13b,'09','04',real]", "folds=[13a,13b,'09','04']",
+      "fusion.camera_sdf_trunc=1.5"] + sys.argv[3:]
 p = load_params("params.yaml", OV)
-SYN = Path("../main/data/models")   # the synthetic default run's data/models
+SYN = Path(sys.argv[2])   # a synthetic run's data/models (folds 06, 05, 00)
 what = sys.argv[1]
+run = f"{what}/seed{p.train.seed}" if what == "pretrained" else what   # train.seed=N: another seed
 feats_dir, gt_dir = Path("data/features"), Path("data/gt")
 out = {}
 for fold in ["13a", "13b", "09", "04"]:
@@ -35,11 +37,11 @@ for fold in ["13a", "13b", "09", "04"]:
             out[f"{fold}_{m}"] = r
     else:
         tf, tg = fold_stores(p, fold, feats_dir, gt_dir)
-        mdir = Path(f"data/regimes/pretrained/{fold}/model")
+        mdir = Path(f"data/regimes/{run}/{fold}/model")
         with store.atomic_dir(mdir) as tmp:
-            train_model(p, tf, tg, tmp, init_from=SYN / "06" / "model.pt", checkpoint_dir=Path(f"data/regimes/ck/{fold}"))
+            train_model(p, tf, tg, tmp, init_from=SYN / "06" / "model.pt", checkpoint_dir=Path(f"data/regimes/ck/{run}/{fold}"))
         pred = load_fold_predictor(mdir / "model.pt", fold, p)
-        d = Path(f"data/regimes/pretrained/{fold}/eval")
+        d = Path(f"data/regimes/{run}/{fold}/eval")
         with store.atomic_dir(d) as tmp:
             r = evaluate_fold(pred, fold, fs, gs, p, tmp, ablation=False, outputs=[])
         out[fold] = r
@@ -49,10 +51,10 @@ for k, r in out.items():
     for s in ("s0.25", "s0.5"):
         x = r[s]
         rows.append(f"| {k} | {s[1:]} | {x['corrected']['pooled']['rmse']:.4f} / {x['corrected']['pooled']['delta1']:.3f} | "
-                    f"{x['sets']['corrected']['surface']['rmse']:.4f} / {x['sets']['corrected']['surface']['delta1']:.3f} | "
+                    f"{x['corrected']['surface']['rmse']:.4f} / {x['corrected']['surface']['delta1']:.3f} | "
                     f"{x['strongest_reference']} {x[x['strongest_reference']]['pooled']['rmse']:.4f} / {x[x['strongest_reference']]['pooled']['delta1']:.3f} | "
                     f"{x['baseline']['pooled']['rmse']:.4f} / {x['baseline']['pooled']['delta1']:.3f} | "
-                    f"{x['sets']['baseline']['surface']['rmse']:.4f} / {x['sets']['baseline']['surface']['delta1']:.3f} | "
-                    f"{(r['model'].get('fallback') or 'no')[:60]} |")
-Path(f"data/regimes/{what}.md").write_text("\n".join(rows) + "\n")
+                    f"{x['baseline']['surface']['rmse']:.4f} / {x['baseline']['surface']['delta1']:.3f} | "
+                    f"k {x.get('confidence', {}).get('gate_k')} | {(r['model'].get('fallback') or 'no')[:60]} |")
+Path(f"data/regimes/{run}.md").write_text("\n".join(rows) + "\n")
 print("\n".join(rows))

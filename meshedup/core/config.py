@@ -566,6 +566,11 @@ class TrainConfig:
 
     scale: float
     """Which feature scale the network is trained on."""
+    per_scale: bool
+    """Also train one network at every other evaluated scale (``evaluate.scales`` that the
+    training stores hold), each as the ``scale`` one (same schedule, seed, gate rule) on that
+    scale's frames, shipped in the same ``model.pt`` and applied at its own scale (the paper
+    trains per scale); false: the ``scale`` network at every scale."""
     outlier_ratio: float
     """Training targets (and the validation score) leave out camera-surface pixels whose camera
     and laser depths differ by more than this factor (1.953125 = the δ3 threshold); 0 = none.

@@ -603,6 +603,7 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
     metrics: dict[str, Any] = {
         "fold": fold, "A": A, "far_invdepth": min_inv, "train_scale": train_scale,
         "model": {"features": list(predictor.features), "scale": float(predictor.scale),
+                  "scales_trained": [float(x) for x in getattr(predictor, "scales", [predictor.scale])],
                   "fallback": (getattr(predictor, "meta", None) or {}).get("fallback")},
         "units": {"rmse": "1/m (inverse depth, A divided out)", "rmse_m": "m", "delta": "fraction"},
     }

@@ -13,6 +13,8 @@
   scale * output; ``relative``: ``model.relative``, scale = the filled inverse depth, else 1);
 - ``scale``: the feature scale it was trained on; ``A``: inverse-depth scale of its data;
 - ``train_sequences``, ``history`` (per-epoch metrics), ``params`` (model/train/data sections);
+- ``per_scale``: ``{"s<scale>": the model.pt contents of a network trained at that scale}``
+  (``train.per_scale``; empty without), applied to frames of its scale (:meth:`Predictor.at`);
 - ``gate``: with a confidence channel (``spec.confidence``), ``{"k": k, "rows": [...]}``: the
   correction is applied where ``|r| > k * b`` (:func:`gate`), ``k`` chosen on the validation
   frames of the training sequences (``rows``; meshedup.learn.validation.choose_gate); ``k`` None
@@ -97,6 +99,8 @@ class Predictor:
         features: feature groups, in order. channels: their channel names (network input).
         scale: feature scale the model was trained on. stats: normalisation.
         batch: frames per forward pass. channels_last: the model and its inputs are NHWC.
+        nets: by scale group, the networks trained at other scales (``per_scale``), each a
+            Predictor of its own, which :meth:`predict_all` and :meth:`gate_at` hand their frames to.
     """
 
     model: FCRN
@@ -109,13 +113,20 @@ class Predictor:
     meta: dict[str, Any] = field(default_factory=dict)
     prior: Prior | None = None
     channels_last: bool = False
+    nets: dict[str, "Predictor"] = field(default_factory=dict)
     _prior_memo: tuple[Any, Any] | None = field(default=None, repr=False, compare=False)
 
     @classmethod
     def load(cls, model_pt: Path, device: str | torch.device = "cpu", batch: int | None = None,
              channels_last: bool = False) -> "Predictor":
         """Load ``model_pt``; checks that features, channels and normalisation agree."""
-        ckpt = load_checkpoint(model_pt)
+        return cls.from_checkpoint(load_checkpoint(model_pt), str(model_pt), device, batch, channels_last)
+
+    @classmethod
+    def from_checkpoint(cls, ckpt: dict[str, Any], model_pt: str, device: str | torch.device = "cpu",
+                        batch: int | None = None, channels_last: bool = False) -> "Predictor":
+        """:meth:`load` on a ``model.pt``'s contents (``model_pt`` names it in errors), with the
+        networks of its other scales (``per_scale``) in :attr:`nets`."""
         features = list(ckpt["features"])
         channels = list(ckpt["channels"])
         try:
@@ -135,8 +146,22 @@ class Predictor:
         model = serving_model(model, dev, channels_last)
         meta = {k: ckpt.get(k) for k in ("train_sequences", "history", "params", "A", "surface_offset",
                                          "surface_offset_check", "fallback", "gate")}
+        nets = {grp: cls.from_checkpoint(sub, f"{model_pt} [per_scale {grp}]", device, batch, channels_last)
+                for grp, sub in (ckpt.get("per_scale") or {}).items()}
         return cls(model, features, channels, float(ckpt["scale"]), stats, dev,
-                   int(batch or ckpt.get("infer_batch", 4)), meta, prior, bool(channels_last))
+                   int(batch or ckpt.get("infer_batch", 4)), meta, prior, bool(channels_last), nets)
+
+    def at(self, scale: float | None) -> "Predictor":
+        """The network for frames at feature scale ``scale``: the one trained at that scale
+        (:attr:`nets`, ``train.per_scale``) where the model has one, else this one."""
+        if scale is None or np.isclose(scale, self.scale):
+            return self
+        return self.nets.get(store.scale_group(scale), self)
+
+    @property
+    def scales(self) -> list[float]:
+        """The scales a network of this model was trained at, the training scale first."""
+        return [self.scale, *(q.scale for q in self.nets.values())]
 
     def input_tensor(self, features: np.ndarray, channels: Sequence[str],
                      disabled: Sequence[str] = ()) -> tuple[np.ndarray, tuple[int, int], Any]:
@@ -215,7 +240,10 @@ class Predictor:
     def gate_at(self, scale: float | None) -> float | None:
         """The gate's k for frames at feature scale ``scale`` (None: the training scale): that
         scale's own choice where the model has one (``gate["scales"]``), else the training
-        scale's; None (the prior everywhere) whenever the model falls back."""
+        scale's; None (the prior everywhere) whenever the model falls back. A network trained at
+        ``scale`` (:meth:`at`) answers with its own gate."""
+        if self.at(scale) is not self:
+            return self.at(scale).gate_at(None)
         if self.meta.get("fallback"):
             return None
         g = self.meta.get("gate") or {}
@@ -253,7 +281,10 @@ class Predictor:
 
         Gated: the prior's Δ where the network abstains (:func:`gate` with :attr:`gate_k`), the
         network's elsewhere; with a fallback model, the prior's everywhere. ``scale``: the
-        frames' feature scale, whose gate applies (:meth:`gate_at`)."""
+        frames' feature scale, whose gate applies (:meth:`gate_at`) and whose network runs
+        where the model has one trained there (:meth:`at`)."""
+        if self.at(scale) is not self:
+            return self.at(scale).predict_all(features, channels, disabled, None)
         x, (h, w), offset = self.input_tensor(features, channels, disabled)
         n = x.shape[0]
         out = np.empty((n, h, w), dtype=np.float32)
@@ -306,7 +337,8 @@ def load_fold_predictor(model_pt: Path, fold: str, params: "Params") -> Predicto
     p = Predictor.load(model_pt, device=device, batch=params.evaluate.batch_frames,
                        channels_last=params.evaluate.channels_last)
     # train_sequences holds sequence names or their feature-store paths (<seq>.zarr)
-    trained_on = [Path(str(s)).name.removesuffix(".zarr") for s in (p.meta.get("train_sequences") or [])]
+    trained_on = [Path(str(s)).name.removesuffix(".zarr")
+                  for q in (p, *p.nets.values()) for s in (q.meta.get("train_sequences") or [])]
     if fold in trained_on:
         raise DataError(f"{model_pt}: trained on {trained_on}, which includes the held-out "
                         f"sequence {fold}: its scores would not be honest")

@@ -317,7 +317,8 @@ def model_payload(model: FCRN, params: Params, features: Sequence[str], channels
                   init_from: Path | None, world: int,
                   surface_offset: dict[str, float] | None = None,
                   fallback: str | None = None, gate: dict[str, Any] | None = None,
-                  prior: Prior | None = None, offset_check: dict[str, Any] | None = None) -> dict[str, Any]:
+                  prior: Prior | None = None, offset_check: dict[str, Any] | None = None,
+                  scale_nets: dict[str, dict[str, Any]] | None = None) -> dict[str, Any]:
     """``model.pt``'s contents (format: :mod:`meshedup.learn.predict`). No wall-clock times, and JSON
     round trips so that pickle's memo (shared key strings) is the same whether or not the run
     was resumed: same params and data give the same bytes. ``surface_offset``: per scale group,
@@ -327,7 +328,9 @@ def model_payload(model: FCRN, params: Params, features: Sequence[str], channels
     (:func:`meshedup.depth.shift.checked_offset`). ``fallback``: why the network
     ships as its prior (:func:`choose_gate`), or None. ``gate``: ``{"k": the chosen k or None,
     "rows": the validation scores of every candidate}`` (:func:`meshedup.learn.predict.gate`).
-    ``prior``: the network's prior, for a one-number reference's offset and far plane."""
+    ``prior``: the network's prior, for a one-number reference's offset and far plane.
+    ``scale_nets``: the payloads of the networks trained at other scales, by scale group (its
+    ``per_scale``)."""
     pdict = to_dict(params)
     return {
         "format": MODEL_FORMAT, "state_dict": model.state_dict(), "spec": model.spec.to_dict(),
@@ -344,6 +347,7 @@ def model_payload(model: FCRN, params: Params, features: Sequence[str], channels
         "surface_offset_check": json.loads(json.dumps(offset_check or {})),
         "fallback": fallback,
         "gate": json.loads(json.dumps(gate or {"k": None if fallback else 0.0, "rows": []})),
+        "per_scale": dict(scale_nets or {}),
     }
 
 
@@ -360,7 +364,8 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
                 init_from: Path | None = None, epochs: int | None = None,
                 epochs_low: int | None = None, lr: float | None = None,
                 checkpoint_dir: Path | None = None, stop_after: int | None = None,
-                callbacks: Sequence[TrainCallback] = ()) -> TrainResult:
+                callbacks: Sequence[TrainCallback] = (),
+                scale_nets: dict[str, dict[str, Any]] | None = None) -> TrainResult:
     """Train an FCRN on the given sequences; publish ``<out_dir>/model.pt``.
 
     Args:
@@ -378,6 +383,8 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
         stop_after: stop after this many epochs *of this invocation*, leaving the checkpoint
             and no model.pt (a planned interruption; the next call resumes).
         callbacks: :class:`TrainCallback` s, called on rank 0 (logging, tests).
+        scale_nets: the ``model.pt`` contents of networks trained at other scales, by scale
+            group, shipped inside this one's (:func:`train_fold` with ``train.per_scale``).
     Returns:
         :class:`TrainResult`.
     Raises:
@@ -499,7 +506,8 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
             if cv is not None:
                 gate["sequences"] = cv["sequences"]
             save_atomic(model_payload(model, params, features, channels, data.stats, history,
-                                       feature_stores, init_from, d.world, offsets, why, gate, prior, checks),
+                                       feature_stores, init_from, d.world, offsets, why, gate, prior, checks,
+                                       scale_nets),
                          result.model_path)
             shutil.rmtree(checkpoint_dir, ignore_errors=True)
         if d.world > 1:
@@ -524,7 +532,31 @@ def fold_stores(params: Params, fold: str, features_dir: Path, gt_dir: Path) -> 
 
 
 def train_fold(params: Params, fold: str, features_dir: Path, gt_dir: Path, model_dir: Path,
-               checkpoint_dir: Path | None = None, **kwargs: Any) -> TrainResult:
-    """Train the model of one leave-one-out fold (see :func:`train_model` for ``kwargs``)."""
+               checkpoint_dir: Path | None = None, callbacks: Sequence[TrainCallback] = (),
+               **kwargs: Any) -> TrainResult:
+    """Train the model of one leave-one-out fold (see :func:`train_model` for ``kwargs``).
+
+    With ``train.per_scale`` the networks of the other evaluated scales (those every training
+    store holds) are trained first, each by :func:`train_model` with ``train.scale`` set to its
+    scale, in ``<checkpoint_dir>/s<scale>``, and shipped inside the training scale's
+    ``model.pt`` (its ``per_scale``); ``callbacks`` (the train stage's logs) see the training
+    scale's network only. A network stopped early (``stop_after``) returns unfinished, before
+    the next is started."""
     feats, gts = fold_stores(params, fold, features_dir, gt_dir)
-    return train_model(params, feats, gts, Path(model_dir), checkpoint_dir=checkpoint_dir, **kwargs)
+    model_dir = Path(model_dir)
+    ck = Path(checkpoint_dir) if checkpoint_dir else model_dir / "checkpoints"
+    tp = params.train
+    nets: dict[str, dict[str, Any]] = {}
+    for sc in (held_scales(feats, gts, params.evaluate.scales) if tp.per_scale else []):
+        if np.isclose(sc, tp.scale):
+            continue
+        grp = store.scale_group(sc)
+        log.info("per_scale: the network of scale %g (%s)", sc, grp)
+        sub = replace(params, train=replace(tp, scale=float(sc), per_scale=False))
+        res = train_model(sub, feats, gts, ck / grp, checkpoint_dir=ck / grp / "checkpoints", **kwargs)
+        if not res.finished:
+            return res
+        if res.model_path is not None:  # the main rank's
+            nets[grp] = load_checkpoint(res.model_path)
+    return train_model(params, feats, gts, model_dir, checkpoint_dir=ck, callbacks=callbacks,
+                       scale_nets=nets, **kwargs)
