@@ -33,8 +33,7 @@ for fold in ["13a", "13b", "09", "04"]:
             pred = load_fold_predictor(SYN / m / "model.pt", fold, p)
             d = Path(f"data/regimes/synthetic/{fold}_{m}")
             with store.atomic_dir(d) as tmp:
-                r = evaluate_fold(pred, fold, fs, gs, p, tmp, ablation=False, outputs=[])
-            out[f"{fold}_{m}"] = r
+                out[f"{fold}_{m}"] = evaluate_fold(pred, fold, fs, gs, p, tmp, ablation=False, outputs=[])
     else:
         tf, tg = fold_stores(p, fold, feats_dir, gt_dir)
         mdir = Path(f"data/regimes/{run}/{fold}/model")
@@ -43,18 +42,17 @@ for fold in ["13a", "13b", "09", "04"]:
         pred = load_fold_predictor(mdir / "model.pt", fold, p)
         d = Path(f"data/regimes/{run}/{fold}/eval")
         with store.atomic_dir(d) as tmp:
-            r = evaluate_fold(pred, fold, fs, gs, p, tmp, ablation=False, outputs=[])
-        out[fold] = r
+            out[fold] = evaluate_fold(pred, fold, fs, gs, p, tmp, ablation=False, outputs=[])
     print(fold, f"{time.perf_counter() - t0:.0f} s", flush=True)
 rows = []
 for k, r in out.items():
     for s in ("s0.25", "s0.5"):
         x = r[s]
         rows.append(f"| {k} | {s[1:]} | {x['corrected']['pooled']['rmse']:.4f} / {x['corrected']['pooled']['delta1']:.3f} | "
-                    f"{x['corrected']['surface']['rmse']:.4f} / {x['corrected']['surface']['delta1']:.3f} | "
+                    f"{x['sets']['corrected']['surface']['rmse']:.4f} / {x['sets']['corrected']['surface']['delta1']:.3f} | "
                     f"{x['strongest_reference']} {x[x['strongest_reference']]['pooled']['rmse']:.4f} / {x[x['strongest_reference']]['pooled']['delta1']:.3f} | "
                     f"{x['baseline']['pooled']['rmse']:.4f} / {x['baseline']['pooled']['delta1']:.3f} | "
-                    f"{x['baseline']['surface']['rmse']:.4f} / {x['baseline']['surface']['delta1']:.3f} | "
+                    f"{x['sets']['baseline']['surface']['rmse']:.4f} / {x['sets']['baseline']['surface']['delta1']:.3f} | "
                     f"k {x.get('confidence', {}).get('gate_k')} | {(r['model'].get('fallback') or 'no')[:60]} |")
 Path(f"data/regimes/{run}.md").write_text("\n".join(rows) + "\n")
 print("\n".join(rows))
