@@ -323,6 +323,7 @@ stages:
         - meshedup/eval/seeds.py
         - meshedup/learn/__init__.py
         - meshedup/learn/data.py
+        - meshedup/learn/domain.py
         - meshedup/learn/model.py
         - meshedup/learn/predict.py
         - meshedup/learn/prior.py
@@ -394,6 +395,7 @@ stages:
         - meshedup/eval/figures.py
         - meshedup/learn/__init__.py
         - meshedup/learn/data.py
+        - meshedup/learn/domain.py
         - meshedup/learn/losses.py
         - meshedup/learn/model.py
         - meshedup/learn/predict.py
@@ -451,6 +453,8 @@ stages:
         - meshedup/eval/remesh.py
         - meshedup/io/__init__.py
         - meshedup/io/kitti.py
+        - meshedup/learn/__init__.py
+        - meshedup/learn/domain.py
         - meshedup/recon/__init__.py
         - meshedup/recon/fusion.py
         - meshedup/recon/preview.py
@@ -500,6 +504,7 @@ stages:
       - meshedup/eval/realism.py
       - meshedup/learn/__init__.py
       - meshedup/learn/data.py
+      - meshedup/learn/domain.py
       - meshedup/learn/model.py
       - meshedup/learn/predict.py
       - meshedup/learn/prior.py
@@ -553,6 +558,8 @@ stages:
       - meshedup/eval/figures.py
       - meshedup/eval/realism.py
       - meshedup/eval/seeds.py
+      - meshedup/learn/__init__.py
+      - meshedup/learn/domain.py
       - meshedup/report/__init__.py
       - meshedup/report/meshes.py
       - meshedup/report/summary.py

@@ -72,7 +72,7 @@ def _argv(p: dict, out: Path, **changed: Path) -> list[str]:
     a = {**{k: p[k] for k in ("mesh", "calib", "poses", "images")}, **changed}
     return ["correct", str(changed.get("model", p["model"])), "--mesh", str(a["mesh"]),
             "--calib", str(a["calib"]), "--poses", str(a["poses"]), "--images", str(a["images"]),
-            "--out", str(out), "--params", str(ROOT / "params.yaml"), *CLI_SET]
+            "--out", str(out), "--params", str(ROOT / "params.yaml"), "--domain", "synthetic", *CLI_SET]
 
 
 def test_correct_writes_corrected_depth_and_mesh(project: dict, tmp_path: Path, capsys) -> None:
@@ -250,6 +250,8 @@ def _run_format(project: dict, real: dict, out: Path, fmt: str) -> int:
 @pytest.mark.slow
 def test_real_frames_in_every_camera_format_give_the_same_correction(project: dict, real_snippet: dict,
                                                                       tmp_path: Path) -> None:
+    import json
+
     import open3d as o3d
 
     outs = {}
@@ -259,6 +261,11 @@ def test_real_frames_in_every_camera_format_give_the_same_correction(project: di
         outs[fmt] = {k: np.asarray(g[k]) for k in ("invdepth", "delta", "camera_invdepth", "applied")}
     ref = outs["kitti"]
     assert ref["invdepth"].shape == (3, 94, 310) and (ref["camera_invdepth"] > 0).mean() > 0.3
+    # a model trained on synthetic streets, given real images (--domain real, the default),
+    # abstains: the mesh's depth as it was, and correct.json says why
+    assert not ref["applied"].any() and np.array_equal(ref["invdepth"], ref["camera_invdepth"])
+    card = json.loads((tmp_path / "kitti" / "correct.json").read_text())["model"]
+    assert card["domain"] == "real" and "synthetic" in card["abstains"]
     for fmt in ("open3d", "colmap"):
         for k, a in outs[fmt].items():
             assert np.abs(a - ref[k]).max() <= 1e-5, (fmt, k)

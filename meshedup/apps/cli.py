@@ -280,6 +280,9 @@ def _add_correct(sub: Any) -> None:
                    help="warn when a feature channel's mean over the mesh's surface pixels lies "
                    f"more than K training standard deviations from the model's training mean "
                    f"(default {WARN_SIGMA:g})")
+    p.add_argument("--domain", choices=["real", "synthetic"], default="real",
+                   help="what the images are: real camera images (default) or the synthetic "
+                   "generator's; a model trained on the other kind abstains (leaves the mesh as it is)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out folder")
     p.set_defaults(func=_correct)
 
@@ -295,7 +298,8 @@ def _correct(args: argparse.Namespace) -> int:
 
     summary = correct_main(args.model, args.mesh, args.images, args.out, params, calib=args.calib,
                            poses=args.poses, trajectory=args.trajectory, colmap=args.colmap,
-                           scale=args.scale, warn_sigma=args.warn_sigma, overwrite=args.overwrite, warn=warn)
+                           scale=args.scale, warn_sigma=args.warn_sigma, overwrite=args.overwrite, warn=warn,
+                           domain=args.domain)
     print(describe(summary, args.out))
     return 0
 

@@ -50,6 +50,7 @@ import numpy as np
 from meshedup.core.config import Params, to_dict
 from meshedup.core.errors import InputError
 from meshedup.io.cameras import CameraRig, check_rig, motion_warning, read_rig
+from meshedup.learn.domain import REAL, for_domain
 
 OUT_CHANNELS = ("invdepth", "delta", "camera_invdepth", "confidence", "applied")
 """Arrays of ``pred.zarr`` and channels of the EXR files, in this order."""
@@ -235,7 +236,8 @@ def warning_text(norm: dict[str, Any]) -> str:
 
 
 def run(inp: Inputs, out: Path, params: Params, scale: Optional[float] = None,
-        warn_sigma: float = WARN_SIGMA, warn: Callable[[str], None] = print) -> dict[str, Any]:
+        warn_sigma: float = WARN_SIGMA, warn: Callable[[str], None] = print,
+        domain: str = REAL) -> dict[str, Any]:
     """Check the views, render, predict, correct and re-fuse (module docstring); writes into
     ``out`` (a temporary directory: the caller publishes it). ``warn`` receives the
     normalisation warning. Returns the summary written to ``correct.json``."""
@@ -255,8 +257,8 @@ def run(inp: Inputs, out: Path, params: Params, scale: Optional[float] = None,
         raise CorrectError(f"--warn-sigma must be > 0, got {warn_sigma}")
     rig = inp.rig
     device = select_device(params.train.device, params.train.threads)
-    predictor = Predictor.load(inp.model, device=device, batch=1,
-                               channels_last=params.evaluate.channels_last)
+    predictor = for_domain(Predictor.load(inp.model, device=device, batch=1,
+                                          channels_last=params.evaluate.channels_last), domain)
     A = float(predictor.meta.get("A") or params.data.A)
     scale = float(predictor.scale if scale is None else scale)
     if not 0 < scale <= 1:
@@ -271,12 +273,15 @@ def run(inp: Inputs, out: Path, params: Params, scale: Optional[float] = None,
     view_check["motion_warning"] = motion_warning(rig)
     if view_check["motion_warning"]:
         warn(view_check["motion_warning"])
+    if getattr(predictor, "abstains", None):
+        warn(f"the model abstains everywhere: {predictor.abstains} (--domain {domain})")
     K, w, h = scale_intrinsics(rig.K, rig.width, rig.height, scale)
     views = Views(K=K, width=w, height=h, poses=rig.poses)
     n = len(rig)
     grp = store.scale_group(scale)
     sources = {"model": str(inp.model), "mesh": str(inp.mesh), **rig.sources}
-    card = {**model_card(predictor.meta, predictor.scale), "gate_k_applied": predictor.gate_at(scale)}
+    card = {**model_card(predictor.meta, predictor.scale), "gate_k_applied": predictor.gate_at(scale),
+            "domain": domain, "abstains": getattr(predictor, "abstains", None)}
     pred_path = out / "pred.zarr"
     store.create_group(pred_path, {
         "A": A, "far_invdepth": min_inv, "units": "A/m", "inputs": sources,
@@ -372,9 +377,11 @@ def run(inp: Inputs, out: Path, params: Params, scale: Optional[float] = None,
 def main(model: Path, mesh: Path, images: Path, out: Path, params: Params, *,
          calib: Optional[Path] = None, poses: Optional[Path] = None, trajectory: Optional[Path] = None,
          colmap: Optional[Path] = None, scale: Optional[float] = None, warn_sigma: float = WARN_SIGMA,
-         overwrite: bool = False, warn: Callable[[str], None] = print) -> dict[str, Any]:
+         overwrite: bool = False, warn: Callable[[str], None] = print, domain: str = REAL) -> dict[str, Any]:
     """Check the inputs, refuse an existing ``out`` (unless ``overwrite``), run into a temporary
-    sibling of ``out`` and publish it only when everything succeeded."""
+    sibling of ``out`` and publish it only when everything succeeded. ``domain``: what the images
+    are (``real``, or ``synthetic`` for the generator's); a model trained in another domain
+    abstains (:mod:`meshedup.learn.domain`)."""
     from meshedup.core.store import atomic_dir
 
     inp = open_inputs(model, mesh, images, calib=calib, poses=poses, trajectory=trajectory, colmap=colmap)
@@ -382,7 +389,7 @@ def main(model: Path, mesh: Path, images: Path, out: Path, params: Params, *,
     if out.exists() and not overwrite:
         raise CorrectError(f"{out}: already exists (choose another --out, or --overwrite)")
     with atomic_dir(out) as tmp:
-        summary = run(inp, tmp, params, scale, warn_sigma, warn)
+        summary = run(inp, tmp, params, scale, warn_sigma, warn, domain)
     return summary
 
 

@@ -47,6 +47,7 @@ from meshedup.depth.scoring import Scoreboard
 from meshedup.depth.sparsification import sparsification
 from meshedup.depth.shift import LEARNT_REFERENCES, guided_frames, shifted_fill
 from meshedup.core.channels import channels_of
+from meshedup.learn.domain import for_domain, store_domain
 from meshedup.core.store import StoreError
 
 log = logging.getLogger("meshedup")
@@ -598,13 +599,15 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
     min_inv = A / float(params.render.zfar)
     scales = list(ev.scales if scales is None else scales)
     train_scale = float(predictor.scale)  # the scale the model was trained at (= train.scale)
+    predictor = for_domain(predictor, store_domain(Path(features_store)))
     out_dir = Path(out_dir)
     outputs = default_outputs() if outputs is None else list(outputs)
     metrics: dict[str, Any] = {
         "fold": fold, "A": A, "far_invdepth": min_inv, "train_scale": train_scale,
         "model": {"features": list(predictor.features), "scale": float(predictor.scale),
                   "scales_trained": [float(x) for x in getattr(predictor, "scales", [predictor.scale])],
-                  "fallback": (getattr(predictor, "meta", None) or {}).get("fallback")},
+                  "fallback": (getattr(predictor, "meta", None) or {}).get("fallback"),
+                  "abstains": getattr(predictor, "abstains", None)},
         "units": {"rmse": "1/m (inverse depth, A divided out)", "rmse_m": "m", "delta": "fraction"},
     }
     plot_dir = out_dir / "plots"

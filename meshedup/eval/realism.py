@@ -199,6 +199,7 @@ def transfer_row(metrics: dict[str, Any], scale_key: str) -> dict[str, Any]:
                   **{s: (None if sets.get(s) is None else {m: sets[s][m] for m in ("rmse", "delta1", "pixels")})
                      for s in ("surface", "holes")}}
     out["strongest_reference"] = res.get("strongest_reference")
+    out["abstains"] = (metrics.get("model") or {}).get("abstains")
     return out
 
 
@@ -244,8 +245,9 @@ def markdown(result: dict[str, Any]) -> list[str]:
         fixed = [k for k in ("baseline", "median") if k in first]
         rows = [("–", k, first[k]) for k in fixed + sorted(k for k in first if k not in
                                                             (*fixed, "corrected", "strongest_reference",
-                                                             "seen_in_training"))]
-        rows += [(f"{fold} (seen)" if v.get("seen_in_training") else fold, "corrected", v["corrected"])
+                                                             "seen_in_training", "abstains"))]
+        rows += [(f"{fold} (seen)" if v.get("seen_in_training") else fold,
+                  "corrected (abstains)" if v.get("abstains") else "corrected", v["corrected"])
                  for fold, v in transfer.items()]
         for label, k, v in rows:  # the non-learnt rows are the same for every model: shown once
             s, h = v.get("surface") or {}, v.get("holes") or {}
@@ -254,6 +256,10 @@ def markdown(result: dict[str, Any]) -> list[str]:
                          f"{_f(h.get('delta1'), 3)} |")
         s, h = first["baseline"].get("surface") or {}, first["baseline"].get("holes") or {}
         lines += ["", f"Pixels: camera surface {s.get('pixels', 0)}, camera holes {h.get('pixels', 0)}.", ""]
+        out = sorted({v["abstains"] for v in transfer.values() if v.get("abstains")})
+        if out:
+            lines += ["*(abstains)*: the model is out of its training domain (meshedup.learn.domain): "
+                      + "; ".join(out) + ".", ""]
         seen = {f: v["seen_in_training"] for f, v in transfer.items() if v.get("seen_in_training")}
         if seen:
             lines += ["*(seen)*: the model was trained on frames of this drive, so its row is not a "
