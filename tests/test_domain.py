@@ -94,6 +94,13 @@ def test_evaluate_fold_scores_an_out_of_domain_model_as_the_uncorrected_surface(
     sets = got["s0.25"]["sets"]
     assert sets["corrected"]["surface"]["rmse"] == sets["baseline"]["surface"]["rmse"]
     assert sets["corrected"]["surface"]["delta1"] == sets["baseline"]["surface"]["delta1"]
+    # asked to apply it anyway (to measure the transfer itself), the correction changes the surface
+    ap = evaluate_fold(m, "real", real, tmp_path / "real_gt.zarr", p, tmp_path / "e3", ablation=False,
+                       outputs=[], out_of_domain="apply")
+    assert ap["model"]["abstains"] is None
+    assert ap["s0.25"]["sets"]["corrected"]["surface"]["rmse"] != sets["baseline"]["surface"]["rmse"]
+    with pytest.raises(ValueError, match="out_of_domain"):
+        evaluate_fold(m, "real", real, tmp_path / "real_gt.zarr", p, tmp_path / "e4", outputs=[], out_of_domain="x")
     # its own domain: the model's correction, and no abstention recorded
     own = evaluate_fold(m, "06", fdir / "06.zarr", gdir / "06.zarr", p, tmp_path / "e2", ablation=False, outputs=[])
     assert own["model"]["abstains"] is None

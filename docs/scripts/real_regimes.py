@@ -4,6 +4,8 @@ Run from a project checkout whose data/ holds the real leave-one-out's data stag
 `dvc exp run -n real-loo ...` of docs/kitti.md), with a synthetic run's data/models in SYN:
   python docs/scripts/real_regimes.py synthetic|pretrained SYN data.real_root=/abs/path [overrides]
 (the overrides of the real-loo command, e.g. train.loss=laplace model.prior=guided_fill).
+With --apply the synthetic models are scored as they would correct the real frames (out of their
+training domain they abstain as they ship, meshedup.learn.domain).
 
 Regimes:
 synthetic only (the synthetic run's three fold models, trained on synthetic streets) and
@@ -17,12 +19,15 @@ from meshedup.learn.predict import load_fold_predictor
 from meshedup.learn.train import fold_stores, train_model
 from meshedup.core import store
 
+OUT_OF_DOMAIN = "apply" if "--apply" in sys.argv else "abstain"   # synthetic: score the transfer itself
+sys.argv = [a for a in sys.argv if a != "--apply"]
 OV = ["data.sequences=[13a,13b,'09','04',real]", "folds=[13a,13b,'09','04']",
       "fusion.camera_sdf_trunc=1.5"] + sys.argv[3:]
 p = load_params("params.yaml", OV)
 SYN = Path(sys.argv[2])   # a synthetic run's data/models (folds 06, 05, 00)
 what = sys.argv[1]
-run = f"{what}/seed{p.train.seed}" if what == "pretrained" else what   # train.seed=N: another seed
+run = (f"{what}/seed{p.train.seed}" if what == "pretrained"    # train.seed=N: another seed
+       else what + ("_apply" if OUT_OF_DOMAIN == "apply" else ""))
 feats_dir, gt_dir = Path("data/features"), Path("data/gt")
 out = {}
 for fold in ["13a", "13b", "09", "04"]:
@@ -31,9 +36,10 @@ for fold in ["13a", "13b", "09", "04"]:
     if what == "synthetic":
         for m in ("06", "05", "00"):
             pred = load_fold_predictor(SYN / m / "model.pt", fold, p)
-            d = Path(f"data/regimes/synthetic/{fold}_{m}")
+            d = Path(f"data/regimes/{run}/{fold}_{m}")
             with store.atomic_dir(d) as tmp:
-                out[f"{fold}_{m}"] = evaluate_fold(pred, fold, fs, gs, p, tmp, ablation=False, outputs=[])
+                out[f"{fold}_{m}"] = evaluate_fold(pred, fold, fs, gs, p, tmp, ablation=False, outputs=[],
+                                                   out_of_domain=OUT_OF_DOMAIN)
     else:
         tf, tg = fold_stores(p, fold, feats_dir, gt_dir)
         mdir = Path(f"data/regimes/{run}/{fold}/model")

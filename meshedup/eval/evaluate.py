@@ -581,7 +581,7 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
                   outputs: Sequence[EvalOutput] | None = None,
                   scales: Sequence[float] | None = None, truth_store: Path | None = None,
                   surface_offset: Mapping[str, float] | None = None,
-                  references: bool = True) -> dict[str, Any]:
+                  references: bool = True, out_of_domain: str = "abstain") -> dict[str, Any]:
     """Score the fold's held-out sequence; write outputs under ``out_dir``; return the metrics.
 
     Always writes ``details.json`` (every metric), ``metrics.json`` (the headline subset,
@@ -593,13 +593,18 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
     model's, ``predictor.meta["surface_offset"]``; scales without one score without them).
     ``references``: score the references too (False: only the uncorrected mesh and the model,
     for a second model of a fold whose references the first one's evaluation already scored:
-    the fine-tuned reduced model, the other seeds; no bootstrap then).
+    the fine-tuned reduced model, the other seeds; no bootstrap then). ``out_of_domain``: a model
+    trained in another domain than the fold's frames (meshedup.learn.domain) ``abstain`` s (as it
+    ships) or, ``apply``, is scored as it would correct (to measure the transfer itself).
     """
     ev, A = params.evaluate, float(params.data.A)
     min_inv = A / float(params.render.zfar)
     scales = list(ev.scales if scales is None else scales)
     train_scale = float(predictor.scale)  # the scale the model was trained at (= train.scale)
-    predictor = for_domain(predictor, store_domain(Path(features_store)))
+    if out_of_domain not in ("abstain", "apply"):
+        raise ValueError(f"evaluate_fold: out_of_domain must be 'abstain' or 'apply', got {out_of_domain!r}")
+    if out_of_domain == "abstain":
+        predictor = for_domain(predictor, store_domain(Path(features_store)))
     out_dir = Path(out_dir)
     outputs = default_outputs() if outputs is None else list(outputs)
     metrics: dict[str, Any] = {
