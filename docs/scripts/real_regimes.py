@@ -5,7 +5,8 @@ Run from a project checkout whose data/ holds the real leave-one-out's data stag
   python docs/scripts/real_regimes.py synthetic|pretrained SYN data.real_root=/abs/path [overrides]
 (the overrides of the real-loo command, e.g. train.loss=laplace model.prior=guided_fill).
 With --apply the synthetic models are scored as they would correct the real frames (out of their
-training domain they abstain as they ship, meshedup.learn.domain).
+training domain they abstain as they ship, meshedup.learn.domain). --tag=NAME writes data/regimes/<regime>_NAME
+(the regime with another synthetic run's models).
 
 Regimes:
 synthetic only (the synthetic run's three fold models, trained on synthetic streets) and
@@ -20,14 +21,15 @@ from meshedup.learn.train import fold_stores, train_model
 from meshedup.core import store
 
 OUT_OF_DOMAIN = "apply" if "--apply" in sys.argv else "abstain"   # synthetic: score the transfer itself
-sys.argv = [a for a in sys.argv if a != "--apply"]
+TAG = "".join(f"_{a[6:]}" for a in sys.argv if a.startswith("--tag="))   # another SYN: its own folder
+sys.argv = [a for a in sys.argv if a != "--apply" and not a.startswith("--tag=")]
 OV = ["data.sequences=[13a,13b,'09','04',real]", "folds=[13a,13b,'09','04']",
       "fusion.camera_sdf_trunc=1.5"] + sys.argv[3:]
 p = load_params("params.yaml", OV)
 SYN = Path(sys.argv[2])   # a synthetic run's data/models (folds 06, 05, 00)
 what = sys.argv[1]
-run = (f"{what}/seed{p.train.seed}" if what == "pretrained"    # train.seed=N: another seed
-       else what + ("_apply" if OUT_OF_DOMAIN == "apply" else ""))
+run = (f"{what}{TAG}/seed{p.train.seed}" if what == "pretrained"    # train.seed=N: another seed
+       else what + TAG + ("_apply" if OUT_OF_DOMAIN == "apply" else ""))
 feats_dir, gt_dir = Path("data/features"), Path("data/gt")
 out = {}
 for fold in ["13a", "13b", "09", "04"]:
