@@ -166,3 +166,30 @@ def test_a_model_trained_on_frames_of_the_realism_drive_is_marked_seen() -> None
     assert realism.seen_in_training(p, "13a", frames=1) == []  # frame 0 only: odd takes 1, 5, 9
     assert realism.seen_in_training(p, "odd", frames=100) == ["13a (frames 0..70)", "13b (frames 72..98)"]
     assert all("09" not in s for s in realism.seen_in_training(p, "13b", frames=100))  # another drive
+
+
+def _scores(rmse: float, d1: float) -> dict:
+    return {"rmse": rmse, "delta1": d1, "pixels": 10}
+
+
+def test_the_transfer_table_marks_a_model_that_abstains() -> None:
+    """A model out of its training domain (meshedup.learn.domain) is marked in its row and the
+    reason is given once under the table; a model in its domain is not marked."""
+    def metrics(abstains):
+        res = {k: {"pooled": {"rmse": r, "delta1": d}} for k, r, d in
+               (("baseline", 0.05, 0.7), ("inpaint", 0.04, 0.8), ("corrected", 0.03, 0.85))}
+        res["sets"] = {k: {"surface": _scores(0.02, 0.9), "holes": _scores(0.05, 0.5)}
+                       for k in ("baseline", "inpaint", "corrected")}
+        res["strongest_reference"] = "inpaint"
+        return {"model": {"abstains": abstains}, "s0.25": res}
+
+    why = "trained on ['synthetic'] data, applied to real data: nothing learnt is applied"
+    transfer = {"06": realism.transfer_row(metrics(why), "s0.25"), "13a": realism.transfer_row(metrics(None), "s0.25")}
+    assert transfer["06"]["abstains"] == why and transfer["13a"]["abstains"] is None
+    hist = {"share": [], "edges_per_m": []}
+    result = {"train": {"frames": 4, "delta_histogram": hist}, "real": {"frames": 3, "delta_histogram": hist},
+              "spread": [0.1, 0.9], "comparison": [], "scale": 0.25, "train_sequences": ["00"],
+              "train_source": "synthetic", "drive": "d", "camera_sdf_trunc": 1.5, "transfer": transfer}
+    text = "\n".join(realism.markdown(result))
+    assert "| 06 | corrected (abstains) |" in text and "| 13a | corrected |" in text
+    assert text.count(why) == 1 and "| – | abstains |" not in text
