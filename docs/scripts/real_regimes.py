@@ -2,7 +2,7 @@
 
 Run from a project checkout whose data/ holds the real leave-one-out's data stages (the
 `dvc exp run -n real-loo ...` of docs/kitti.md), with a synthetic run's data/models in SYN:
-  python docs/scripts/real_regimes.py synthetic|pretrained SYN data.real_root=/abs/path [overrides]
+  python docs/scripts/real_regimes.py synthetic|pretrained|mixed SYN data.real_root=/abs/path [overrides]
 (the overrides of the real-loo command, e.g. train.loss=laplace model.prior=guided_fill).
 With --apply the synthetic models are scored as they would correct the real frames (out of their
 training domain they abstain as they ship, meshedup.learn.domain). --tag=NAME writes data/regimes/<regime>_NAME
@@ -11,7 +11,9 @@ training domain they abstain as they ship, meshedup.learn.domain). --tag=NAME wr
 Regimes:
 synthetic only (the synthetic run's three fold models, trained on synthetic streets) and
 synthetic pre-training then real fine-tuning (the synthetic fold-06 model as the start of the
-real fold's training, the real-only schedule and gate). Writes data/regimes/<regime>[/seed<N>]/<fold>/... and data/regimes/<regime>[/seed<N>].md."""
+real fold's training, the real-only schedule and gate) and, `mixed`, the synthetic run's
+three sequences added to each real fold's training sequences (SYN is then that run's data/,
+holding features/ and gt/; best with a run fused as the real ones, fusion.camera_sdf_trunc=1.5). Writes data/regimes/<regime>[/seed<N>]/<fold>/... and data/regimes/<regime>[/seed<N>].md."""
 import sys, json, time
 from pathlib import Path
 from meshedup.core.config import load_params
@@ -28,7 +30,8 @@ OV = ["data.sequences=[13a,13b,'09','04',real]", "folds=[13a,13b,'09','04']",
 p = load_params("params.yaml", OV)
 SYN = Path(sys.argv[2])   # a synthetic run's data/models (folds 06, 05, 00)
 what = sys.argv[1]
-run = (f"{what}{TAG}/seed{p.train.seed}" if what == "pretrained"    # train.seed=N: another seed
+SYN_SEQS = ("06", "05", "00")
+run = (f"{what}{TAG}/seed{p.train.seed}" if what in ("pretrained", "mixed")    # train.seed=N: another seed
        else what + TAG + ("_apply" if OUT_OF_DOMAIN == "apply" else ""))
 feats_dir, gt_dir = Path("data/features"), Path("data/gt")
 out = {}
@@ -44,9 +47,13 @@ for fold in ["13a", "13b", "09", "04"]:
                                                    out_of_domain=OUT_OF_DOMAIN)
     else:
         tf, tg = fold_stores(p, fold, feats_dir, gt_dir)
+        init = SYN / "06" / "model.pt"
+        if what == "mixed":   # SYN: a synthetic run's data/: its three sequences join the training set
+            tf, tg = tf + [SYN / "features" / f"{s}.zarr" for s in SYN_SEQS], tg + [SYN / "gt" / f"{s}.zarr" for s in SYN_SEQS]
+            init = None
         mdir = Path(f"data/regimes/{run}/{fold}/model")
         with store.atomic_dir(mdir) as tmp:
-            train_model(p, tf, tg, tmp, init_from=SYN / "06" / "model.pt", checkpoint_dir=Path(f"data/regimes/ck/{run}/{fold}"))
+            train_model(p, tf, tg, tmp, init_from=init, checkpoint_dir=Path(f"data/regimes/ck/{run}/{fold}"))
         pred = load_fold_predictor(mdir / "model.pt", fold, p)
         d = Path(f"data/regimes/{run}/{fold}/eval")
         with store.atomic_dir(d) as tmp:
