@@ -6,7 +6,7 @@ Run from a project checkout whose data/ holds the real leave-one-out's data stag
 (the overrides of the real-loo command, e.g. train.loss=laplace model.prior=guided_fill).
 With --apply the synthetic models are scored as they would correct the real frames (out of their
 training domain they abstain as they ship, meshedup.learn.domain). --tag=NAME writes data/regimes/<regime>_NAME
-(the regime with another synthetic run's models).
+(the regime with another synthetic run's models); --folds=13b,09 runs those folds only.
 
 Regimes:
 synthetic only (the synthetic run's three fold models, trained on synthetic streets) and
@@ -24,7 +24,8 @@ from meshedup.core import store
 
 OUT_OF_DOMAIN = "apply" if "--apply" in sys.argv else "abstain"   # synthetic: score the transfer itself
 TAG = "".join(f"_{a[6:]}" for a in sys.argv if a.startswith("--tag="))   # another SYN: its own folder
-sys.argv = [a for a in sys.argv if a != "--apply" and not a.startswith("--tag=")]
+FOLDS = next((a[8:].split(",") for a in sys.argv if a.startswith("--folds=")), ["13a", "13b", "09", "04"])
+sys.argv = [a for a in sys.argv if a != "--apply" and not a.startswith(("--tag=", "--folds="))]
 OV = ["data.sequences=[13a,13b,'09','04',real]", "folds=[13a,13b,'09','04']",
       "fusion.camera_sdf_trunc=1.5"] + sys.argv[3:]
 p = load_params("params.yaml", OV)
@@ -35,7 +36,7 @@ run = (f"{what}{TAG}/seed{p.train.seed}" if what in ("pretrained", "mixed")    #
        else what + TAG + ("_apply" if OUT_OF_DOMAIN == "apply" else ""))
 feats_dir, gt_dir = Path("data/features"), Path("data/gt")
 out = {}
-for fold in ["13a", "13b", "09", "04"]:
+for fold in FOLDS:
     fs, gs = feats_dir / f"{fold}.zarr", gt_dir / f"{fold}.zarr"
     t0 = time.perf_counter()
     if what == "synthetic":
