@@ -256,10 +256,10 @@ def markdown(result: dict[str, Any]) -> list[str]:
                          f"{_f(h.get('delta1'), 3)} |")
         s, h = first["baseline"].get("surface") or {}, first["baseline"].get("holes") or {}
         lines += ["", f"Pixels: camera surface {s.get('pixels', 0)}, camera holes {h.get('pixels', 0)}.", ""]
-        out = sorted({v["abstains"] for v in transfer.values() if v.get("abstains")})
-        if out:
+        why = sorted({v["abstains"] for v in transfer.values() if v.get("abstains")})
+        if why:
             lines += ["*(abstains)*: the model is out of its training domain (meshedup.learn.domain): "
-                      + "; ".join(out) + ".", ""]
+                      + "; ".join(why) + ".", ""]
         seen = {f: v["seen_in_training"] for f, v in transfer.items() if v.get("seen_in_training")}
         if seen:
             lines += ["*(seen)*: the model was trained on frames of this drive, so its row is not a "

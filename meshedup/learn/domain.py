@@ -12,8 +12,9 @@ prior, holes stay holes. The synthetic default's models on a real drive therefor
 measured surface alone instead of applying a correction learnt for the synthetic stereo
 (measured: they lowered camera-surface δ1 on three of four real sequences, docs/kitti.md).
 This is a rule on recorded provenance, not a test on the pixels: a learnt out-of-distribution
-score (Mahalanobis distance of the encoder's features) did not separate an unseen synthetic
-street from the real sequences (docs/kitti.md, "Out of the training domain").
+score (Mahalanobis distance of the encoder's features) separated real frames from unseen
+synthetic ones for two of the three default models only (docs/kitti.md, "Out of the training
+domain").
 
 Example::
 
@@ -30,12 +31,14 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from meshedup.core import store
-
-SOURCE_DOMAIN = {"synthetic": "synthetic", "kitti": "real", "kitti_raw": "real"}
-"""``data.source`` values (and a feature store's ``source.source``) -> domain."""
+from meshedup.core.config import SOURCES
 
 REAL = "real"
 """The domain of camera data that did not come from the synthetic generator (``meshedup correct``)."""
+
+SOURCE_DOMAIN = {src: "synthetic" if src == "synthetic" else REAL for src in SOURCES}
+"""``data.source`` values (:data:`meshedup.core.config.SOURCES`, also a feature store's
+``source.source``) -> domain: every source but the generator is real camera data."""
 
 
 def model_domains(meta: Mapping[str, Any]) -> frozenset[str] | None:
