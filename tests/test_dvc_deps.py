@@ -205,3 +205,37 @@ def test_bad_cmd_is_reported(cmd: str) -> None:
     dvc = {"stages": {"s": {"cmd": cmd, "deps": []}}}
     with pytest.raises(AssertionError, match="stage 's'"):
         uncovered(dvc)
+
+
+# ----------------------------------------------------------------------------- folder deps and bytecode
+def test_bytecode_does_not_change_folder_deps() -> None:
+    """Python writes ``__pycache__/*.pyc`` beside the modules it imports (unless
+    PYTHONDONTWRITEBYTECODE is set): inside a folder dep, DVC must leave them out of its hash,
+    or importing the package makes every stage depending on that folder stale."""
+    from dvc.repo import Repo
+
+    folders = sorted({d for body in stage_templates(load_dvc()).values() for d in dep_paths(body)
+                      if d.split("/")[0] in PACKAGES and (ROOT / d).is_dir()})
+    assert folders, "dvc.yaml has no folder dep on project code: nothing to check"
+    with Repo(str(ROOT)) as repo:
+        ignore = repo.dvcignore
+        for d in folders:
+            source = next((ROOT / d).glob("*.py"))
+            cache = ROOT / d / "__pycache__"
+            assert ignore.is_ignored_dir(str(cache)), f".dvcignore: {d}/__pycache__ is hashed"
+            assert ignore.is_ignored_file(str(cache / f"{source.stem}.cpython-311.pyc")), d
+            assert ignore.is_ignored_file(str(source.with_suffix(".pyc"))), d
+            assert not ignore.is_ignored_file(str(source)), f".dvcignore hides the source {source}"
+
+
+def test_dvc_reads_yaml_with_the_c_loader() -> None:
+    """pyproject installs ruamel.yaml.clib: DVC's safe loads of params.yaml and dvc.yaml (around
+    every stage) run in C, and give what the pure-Python loader gives on the project's files."""
+    from ruamel.yaml import YAML
+
+    fast, pure = YAML(typ="safe"), YAML(typ="safe", pure=True)
+    assert fast.Parser is not None and fast.Parser.__name__ == "CParser", \
+        "ruamel.yaml.clib is not installed: run .ci/setup (pyproject.toml pins it)"
+    for name in ("params.yaml", "dvc.yaml"):
+        text = (ROOT / name).read_text()
+        assert fast.load(text) == pure.load(text), name
