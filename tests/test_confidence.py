@@ -5,6 +5,7 @@ meshedup.depth.sparsification)."""
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -47,6 +48,17 @@ def test_gate_applies_the_output_only_where_it_exceeds_k_times_its_scale():
     np.testing.assert_array_equal(gate(out, b, 1.0), np.array([0.0, -0.3, 0.05, 0.0], np.float32))
     np.testing.assert_array_equal(gate(out, b, None), 0.0)
     np.testing.assert_array_equal(gate(out, b, float("inf")), 0.0)
+
+
+def test_an_overflowed_scale_is_never_applied():
+    """exp(log b) past float32's range gives b = inf: at k = 0 (\"everywhere\") as at any other
+    k that pixel keeps the prior (0), with no invalid-value warning (0 * inf)."""
+    out = np.array([0.1, -0.3, 0.05], np.float32)
+    b = np.array([0.2, np.inf, 0.01], np.float32)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        np.testing.assert_array_equal(gate(out, b, 0.0), np.array([0.1, 0.0, 0.05], np.float32))
+        np.testing.assert_array_equal(gate(out, b, 1.0), np.array([0.0, 0.0, 0.05], np.float32))
 
 
 ZERO = {"val/rmse_zero": 0.040, "val/delta1_zero": 0.85, "val/delta1_surface_zero": 0.90}
@@ -123,6 +135,36 @@ def test_the_shipped_gate_keeps_the_prior_where_the_network_abstains(stores, tmp
     np.testing.assert_allclose(pr.delta[~pr.applied], prior[~pr.applied], atol=1e-7)
     np.testing.assert_array_equal(pr.delta[pr.applied], pr.raw[pr.applied])
     np.testing.assert_array_equal(p.predict(frames, channels), pr.delta)
+
+
+def test_at_k_zero_the_shipped_model_skips_an_overflowed_scale(stores, tmp_path):
+    """k = 0 ships the network everywhere, except where its scale overflowed (b = inf): there
+    the prior, as validation scored it (gate), not the saturated output."""
+    path = _train(stores, tmp_path, "model.confidence=true", "train.fallback=false")
+    ck = torch.load(path, weights_only=True)
+    ck["gate"]["k"], ck["fallback"] = 0.0, None
+    torch.save(ck, path)
+    p = Predictor.load(path)
+    arr = store.open_group(stores[0] / "06.zarr", "s0.25")["features"]
+    frames, channels = np.asarray(arr[:2]), list(arr.attrs["channels"])
+    assert p.predict_all(frames, channels).applied.all()  # finite scales: everywhere
+    net = p.model
+
+    class Saturated(torch.nn.Module):  # the log-scale channel past float32's exp at one pixel
+        def forward(self, x):
+            y = net(x).clone()
+            y[:, 1, 3, 4] = 200.0
+            return y
+
+    p.model = Saturated()
+    p.model.spec = net.spec
+    pr = p.predict_all(frames, channels)
+    assert np.isinf(pr.scale[:, 3, 4]).all() and not pr.applied[:, 3, 4].any()
+    assert pr.applied.sum() == pr.applied.size - 2
+    inv_c = frames[:, channels.index("invdepth")]
+    prior = inv_c - fill("nearest", inv_c, p.prior.references)
+    np.testing.assert_allclose(pr.delta[:, 3, 4], prior[:, 3, 4], atol=1e-7)
+    np.testing.assert_array_equal(pr.delta[pr.applied], pr.raw[pr.applied])
 
 
 def test_the_gate_is_chosen_at_every_evaluated_scale(tmp_path):

@@ -69,11 +69,15 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
 
 def gate(out: Any, scale: Any, k: float | None) -> Any:
     """The gated network output: ``out`` where ``|out| > k * scale``, else 0 (the prior's
-    correction); ``k`` None (or infinite) gives 0 everywhere, ``k`` 0 the output as it is.
+    correction); ``k`` None (or infinite) gives 0 everywhere, ``k`` 0 the output as it is
+    wherever ``scale`` is finite. A scale that overflowed (``exp`` of the log-scale channel past
+    float32's range: the network's confidence head saturated) is never applied, whatever ``k``.
     ``out`` and ``scale`` (the Laplace scale b of its residual, same units) are numpy arrays."""
     if k is None or not np.isfinite(k):
         return np.zeros_like(out)
-    return np.where(np.abs(out) > k * scale, out, np.zeros_like(out))
+    finite = np.isfinite(scale)
+    keep = finite & (np.abs(out) > k * np.where(finite, scale, 0))
+    return np.where(keep, out, np.zeros_like(out))
 
 
 def serving_model(model: FCRN, device: torch.device, channels_last: bool = False) -> FCRN:
@@ -296,8 +300,9 @@ class Predictor:
                 if b is not None:
                     b[s:s + self.batch] = torch.exp(y[:, 1]).float().cpu().numpy()
         k = self.gate_at(scale)
-        if k == 0.0:
-            gated, applied = out, np.ones(out.shape, bool)
+        if k == 0.0:  # everywhere, as validation scored it (:func:`gate`): not where b overflowed
+            applied = np.ones(out.shape, bool) if b is None else np.isfinite(b)
+            gated = out if applied.all() else np.where(applied, out, np.zeros_like(out))
         else:
             gated = gate(out, b, k) if b is not None else np.zeros_like(out)
             applied = gated != 0

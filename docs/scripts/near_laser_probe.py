@@ -1,0 +1,53 @@
+"""The real folds scored with laser surfaces nearer than NEAR m left out of X (docs/kitti.md).
+
+    .venv/bin/python docs/scripts/near_laser_probe.py NEAR WORKSPACE OUT 13a,13b,09,04 [overrides]
+
+WORKSPACE: a checkout that ran the real leave-one-out (its params.yaml as that run applied it,
+data/features, data/gt, data/models). Copies each fold's ground-truth store to OUT/gt, drops from
+its mask the pixels whose laser inverse depth is above A/NEAR (a laser surface nearer than NEAR
+m: on these drives no Velodyne return that projects into the image is that close, so the laser
+mesh there is a fusion artefact, mostly a car that drove ahead), and scores the fold's shipped
+model with the harness (evaluate_fold) on those stores. The models were trained on the unmasked
+targets; this measures the scoring rule, not a retraining. Prints one row per fold and scale.
+"""
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import zarr
+
+from meshedup.core import store
+from meshedup.core.config import load_params
+from meshedup.eval.evaluate import evaluate_fold
+from meshedup.learn.predict import load_fold_predictor
+
+NEAR, WS, OUT, FOLDS = float(sys.argv[1]), Path(sys.argv[2]), Path(sys.argv[3]), sys.argv[4].split(",")
+p = load_params(WS / "params.yaml", sys.argv[5:])
+A = float(p.data.A)
+print("| fold | scale | near share of X | corrected X | camera surface | strongest reference | inpainting | uncorrected X |")
+print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+for fold in FOLDS:
+    fs, gs = WS / "data/features" / f"{fold}.zarr", OUT / "gt" / f"{fold}.zarr"
+    shutil.rmtree(gs, ignore_errors=True)
+    shutil.copytree(WS / "data/gt" / f"{fold}.zarr", gs)
+    feats, gt = zarr.open_group(fs, mode="r"), zarr.open_group(gs, mode="r+")
+    share = {}
+    for s in p.evaluate.scales:
+        grp = f"s{s}"
+        F = feats[grp]["features"]
+        inv_l = np.asarray(F[:, list(F.attrs["channels"]).index("laser_invdepth")])
+        mask = np.asarray(gt[grp]["mask"])
+        near = (inv_l > A / NEAR) & (mask > 0)
+        share[grp] = near.sum() / max(int((mask > 0).sum()), 1)
+        gt[grp]["mask"][...] = np.where(near, 0, mask).astype(mask.dtype)
+    pred = load_fold_predictor(WS / "data/models" / fold / "model.pt", fold, p)
+    with store.atomic_dir(OUT / "eval" / fold) as tmp:
+        r = evaluate_fold(pred, fold, fs, gs, p, tmp, ablation=False, outputs=[])
+    for grp in share:
+        x, pooled = r[grp], (lambda m: f"{m['rmse']:.4f} / {m['delta1']:.3f}")
+        ref = x["strongest_reference"]
+        print(f"| {fold} | {grp[1:]} | {100 * share[grp]:.2f} % | {pooled(x['corrected']['pooled'])} | "
+              f"{pooled(x['sets']['corrected']['surface'])} (uncorrected {pooled(x['sets']['baseline']['surface'])}) | "
+              f"{ref} {pooled(x[ref]['pooled'])} | {pooled(x['inpaint']['pooled'])} | {pooled(x['baseline']['pooled'])} |",
+              flush=True)
