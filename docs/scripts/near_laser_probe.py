@@ -1,14 +1,16 @@
 """The real folds scored with laser surfaces nearer than NEAR m left out of X (docs/kitti.md).
 
-    .venv/bin/python docs/scripts/near_laser_probe.py NEAR WORKSPACE OUT 13a,13b,09,04 [overrides]
+    .venv/bin/python docs/scripts/near_laser_probe.py NEAR WORKSPACE OUT 13a,13b,09,04 [--retrain] [overrides]
 
 WORKSPACE: a checkout that ran the real leave-one-out (its params.yaml as that run applied it,
 data/features, data/gt, data/models). Copies each fold's ground-truth store to OUT/gt, drops from
 its mask the pixels whose laser inverse depth is above A/NEAR (a laser surface nearer than NEAR
 m: on these drives no Velodyne return that projects into the image is that close, so the laser
 mesh there is a fusion artefact, mostly a car that drove ahead), and scores the fold's shipped
-model with the harness (evaluate_fold) on those stores. The models were trained on the unmasked
-targets; this measures the scoring rule, not a retraining. Prints one row per fold and scale.
+model with the harness (evaluate_fold) on those stores. The shipped models were trained on the
+unmasked targets: that measures the scoring rule alone. With --retrain each fold's model is
+trained anew (the workspace's params, seed included) on its training sequences' masked stores
+(OUT/models/<fold>), so the targets follow the rule too. Prints one row per fold and scale.
 """
 import shutil
 import sys
@@ -18,19 +20,25 @@ import numpy as np
 import zarr
 
 from meshedup.core import store
-from meshedup.core.config import load_params
+from meshedup.core.config import load_params, training_sequences
 from meshedup.eval.evaluate import evaluate_fold
 from meshedup.learn.predict import load_fold_predictor
+from meshedup.learn.train import fold_stores, train_model
 
+RETRAIN = "--retrain" in sys.argv
+sys.argv = [a for a in sys.argv if a != "--retrain"]
 NEAR, WS, OUT, FOLDS = float(sys.argv[1]), Path(sys.argv[2]), Path(sys.argv[3]), sys.argv[4].split(",")
 p = load_params(WS / "params.yaml", sys.argv[5:])
 A = float(p.data.A)
 print("| fold | scale | near share of X | corrected X | camera surface | strongest reference | inpainting | uncorrected X |")
 print("| --- | --- | --- | --- | --- | --- | --- | --- |")
-for fold in FOLDS:
-    fs, gs = WS / "data/features" / f"{fold}.zarr", OUT / "gt" / f"{fold}.zarr"
+
+
+def masked_store(seq: str) -> dict[str, float]:
+    """OUT/gt/<seq>.zarr: the workspace's gt store without the near laser pixels; their share of X."""
+    fs, gs = WS / "data/features" / f"{seq}.zarr", OUT / "gt" / f"{seq}.zarr"
     shutil.rmtree(gs, ignore_errors=True)
-    shutil.copytree(WS / "data/gt" / f"{fold}.zarr", gs)
+    shutil.copytree(WS / "data/gt" / f"{seq}.zarr", gs)
     feats, gt = zarr.open_group(fs, mode="r"), zarr.open_group(gs, mode="r+")
     share = {}
     for s in p.evaluate.scales:
@@ -41,7 +49,19 @@ for fold in FOLDS:
         near = (inv_l > A / NEAR) & (mask > 0)
         share[grp] = near.sum() / max(int((mask > 0).sum()), 1)
         gt[grp]["mask"][...] = np.where(near, 0, mask).astype(mask.dtype)
-    pred = load_fold_predictor(WS / "data/models" / fold / "model.pt", fold, p)
+    return share
+
+
+shares = {seq: masked_store(seq) for seq in training_sequences(p)}  # every fold's training set
+for fold in FOLDS:
+    fs, gs, share = WS / "data/features" / f"{fold}.zarr", OUT / "gt" / f"{fold}.zarr", shares[fold]
+    model_pt = WS / "data/models" / fold / "model.pt"
+    if RETRAIN:
+        tf, tg = fold_stores(p, fold, WS / "data/features", OUT / "gt")
+        with store.atomic_dir(OUT / "models" / fold) as tmp:
+            train_model(p, tf, tg, tmp)
+        model_pt = OUT / "models" / fold / "model.pt"
+    pred = load_fold_predictor(model_pt, fold, p)
     with store.atomic_dir(OUT / "eval" / fold) as tmp:
         r = evaluate_fold(pred, fold, fs, gs, p, tmp, ablation=False, outputs=[])
     for grp in share:
