@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import io
-import statistics
 import time
 from pathlib import Path
 from typing import Callable
@@ -65,8 +64,8 @@ def main() -> None:
     n1, n2 = lock.count("\n"), doubled.count("\n")
     t1, t2 = best_of(lambda: round_trip(lock), args.reps), best_of(lambda: round_trip(doubled), args.reps)
     print(f"1. dvc.lock round trip (ruamel round-trip load + dump, what DVC does after each stage), best of {args.reps}:")
-    print(f"   {args.lock}: {n1} lines, {stages} stages: {t1:.2f} s ({1e3 * t1 / n1 * 1000:.0f} ms per 1,000 lines)")
-    print(f"   doubled: {n2} lines: {t2:.2f} s ({1e3 * t2 / n2 * 1000:.0f} ms per 1,000 lines; {t2 / t1:.2f}x)")
+    print(f"   {args.lock}: {n1} lines, {stages} stages: {t1:.2f} s ({1e6 * t1 / n1:.0f} ms per 1,000 lines)")
+    print(f"   doubled: {n2} lines: {t2:.2f} s ({1e6 * t2 / n2:.0f} ms per 1,000 lines; {t2 / t1:.2f}x)")
 
     print("2. safe load (what DVC uses for params.yaml and dvc.yaml), best of", args.reps)
     pure = YAML(typ="safe", pure=True)
@@ -88,7 +87,6 @@ def main() -> None:
           f"{total / 60:.1f} min of lock round trips "
           f"({total / args.stages:.1f} s per stage; from an empty lock: "
           f"{sum(per_line * per_stage * (i + 1) for i in range(args.stages)) / 60:.1f} min)")
-    print(f"   median line cost over the two locks: {1e6 * statistics.median([t1 / n1, t2 / n2]):.0f} us per line")
 
 
 if __name__ == "__main__":

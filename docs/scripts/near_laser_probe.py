@@ -42,7 +42,7 @@ def masked_store(seq: str) -> dict[str, float]:
     feats, gt = zarr.open_group(fs, mode="r"), zarr.open_group(gs, mode="r+")
     share = {}
     for s in p.evaluate.scales:
-        grp = f"s{s}"
+        grp = store.scale_group(s)
         F = feats[grp]["features"]
         inv_l = np.asarray(F[:, list(F.attrs["channels"]).index("laser_invdepth")])
         mask = np.asarray(gt[grp]["mask"])

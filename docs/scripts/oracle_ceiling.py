@@ -24,6 +24,8 @@ import yaml
 import zarr
 from scipy.ndimage import gaussian_filter
 
+from meshedup.core import store
+
 SIGMAS = (16, 8, 4, 2)
 
 
@@ -39,7 +41,7 @@ def main() -> None:
     ap.add_argument("seqs", nargs="+")
     ap.add_argument("--scale", default="0.25")
     args = ap.parse_args()
-    grp = f"s{args.scale}"
+    grp = store.scale_group(float(args.scale))
     A = float(yaml.safe_load((args.workspace / "params.yaml").read_text())["data"]["A"])
     names = ["uncorrected", "network", "constant"] + [f"smooth {s}" for s in SIGMAS]
     print(f"camera-surface pixels of X, pooled RMSE (1/m) at scale {args.scale}; ratio to uncorrected")
