@@ -210,3 +210,36 @@ def test_params_file_round_trips_through_dvc_set(tmp_path: Path) -> None:
     diff = [(a, b) for a, b in zip(src.read_text().splitlines(), changed.read_text().splitlines()) if a != b]
     assert len(diff) == 1 and diff[0][1].startswith("  epochs: 2") and "#" in diff[0][1]
     assert len(src.read_text().splitlines()) == len(changed.read_text().splitlines())
+
+
+def _documented_runs(name: str) -> dict[str, list[str]]:
+    """The ``-S`` overrides of every ``dvc exp run -n <name>`` command in the README and the
+    docs, by file (a command continued over lines with backslashes)."""
+    import shlex
+
+    root = Path(__file__).resolve().parents[1]
+    found: dict[str, list[str]] = {}
+    for doc in [root / "README.md", *sorted((root / "docs").glob("*.md"))]:
+        text = doc.read_text().replace("\\\n", " ")
+        for line in text.splitlines():
+            words = shlex.split(line.strip()) if f"dvc exp run -n {name} " in line else []
+            if words:
+                found[f"{doc.name}: {line.strip()[:60]}"] = [w for a, w in zip(words, words[1:]) if a == "-S"]
+    return found
+
+
+def test_the_documented_real_leave_one_out_command_loads(tmp_path: Path) -> None:
+    """The README's real leave-one-out command (and docs/kitti.md's copy of it) names keys that
+    exist and values that validate: a mistyped key in the one command users copy would stop
+    their run only after the data stages; README and docs give the same overrides."""
+    runs = _documented_runs("real-loo")
+    readme = [v for k, v in runs.items() if k.startswith("README.md")]
+    assert len(readme) == 1, runs
+    assert all(v == readme[0] for k, v in runs.items() if k.startswith("kitti.md")), runs
+    overrides = [o if not o.startswith("data.real_root=") else f"data.real_root={tmp_path}"
+                 for o in readme[0]]
+    assert any(o.startswith("data.real_root=") for o in overrides), overrides
+    p = load_params(Path(__file__).resolve().parents[1] / "params.yaml", overrides)
+    assert p.folds == ["13a", "13b", "09", "04"] and p.data.real_root == str(tmp_path)
+    with pytest.raises(ConfigError, match="trian"):
+        load_params(Path(__file__).resolve().parents[1] / "params.yaml", [*overrides, "trian.epochs=1"])

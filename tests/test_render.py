@@ -549,3 +549,24 @@ def test_osmesa_platform_gives_the_same_ids() -> None:
     platform, covered, agree = res.stdout.split()
     # one view of ~10k pixels: sub-pixel snapping (see the EGL cross-check) moves a few edges
     assert platform == "osmesa" and int(covered) > 5000 and float(agree) >= 0.998
+
+
+def test_pyrender_draws_with_the_exact_camera_pose_from_the_first_frame() -> None:
+    """pyrender's Node(matrix=...) rebuilds the matrix from a quaternion, a few ulps off; the
+    backend must draw every frame, the first included, with the pose as given, or a frame
+    rendered first (a pool worker's first) differs on edge pixels from the same frame rendered
+    later (seen on a real KITTI frame: one pixel's triangle)."""
+    v, f = fx.grid_plane(2.0, half=6.0, n=7)
+    mesh = mesh_from_arrays(v, f, name="plane")
+    be = open_backend("pyrender", {"camera": mesh, "laser": mesh}, 0.1, 200.0)
+    try:
+        for yaw, t in ((17.3, (0.31, -0.2, 0.7)), (-41.9, (1.3, 0.1, -0.4))):
+            T = _pose(yaw, t)
+            be.render("camera", Camera(K, W, H, T))
+            node = be._cam_node
+            want = T.copy()
+            want[:3, 3] -= be.origin
+            from meshedup.render import gl
+            np.testing.assert_array_equal(be.scene.get_pose(node), want @ gl.CV_TO_GL)
+    finally:
+        be.close()

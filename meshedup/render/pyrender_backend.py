@@ -163,11 +163,14 @@ class PyrenderBackend:
         T = camera.T_world_cam.copy()
         T[:3, 3] -= self.origin
         pose = T @ gl.CV_TO_GL
+        # Always through set_pose, which keeps the matrix as given: a node built with
+        # ``pose=`` rebuilds its matrix from a quaternion (last bits off), so the first frame a
+        # renderer drew, and so which frames a render pool's workers took first, moved pixels
+        # on triangle edges.
         if self._cam_node is None:
-            self._cam_node = self.scene.add(cam, pose=pose)
-        else:
-            self._cam_node.camera = cam
-            self.scene.set_pose(self._cam_node, pose)
+            self._cam_node = self.scene.add(cam)
+        self._cam_node.camera = cam
+        self.scene.set_pose(self._cam_node, pose)
 
     def _show_only(self, key: str) -> None:
         if key not in self._nodes:
