@@ -1,5 +1,6 @@
 """params.yaml composes, validates and rejects bad keys with a message naming them."""
 
+import shlex
 import shutil
 from pathlib import Path
 
@@ -215,8 +216,6 @@ def test_params_file_round_trips_through_dvc_set(tmp_path: Path) -> None:
 def _documented_runs(name: str) -> dict[str, list[str]]:
     """The ``-S`` overrides of every ``dvc exp run -n <name>`` command in the README and the
     docs, by file (a command continued over lines with backslashes)."""
-    import shlex
-
     root = Path(__file__).resolve().parents[1]
     found: dict[str, list[str]] = {}
     for doc in [root / "README.md", *sorted((root / "docs").glob("*.md"))]:

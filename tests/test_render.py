@@ -12,6 +12,7 @@ import pytest
 from meshedup.core.config import load_params
 from meshedup.io.kitti import KittiFormatError
 import render_fixtures as fx
+from meshedup.render import gl
 from meshedup.render.backends import BackendUnavailable, open_backend
 from meshedup.render.camera import Camera, pixel_rays, scale_intrinsics
 from meshedup.core.channels import CHANNELS, ID_CHANNELS
@@ -566,7 +567,6 @@ def test_pyrender_draws_with_the_exact_camera_pose_from_the_first_frame() -> Non
             node = be._cam_node
             want = T.copy()
             want[:3, 3] -= be.origin
-            from meshedup.render import gl
             np.testing.assert_array_equal(be.scene.get_pose(node), want @ gl.CV_TO_GL)
     finally:
         be.close()
