@@ -234,7 +234,8 @@ def test_the_documented_real_leave_one_out_command_loads(tmp_path: Path) -> None
     runs = _documented_runs("real-loo")
     readme = [v for k, v in runs.items() if k.startswith("README.md")]
     assert len(readme) == 1, runs
-    assert all(v == readme[0] for k, v in runs.items() if k.startswith("kitti.md")), runs
+    docs = [v for k, v in runs.items() if k.startswith("kitti.md")]
+    assert docs and all(v == readme[0] for v in docs), runs
     overrides = [o if not o.startswith("data.real_root=") else f"data.real_root={tmp_path}"
                  for o in readme[0]]
     assert any(o.startswith("data.real_root=") for o in overrides), overrides
