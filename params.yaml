@@ -111,6 +111,7 @@ synth:
   moving_cars: 1
   calib_error_deg: 0.1
   stereo_yaw_deg: 0.04   # calibrated to real KITTI (README "Realism"): the real camera mesh lies ~0.002 1/m behind the laser
+  stereo_yaw_spread_deg: 0.0   # domain randomisation: each sequence's yaw uniform in stereo_yaw_deg ± this (docs/kitti.md)
   png_compression: 1
   lidar:
     rings: 128

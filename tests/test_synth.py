@@ -16,7 +16,7 @@ from meshedup.core.errors import InputError
 from meshedup.synth import primitives as prim
 from meshedup.synth import textures as tx
 from meshedup.synth.camera import CameraRig
-from meshedup.synth.generate import check_seeds, generate_sequence, plan_sequence, seed_of
+from meshedup.synth.generate import check_seeds, generate_sequence, plan_sequence, seed_of, stereo_yaw
 from meshedup.synth.lidar import true_T_cam0_velo, written_T_cam0_velo
 from pipeline import synthesize
 
@@ -202,6 +202,33 @@ def test_rectification_error_shifts_the_stereo_pair_by_focal_tan_yaw(tmp_path: P
     err, n_ok = _stereo_warp_error(seq, _cam2_depth(load_params(PARAMS, over), seq), margin=3)
     assert n_ok > 200
     assert err(1.0) < 0.6 * err(0.0) and err(1.0) < err(2.0)
+
+
+def test_stereo_yaw_spread_draws_one_yaw_per_sequence_within_the_range() -> None:
+    """Domain randomisation: spread 0 gives every seed ``stereo_yaw_deg`` exactly; a spread s
+    draws from [yaw - s, yaw + s], the same for the same seed, different between seeds; a
+    negative spread is refused by name."""
+    cfg = load_params(PARAMS, TINY + ["synth.stereo_yaw_deg=0.02"]).synth
+    assert {stereo_yaw(cfg, s) for s in range(20)} == {0.02}
+    cfg = dataclasses.replace(cfg, stereo_yaw_spread_deg=0.05)
+    yaws = [stereo_yaw(cfg, s) for s in range(200)]
+    assert all(-0.03 <= y <= 0.07 for y in yaws)
+    assert min(yaws) < -0.02 and max(yaws) > 0.06          # the draws cover the range
+    assert len(set(yaws)) == 200 and stereo_yaw(cfg, 7) == yaws[7]
+    with pytest.raises(InputError, match="stereo_yaw_spread_deg"):
+        stereo_yaw(dataclasses.replace(cfg, stereo_yaw_spread_deg=-0.01), 0)
+
+
+def test_stereo_yaw_spread_moves_only_the_right_camera(tmp_path: Path, exact_raw: Path) -> None:
+    """The drawn yaw turns image_3 only: image_2, the scans and the poses are byte for byte
+    those of the same sequence without a spread, and meta.json records the yaw drawn."""
+    over = EXACT + ["synth.stereo_yaw_spread_deg=0.5"]
+    meta = _generate(tmp_path / "dr", over)
+    assert meta["stereo_yaw_deg"] == stereo_yaw(load_params(PARAMS, over).synth, meta["seed"]) != 0.0
+    a, b = _files(tmp_path / "dr"), _files(exact_raw)
+    assert sorted(a) == sorted(b)
+    differ = {Path(k).parts[-2] if "sequences" in k else Path(k).name for k in a if a[k] != b[k]}
+    assert differ == {"image_3", kitti.META_FILE}
 
 
 def test_lidar_points_land_on_truth_mesh(exact_raw: Path) -> None:

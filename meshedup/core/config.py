@@ -386,6 +386,11 @@ class SynthConfig:
     """Rectification error: a yaw of the right colour camera, degrees, that calib.txt does not
     record; positive makes every disparity smaller by about ``focal * tan(yaw)`` pixels
     (surfaces appear farther; meshedup.synth.generate.rectification_error)."""
+    stereo_yaw_spread_deg: float
+    """Domain randomisation of the rectification error: each sequence's yaw is ``stereo_yaw_deg
+    + spread * u``, ``u`` uniform in [-1, 1] drawn from the sequence's seed, so the sequences
+    carry different inverse-depth biases, as real drives do (docs/kitti.md, "Domain
+    randomisation"); 0 (the default): every sequence at ``stereo_yaw_deg``. Must be >= 0."""
     png_compression: int
     """zlib level (0-9) of the written PNGs: 1 encodes ~3x faster than 6, files ~15% larger."""
     lidar: SynthLidarConfig

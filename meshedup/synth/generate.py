@@ -36,7 +36,7 @@ from meshedup.synth.scene import Scene, build_scene, truth_mesh
 from meshedup.synth.trajectory import Trajectory, make_centreline, make_trajectory, rotation, travel
 
 # Random streams (independent generators per purpose, so one change does not shift the rest).
-STREAM_LINE, STREAM_TRAJ, STREAM_CALIB, STREAM_IMAGE, STREAM_LIDAR = 1, 2, 3, 4, 5
+STREAM_LINE, STREAM_TRAJ, STREAM_CALIB, STREAM_IMAGE, STREAM_LIDAR, STREAM_YAW = 1, 2, 3, 4, 5, 6
 
 TRUTH_NOTE = ("truth.ply: the static scene (road, curbs, sidewalks, yards, buildings, parked cars, "
               "fences, poles, trees, bushes) in the world frame (cam0 of frame 0), vertex colours = "
@@ -99,6 +99,19 @@ def plan_sequence(cfg: SynthConfig, seq: str) -> SynthPlan:
     T_true = true_T_cam0_velo(cfg)
     calib = make_calib(cfg, written_T_cam0_velo(cfg, np.random.default_rng([seed, STREAM_CALIB])))
     return SynthPlan(seq, seed, traj, scene, calib, T_true)
+
+
+def stereo_yaw(cfg: SynthConfig, seed: int) -> float:
+    """The rectification yaw (degrees) of the sequence with ``seed``: ``cfg.stereo_yaw_deg``, or
+    with ``cfg.stereo_yaw_spread_deg`` > 0 a draw uniform in ``stereo_yaw_deg ± spread`` from the
+    seed's own stream (domain randomisation; the other streams, and so everything else the
+    sequence holds, are the same whatever the spread)."""
+    if not cfg.stereo_yaw_spread_deg >= 0:
+        raise InputError(f"synth.stereo_yaw_spread_deg must be >= 0, got {cfg.stereo_yaw_spread_deg}")
+    if cfg.stereo_yaw_spread_deg == 0:
+        return float(cfg.stereo_yaw_deg)
+    u = np.random.default_rng([seed, STREAM_YAW]).uniform(-1.0, 1.0)
+    return float(cfg.stereo_yaw_deg + cfg.stereo_yaw_spread_deg * u)
 
 
 def rectification_error(yaw_deg: float) -> np.ndarray:
@@ -171,6 +184,7 @@ def generate_sequence(params: Params, seq: str, out_dir: Path,
     check_seeds(cfg, [*synthetic, seq])
     out_dir = Path(out_dir)
     seqd = plan_sequence(cfg, seq)
+    yaw = stereo_yaw(cfg, seqd.seed)
     root = out_dir / "dataset"
     sd = root / "sequences" / seq
     for cam in kitti.CAMERAS:
@@ -185,7 +199,7 @@ def generate_sequence(params: Params, seq: str, out_dir: Path,
     lidar = Lidar(seqd.scene, cfg)
     timer = FrameTimer()
     T_cam0_cam = {cam: rigid_inverse(seqd.calib.T_cam_cam0(cam)) for cam in range(4)}
-    T_cam0_cam[3] = mm(T_cam0_cam[3], rectification_error(cfg.stereo_yaw_deg))
+    T_cam0_cam[3] = mm(T_cam0_cam[3], rectification_error(yaw))
     try:
         gl = rig.gl_renderer()
         for i in wrap(range(cfg.frames)):
@@ -217,6 +231,7 @@ def generate_sequence(params: Params, seq: str, out_dir: Path,
         "frames": cfg.frames,
         "truth": TRUTH_NOTE,
         "T_cam0_velo_true": seqd.T_cam0_velo_true.tolist(),
+        "stereo_yaw_deg": yaw,   # the rectification error this sequence was drawn with
         "layout": seqd.scene.layout,
         "moving_cars": [{"size_lwh": list(c.size), "poses_world": mm(T_W_G[None], c.poses).tolist()}
                         for c in seqd.scene.moving],
