@@ -1,0 +1,103 @@
+"""A fold's seed models averaged into one corrector (a deep ensemble): an experiment run by hand,
+not a stage (docs/kitti.md, "Three seeds averaged").
+
+    .venv/bin/python docs/scripts/real_ensemble.py [folds] [--members 0,1,2] [--json OUT]
+
+Run from a checkout whose data/ holds a finished leave-one-out with `seed_spread` (the members:
+data/models/<fold>/model.pt, seed 0 or train.seed, and data/seeds/<fold>/<seed>/model.pt; by
+default all of them, with --members those seeds only, e.g. 3,4,5). The members' outputs are
+combined per pixel as a mixture of their Laplace distributions: the correction is the members'
+mean, its scale b the mixture's, sqrt(mean(2 b_i^2 + mu_i^2) - mean(mu_i)^2) / sqrt(2) (a
+Laplace of scale b has variance 2 b^2), so members that disagree make the pixel less confident.
+The gate and the fallback are chosen for the ensemble as the train stage chooses them for one
+network (meshedup.learn.train.gate_entry and scale_gates, on the training sequences' validation
+frames; nothing here reads the held-out sequence before scoring). Each fold is scored by the
+evaluation's own harness (evaluate_fold), gated as it would ship and, as a diagnostic,
+ungated (the correction on every pixel)."""
+import argparse
+import json
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from meshedup.core import store
+from meshedup.core.config import load_params
+from meshedup.core.device import select_device
+from meshedup.eval.evaluate import evaluate_fold
+from meshedup.learn.predict import load_fold_predictor
+from meshedup.learn.train import fold_stores, gate_entry, prepare_data, scale_gates
+from meshedup.learn.validation import validate
+
+
+class Ensemble(torch.nn.Module):
+    """The members' (Δ*, log b) outputs as one: the mean Δ* and the log of the mixture's scale."""
+
+    def __init__(self, members):
+        super().__init__()
+        self.members = torch.nn.ModuleList(members)
+        self.spec = members[0].spec
+
+    def forward(self, x):
+        ys = [m(x) for m in self.members]
+        mu = torch.stack([y[:, 0] for y in ys])
+        b = torch.exp(torch.stack([y[:, 1] for y in ys]))
+        mean = mu.mean(0)
+        var = ((2 * b ** 2 + mu ** 2).mean(0) - mean ** 2).clamp(min=torch.finfo(mu.dtype).tiny)
+        return torch.stack([mean, 0.5 * torch.log(var / 2)], 1)
+
+
+ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+ap.add_argument("folds", nargs="*", help="folds to score (default: params.yaml's folds)")
+ap.add_argument("--members", help="the seeds to average, comma-separated (default: every model of the fold)")
+ap.add_argument("--json", type=Path, help="also write every row here")
+args = ap.parse_args()
+params = load_params("params.yaml")
+tp = params.train
+device = select_device(tp.device, tp.threads)
+out = {}
+for fold in args.folds or [str(f) for f in params.folds]:
+    paths = [Path(f"data/models/{fold}/model.pt"), *sorted(Path(f"data/seeds/{fold}").glob("*/model.pt"))]
+    if args.members:
+        want = args.members.split(",")
+        paths = [Path(f"data/models/{fold}/model.pt") if s == str(params.train.seed)
+                 else Path(f"data/seeds/{fold}/{s}/model.pt") for s in want]
+        missing = [str(p) for p in paths if not p.is_file()]
+        if missing:
+            raise SystemExit(f"--members {args.members}: no model at {missing}")
+    members = [load_fold_predictor(mp, fold, params) for mp in paths]
+    pred = members[0]
+    for m, mp in zip(members[1:], paths[1:]):   # one normalisation and one prior for all
+        if not (np.array_equal(m.stats.mean, pred.stats.mean) and np.array_equal(m.stats.std, pred.stats.std)
+                and m.meta["surface_offset"] == pred.meta["surface_offset"] and m.channels == pred.channels):
+            raise SystemExit(f"{mp}: normalisation, prior offset or channels differ from {paths[0]}'s")
+    pred.model = Ensemble([m.model for m in members]).eval()
+    feats, gts = fold_stores(params, fold, Path("data/features"), Path("data/gt"))
+    data = prepare_data(params, feats, gts, pred.channels, pred.prior)
+    ks = list(tp.gate)
+    chosen = gate_entry(validate(pred.model, data.val_loader, device, tp.berhu_c, data.val_depth, ks), tp.fallback)
+    scales = {} if chosen["fallback"] else scale_gates(pred.model, params, feats, gts, pred.channels,
+                                                       pred.prior, data, device, ks)
+    print(fold, f"{len(members)} members; gate k {chosen['k']}", chosen["fallback"] or "",
+          {s: e["fallback"] or e["k"] for s, e in scales.items()}, flush=True)
+    shipped = dict(pred.meta, fallback=chosen["fallback"],
+                   gate={"k": chosen["k"], "rows": chosen["rows"], "scales": scales})
+    for mode, meta in (("gated", shipped), ("ungated", dict(pred.meta, fallback=None, gate={"k": 0.0, "rows": []}))):
+        pred.meta = meta
+        with tempfile.TemporaryDirectory() as tmp:
+            m = evaluate_fold(pred, fold, Path(f"data/features/{fold}.zarr"), Path(f"data/gt/{fold}.zarr"),
+                              params, Path(tmp), ablation=False, outputs=[])
+        for s in [store.scale_group(x) for x in params.evaluate.scales]:
+            ref = m[s]["strongest_reference"]
+            c, su = m[s]["corrected"]["pooled"], m[s]["sets"]["corrected"]["surface"]
+            r, bs = m[s][ref]["pooled"], m[s]["sets"]["baseline"]["surface"]
+            row = dict(rmse=c["rmse"], delta1=c["delta1"], surface_rmse=su["rmse"], surface_delta1=su["delta1"],
+                       reference=ref, reference_rmse=r["rmse"], reference_delta1=r["delta1"],
+                       uncorrected_surface_rmse=bs["rmse"], uncorrected_surface_delta1=bs["delta1"],
+                       margin_pct=100 * (c["rmse"] / r["rmse"] - 1))
+            out[f"{fold} {s} {mode}"] = row
+            print(fold, s, mode, " ".join(f"{k} {v:.5f}" if isinstance(v, float) else f"{k} {v}"
+                                          for k, v in row.items()), flush=True)
+if args.json:
+    args.json.write_text(json.dumps(out, indent=1))
