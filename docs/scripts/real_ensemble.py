@@ -16,16 +16,14 @@ evaluation's own harness (evaluate_fold), gated as it would ship and, as a diagn
 ungated (the correction on every pixel)."""
 import argparse
 import json
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from meshedup.core import store
+from _score import fold_rows   # docs/scripts/_score.py
 from meshedup.core.config import load_params
 from meshedup.core.device import select_device
-from meshedup.eval.evaluate import evaluate_fold
 from meshedup.learn.predict import load_fold_predictor
 from meshedup.learn.train import fold_stores, gate_entry, prepare_data, scale_gates
 from meshedup.learn.validation import validate
@@ -85,17 +83,7 @@ for fold in args.folds or [str(f) for f in params.folds]:
                    gate={"k": chosen["k"], "rows": chosen["rows"], "scales": scales})
     for mode, meta in (("gated", shipped), ("ungated", dict(pred.meta, fallback=None, gate={"k": 0.0, "rows": []}))):
         pred.meta = meta
-        with tempfile.TemporaryDirectory() as tmp:
-            m = evaluate_fold(pred, fold, Path(f"data/features/{fold}.zarr"), Path(f"data/gt/{fold}.zarr"),
-                              params, Path(tmp), ablation=False, outputs=[])
-        for s in [store.scale_group(x) for x in params.evaluate.scales]:
-            ref = m[s]["strongest_reference"]
-            c, su = m[s]["corrected"]["pooled"], m[s]["sets"]["corrected"]["surface"]
-            r, bs = m[s][ref]["pooled"], m[s]["sets"]["baseline"]["surface"]
-            row = dict(rmse=c["rmse"], delta1=c["delta1"], surface_rmse=su["rmse"], surface_delta1=su["delta1"],
-                       reference=ref, reference_rmse=r["rmse"], reference_delta1=r["delta1"],
-                       uncorrected_surface_rmse=bs["rmse"], uncorrected_surface_delta1=bs["delta1"],
-                       margin_pct=100 * (c["rmse"] / r["rmse"] - 1))
+        for s, row in fold_rows(pred, fold, params).items():
             out[f"{fold} {s} {mode}"] = row
             print(fold, s, mode, " ".join(f"{k} {v:.5f}" if isinstance(v, float) else f"{k} {v}"
                                           for k, v in row.items()), flush=True)

@@ -9,12 +9,10 @@ correction applied to every pixel, on the held-out sequence, by the evaluation's
 (meshedup.eval.evaluate.evaluate_fold, no outputs written), against the strongest reference."""
 import argparse
 import json
-import tempfile
 from pathlib import Path
 
-from meshedup.core import store
+from _score import fold_rows   # docs/scripts/_score.py
 from meshedup.core.config import load_params
-from meshedup.eval.evaluate import evaluate_fold
 from meshedup.learn.predict import load_fold_predictor
 
 ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -32,16 +30,7 @@ for fold in args.folds or [str(f) for f in params.folds]:
         pr = load_fold_predictor(mp, fold, params)
         # no fallback, gate k = 0 at every scale (Predictor.gate_at): the correction everywhere
         pr.meta = dict(pr.meta, fallback=None, gate={"k": 0.0, "rows": []})
-        with tempfile.TemporaryDirectory() as tmp:
-            m = evaluate_fold(pr, fold, Path(f"data/features/{fold}.zarr"), Path(f"data/gt/{fold}.zarr"),
-                              params, Path(tmp), ablation=False, outputs=[])
-        for s in [store.scale_group(x) for x in params.evaluate.scales]:
-            ref = m[s]["strongest_reference"]
-            c, su = m[s]["corrected"]["pooled"], m[s]["sets"]["corrected"]["surface"]
-            r, bs = m[s][ref]["pooled"], m[s]["sets"]["baseline"]["surface"]
-            row = dict(rmse=c["rmse"], delta1=c["delta1"], surface_rmse=su["rmse"], surface_delta1=su["delta1"],
-                       reference=ref, reference_rmse=r["rmse"], reference_delta1=r["delta1"],
-                       uncorrected_surface_delta1=bs["delta1"])
+        for s, row in fold_rows(pr, fold, params).items():
             out[f"{fold} {s} seed {seed}"] = row
             print(fold, s, "seed", seed, " ".join(f"{k} {v:.4f}" if isinstance(v, float) else f"{k} {v}"
                                                   for k, v in row.items()), flush=True)

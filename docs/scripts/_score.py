@@ -1,0 +1,26 @@
+"""What the docs scripts print for one model on one fold: the evaluation's own harness
+(meshedup.eval.evaluate.evaluate_fold, no outputs written) reduced to one row per scale."""
+import tempfile
+from pathlib import Path
+
+from meshedup.core import store
+from meshedup.eval.evaluate import evaluate_fold
+
+
+def fold_rows(pred, fold, params):
+    """``{scale group: row}`` for ``pred`` scored on held-out ``fold`` (data/features, data/gt):
+    X RMSE and δ1, the camera surface's, the strongest reference's and the uncorrected
+    surface's, and the margin over the reference in % of its RMSE."""
+    with tempfile.TemporaryDirectory() as tmp:
+        m = evaluate_fold(pred, fold, Path(f"data/features/{fold}.zarr"), Path(f"data/gt/{fold}.zarr"),
+                          params, Path(tmp), ablation=False, outputs=[])
+    rows = {}
+    for s in [store.scale_group(x) for x in params.evaluate.scales]:
+        ref = m[s]["strongest_reference"]
+        c, su = m[s]["corrected"]["pooled"], m[s]["sets"]["corrected"]["surface"]
+        r, bs = m[s][ref]["pooled"], m[s]["sets"]["baseline"]["surface"]
+        rows[s] = dict(rmse=c["rmse"], delta1=c["delta1"], surface_rmse=su["rmse"], surface_delta1=su["delta1"],
+                       reference=ref, reference_rmse=r["rmse"], reference_delta1=r["delta1"],
+                       uncorrected_surface_rmse=bs["rmse"], uncorrected_surface_delta1=bs["delta1"],
+                       margin_pct=100 * (c["rmse"] / r["rmse"] - 1))
+    return rows
