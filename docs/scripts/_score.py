@@ -7,6 +7,12 @@ from meshedup.core import store
 from meshedup.eval.evaluate import evaluate_fold
 
 
+def ungated(meta):
+    """A model's metadata with no fallback and the gate at k = 0 at every scale
+    (Predictor.gate_at): the correction everywhere, a diagnostic."""
+    return dict(meta, fallback=None, gate={"k": 0.0, "rows": []})
+
+
 def fold_rows(pred, fold, params):
     """``{scale group: row}`` for ``pred`` scored on held-out ``fold`` (data/features, data/gt):
     X RMSE and δ1, the camera surface's, the strongest reference's and the uncorrected

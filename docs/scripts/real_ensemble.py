@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from _score import fold_rows   # docs/scripts/_score.py
+from _score import fold_rows, ungated   # docs/scripts/_score.py
 from meshedup.core.config import load_params
 from meshedup.core.device import select_device
 from meshedup.learn.predict import load_fold_predictor
@@ -56,14 +56,14 @@ tp = params.train
 device = select_device(tp.device, tp.threads)
 out = {}
 for fold in args.folds or [str(f) for f in params.folds]:
-    paths = [Path(f"data/models/{fold}/model.pt"), *sorted(Path(f"data/seeds/{fold}").glob("*/model.pt"))]
     if args.members:
-        want = args.members.split(",")
-        paths = [Path(f"data/models/{fold}/model.pt") if s == str(params.train.seed)
-                 else Path(f"data/seeds/{fold}/{s}/model.pt") for s in want]
+        paths = [Path(f"data/models/{fold}/model.pt") if s == str(tp.seed)
+                 else Path(f"data/seeds/{fold}/{s}/model.pt") for s in args.members.split(",")]
         missing = [str(p) for p in paths if not p.is_file()]
         if missing:
             raise SystemExit(f"--members {args.members}: no model at {missing}")
+    else:
+        paths = [Path(f"data/models/{fold}/model.pt"), *sorted(Path(f"data/seeds/{fold}").glob("*/model.pt"))]
     members = [load_fold_predictor(mp, fold, params) for mp in paths]
     pred = members[0]
     for m, mp in zip(members[1:], paths[1:]):   # one normalisation and one prior for all
@@ -81,7 +81,7 @@ for fold in args.folds or [str(f) for f in params.folds]:
           {s: e["fallback"] or e["k"] for s, e in scales.items()}, flush=True)
     shipped = dict(pred.meta, fallback=chosen["fallback"],
                    gate={"k": chosen["k"], "rows": chosen["rows"], "scales": scales})
-    for mode, meta in (("gated", shipped), ("ungated", dict(pred.meta, fallback=None, gate={"k": 0.0, "rows": []}))):
+    for mode, meta in (("gated", shipped), ("ungated", ungated(pred.meta))):
         pred.meta = meta
         for s, row in fold_rows(pred, fold, params).items():
             out[f"{fold} {s} {mode}"] = row

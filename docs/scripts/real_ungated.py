@@ -11,7 +11,7 @@ import argparse
 import json
 from pathlib import Path
 
-from _score import fold_rows   # docs/scripts/_score.py
+from _score import fold_rows, ungated   # docs/scripts/_score.py
 from meshedup.core.config import load_params
 from meshedup.learn.predict import load_fold_predictor
 
@@ -28,8 +28,7 @@ for fold in args.folds or [str(f) for f in params.folds]:
         models += [(p.parent.name, p) for p in sorted(Path(f"data/seeds/{fold}").glob("*/model.pt"))]
     for seed, mp in models:
         pr = load_fold_predictor(mp, fold, params)
-        # no fallback, gate k = 0 at every scale (Predictor.gate_at): the correction everywhere
-        pr.meta = dict(pr.meta, fallback=None, gate={"k": 0.0, "rows": []})
+        pr.meta = ungated(pr.meta)   # the correction everywhere
         for s, row in fold_rows(pr, fold, params).items():
             out[f"{fold} {s} seed {seed}"] = row
             print(fold, s, "seed", seed, " ".join(f"{k} {v:.4f}" if isinstance(v, float) else f"{k} {v}"
