@@ -439,6 +439,7 @@ train:
   loss: berhu   # or laplace: the confidence's likelihood trains the correction too (needs model.confidence)
   berhu_c: 0.2
   seed: 0
+  members: 1   # networks averaged per model (a deep ensemble; member i has seed seed * members + i)
   num_workers: 0
   threads: 2
   val_fraction: 0.1

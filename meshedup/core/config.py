@@ -628,6 +628,13 @@ class TrainConfig:
     """BerHu threshold as a fraction of the batch's max absolute error."""
     seed: int
     """Seed for weights, crops and shuffling."""
+    members: int
+    """Networks trained per model and averaged into one corrector (a deep ensemble): member i
+    is trained as a single network with seed ``seed * members + i`` (so seeds 0, 1, 2 with
+    ``members: 3`` give the members 0-2, 3-5 and 6-8); per pixel the correction is the
+    members' mean and its confidence the scale of the mixture of their Laplace distributions,
+    lower where members disagree; gate and fallback are chosen for the average
+    (meshedup.learn.model.Ensemble). 1 = one network."""
     num_workers: int
     """DataLoader worker processes."""
     threads: int
@@ -1025,6 +1032,8 @@ def _check(p: Params, path: Path) -> None:
                           f"everywhere), got {p.train.gate}")
     if p.train.loss not in TRAIN_LOSSES:
         raise ConfigError(f"{path}: train.loss must be one of {list(TRAIN_LOSSES)}, got '{p.train.loss}'")
+    if not p.train.members >= 1:
+        raise ConfigError(f"{path}: train.members must be >= 1 (networks averaged per model), got {p.train.members}")
     if p.train.gate_on not in GATE_ON:
         raise ConfigError(f"{path}: train.gate_on must be one of {list(GATE_ON)}, got '{p.train.gate_on}'")
     if p.train.loss == "laplace" and not p.model.confidence:

@@ -336,6 +336,48 @@ def model_from_config(cfg: "ModelConfig", in_channels: int) -> FCRN:
     return build_model(in_channels, cfg.width, cfg.blocks, cfg.crelu, cfg.refine, cfg.skips, cfg.confidence)
 
 
+class Ensemble(nn.Module):
+    """Networks of one spec averaged into one (a deep ensemble, ``train.members``; Lakshminarayanan
+    et al. 2017), with an FCRN's interface (``spec``, the same output channels).
+
+    Output channel 0 is the members' mean correction. With ``spec.confidence`` channel 1 is the
+    log scale of the mixture of the members' Laplace distributions (mean μ_i, scale b_i; a
+    Laplace of scale b has variance 2 b²): b = sqrt(mean(2 b_i² + μ_i²) − mean(μ_i)²) / √2, so a
+    pixel where members disagree is less confident than any of them says it is."""
+
+    def __init__(self, members: Sequence[nn.Module]) -> None:
+        super().__init__()
+        if len(members) < 2:
+            raise InputError(f"an ensemble needs two or more members, got {len(members)}")
+        specs = {m.spec for m in members}
+        if len(specs) != 1:
+            raise InputError(f"ensemble members differ in their spec: {sorted(map(str, specs))}")
+        self.members = nn.ModuleList(members)
+
+    @property
+    def spec(self) -> FCRNSpec:
+        return self.members[0].spec
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        ys = torch.stack([m(x) for m in self.members])   # (K, N, C, H, W)
+        mu = ys[:, :, 0]
+        mean = mu.mean(0)
+        if not self.spec.confidence:
+            return mean[:, None]
+        b = torch.exp(ys[:, :, 1])
+        var = ((2 * b ** 2 + mu ** 2).mean(0) - mean ** 2).clamp(min=torch.finfo(mu.dtype).tiny)
+        return torch.stack([mean, 0.5 * torch.log(var / 2)], 1)
+
+
+def member_states(state_dict: dict[str, torch.Tensor], members: int) -> list[dict[str, torch.Tensor]]:
+    """The members' own state dicts in a ``model.pt``'s ``state_dict`` (``members`` of them, keys
+    ``members.<i>.``; one network's as it is)."""
+    if members == 1:
+        return [state_dict]
+    return [{k[len(f"members.{i}."):]: v for k, v in state_dict.items() if k.startswith(f"members.{i}.")}
+            for i in range(members)]
+
+
 def count_parameters(model: nn.Module) -> int:
     """Trainable parameters (BN running statistics are buffers, not counted)."""
     return sum(p.numel() for p in model.parameters() if p.requires_grad)
@@ -351,6 +393,8 @@ def fold_batchnorm(model: nn.Module) -> nn.Module:
     """
     import copy
 
+    if isinstance(model, Ensemble):
+        return Ensemble([fold_batchnorm(x) for x in model.members]).eval()
     m = copy.deepcopy(model).eval()
 
     def fold(conv: nn.Conv2d, bn: nn.BatchNorm2d) -> None:

@@ -5,6 +5,8 @@
 
 - ``format``: ``"meshedup-fcrn/1"``;
 - ``state_dict``: FCRN weights; ``spec``: :class:`meshedup.learn.model.FCRNSpec` as a dict;
+  ``members``: networks averaged (``train.members``; more than 1: ``state_dict`` is a
+  :class:`meshedup.learn.model.Ensemble`'s, keys ``members.<i>.``, each member of ``spec``);
 - ``features``: feature groups (``data.features`` it was trained with); ``channels``: the
   network's input channel names, in order (the features' channels, then with a prior
   :data:`meshedup.learn.prior.PRIOR_CHANNELS`); ``norm``: :class:`meshedup.learn.data.NormStats` as a dict;
@@ -44,7 +46,7 @@ from meshedup.learn.data import DataError, NormStats, expand_features
 from meshedup.core import store
 from meshedup.core.errors import InputError
 from meshedup.learn.prior import PRIOR_CHANNELS, Prior, input_channels
-from meshedup.learn.model import FCRN, FCRNSpec, STRIDE, fold_batchnorm
+from meshedup.learn.model import FCRN, Ensemble, FCRNSpec, STRIDE, fold_batchnorm
 from meshedup.core.channels import FEATURES
 
 if TYPE_CHECKING:
@@ -80,7 +82,7 @@ def gate(out: Any, scale: Any, k: float | None) -> Any:
     return np.where(keep, out, np.zeros_like(out))
 
 
-def serving_model(model: FCRN, device: torch.device, channels_last: bool = False) -> FCRN:
+def serving_model(model: FCRN | Ensemble, device: torch.device, channels_last: bool = False) -> FCRN:
     """The network as :class:`Predictor` runs it: BatchNorm folded (:func:`fold_batchnorm`), in
     eval mode on ``device``, in channels-last memory if ``channels_last`` (a copy; ``model``
     is unchanged)."""
@@ -107,7 +109,7 @@ class Predictor:
             Predictor of its own, which :meth:`predict_all` and :meth:`gate_at` hand their frames to.
     """
 
-    model: FCRN
+    model: FCRN | Ensemble
     features: list[str]
     channels: list[str]
     scale: float
@@ -144,8 +146,12 @@ class Predictor:
         spec = FCRNSpec.from_dict(ckpt["spec"])
         if spec.in_channels != len(channels):
             raise DataError(f"{model_pt}: network has {spec.in_channels} inputs, {len(channels)} channels")
-        model = FCRN(spec)
-        model.load_state_dict(ckpt["state_dict"])
+        k = int(ckpt.get("members", 1))
+        model = FCRN(spec) if k == 1 else Ensemble([FCRN(spec) for _ in range(k)])
+        try:
+            model.load_state_dict(ckpt["state_dict"])
+        except RuntimeError as exc:   # missing or unexpected keys, wrong shapes
+            raise DataError(f"{model_pt}: weights do not match its spec and {k} member(s): {exc}") from exc
         dev = torch.device(device)
         model = serving_model(model, dev, channels_last)
         meta = {k: ckpt.get(k) for k in ("train_sequences", "history", "params", "A", "surface_offset",

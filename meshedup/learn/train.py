@@ -62,7 +62,7 @@ from meshedup.learn.data import (CropDataset, DataError, FrameDataset, SequenceF
                                  expand_features, split_frames)
 from meshedup.learn.distributed import Dist, broadcast_buffers, broadcast_object, init_dist, reduce_mean
 from meshedup.learn.losses import berhu, laplace_nll
-from meshedup.learn.model import FCRN, INPUT_CONVS, count_parameters, model_from_config
+from meshedup.learn.model import FCRN, INPUT_CONVS, Ensemble, count_parameters, member_states, model_from_config
 from meshedup.learn.predict import MODEL_FORMAT, load_checkpoint
 from meshedup.learn.prior import PRIOR_CHANNELS, Prior, input_channels
 from meshedup.learn.validation import ValDepth, choose_gate, validate, validate_pooled
@@ -74,8 +74,9 @@ log = logging.getLogger("meshedup.learn.train")
 class TrainResult:
     """What :func:`train_model` returns (on every rank)."""
 
-    model: FCRN
-    """The trained network (unwrapped, eval mode, on CPU)."""
+    model: FCRN | Ensemble
+    """The trained network (unwrapped, eval mode, on CPU); with ``train.members``, the members
+    averaged (:class:`meshedup.learn.model.Ensemble`; of a run stopped early, the last member trained)."""
     history: list[dict[str, float]] = field(default_factory=list)
     """Per-epoch metrics, as logged."""
     model_path: Path | None = None
@@ -92,12 +93,14 @@ class TrainResult:
     """How validation scores this network's δ1 (:class:`meshedup.learn.validation.ValDepth`)."""
 
 
-def _init_from(model: FCRN, path: Path, channels: Sequence[str]) -> None:
-    """Copy weights from another model.pt. The convolutions that read the network input
+def _init_from(model: FCRN, path: Path, channels: Sequence[str], member: int = 0) -> None:
+    """Copy weights from another model.pt (of an ensemble, ``train.members``: member
+    ``member`` modulo its members). The convolutions that read the network input
     (:data:`meshedup.learn.model.INPUT_CONVS`, whose last input channels are the features) have
     those channels mapped by name; a channel the old model lacks starts at zero weight."""
     ckpt = load_checkpoint(path)
-    old = ckpt["state_dict"]
+    k = int(ckpt.get("members", 1))
+    old = member_states(ckpt["state_dict"], k)[member % k]
     old_channels = list(ckpt["channels"])
     own = model.state_dict()
     for k, v in old.items():
@@ -312,7 +315,7 @@ def train_epoch(net: torch.nn.Module, crops: CropDataset, epoch: int, params: Pa
     return float(np.mean(losses)) if losses else 0.0
 
 
-def model_payload(model: FCRN, params: Params, features: Sequence[str], channels: Sequence[str],
+def model_payload(model: FCRN | Ensemble, params: Params, features: Sequence[str], channels: Sequence[str],
                   stats: Any, history: Sequence[dict[str, float]], feature_stores: Sequence[Path],
                   init_from: Path | None, world: int,
                   surface_offset: dict[str, float] | None = None,
@@ -334,6 +337,7 @@ def model_payload(model: FCRN, params: Params, features: Sequence[str], channels
     pdict = to_dict(params)
     return {
         "format": MODEL_FORMAT, "state_dict": model.state_dict(), "spec": model.spec.to_dict(),
+        "members": len(model.members) if isinstance(model, Ensemble) else 1,
         "features": list(features), "channels": list(channels), "norm": stats.to_dict(),
         "prior": params.model.prior, "references": pdict["references"],
         "relative": bool(params.model.relative), **(prior.checkpoint_entries() if prior else {}),
@@ -359,6 +363,77 @@ def offset_check_args(params: Params) -> tuple[list[float], float, float]:
 
 
 # ----------------------------------------------------------------------------- training
+def member_params(params: Params) -> list[Params]:
+    """The params each member of a ``train.members`` ensemble is trained with: ``train.seed``
+    ``seed * members + i`` for member i, ``members`` 1 (one network: the params as they are)."""
+    tp = params.train
+    if tp.members == 1:
+        return [params]
+    return [replace(params, train=replace(tp, seed=tp.seed * tp.members + i, members=1)) for i in range(tp.members)]
+
+
+def _fit(params: Params, crops: CropDataset, data: TrainData, channels: Sequence[str], features: Sequence[str],
+         schedule: tuple[int, int, float], feature_stores: Sequence[Path], gt_stores: Sequence[Path],
+         init_from: Path | None, member: int, d: Dist, device: torch.device, checkpoint_dir: Path,
+         stop_after: int | None, callbacks: Sequence[TrainCallback]) -> tuple[FCRN, list[dict[str, float]], int, bool]:
+    """One network's schedule (``params.train.seed``), resumed from ``<checkpoint_dir>/last.pt``
+    where its fingerprint matches: ``(network on CPU in eval mode, history, epochs run by this
+    call, finished)``. ``member``: which member of ``init_from``'s ensemble it starts from."""
+    tp = params.train
+    n_epochs, n_low, lr0 = schedule
+    total = n_epochs + n_low
+    torch.manual_seed(tp.seed)
+    model = model_from_config(params.model, len(channels))
+    if init_from:
+        _init_from(model, Path(init_from), channels, member)
+    model.to(device)
+    log.info("model: %d parameters (width %g, blocks %s, seed %d)", count_parameters(model),
+             params.model.width, list(params.model.blocks), tp.seed)
+    optim = torch.optim.Adam(model.parameters(), lr=lr0, weight_decay=tp.weight_decay)
+    gamma = tp.lr_low / lr0 if lr0 > 0 else 1.0
+    sched = torch.optim.lr_scheduler.MultiStepLR(optim, milestones=[n_epochs], gamma=gamma)
+    fingerprint = run_fingerprint(params, features, schedule, feature_stores, gt_stores, init_from, d.world)
+    ckpt_path = checkpoint_dir / CHECKPOINT_NAME
+    start, history = resume(ckpt_path, fingerprint, model, optim, sched, announce=d.main)
+
+    net: torch.nn.Module = model
+    if d.world > 1:
+        net = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None)
+    cbs = list(callbacks) if d.main else []
+    for cb in cbs:
+        cb.on_start(history)
+    run = 0
+    for epoch in range(start, total):
+        if stop_after is not None and run >= stop_after:
+            break
+        te = time.perf_counter()
+        loss = train_epoch(net, crops, epoch, params, d, optim, device)
+        metrics = {"train/loss": reduce_mean(loss, d, device), "lr": float(optim.param_groups[0]["lr"])}
+        sched.step()
+        broadcast_buffers(model, d)
+        if d.main:
+            metrics.update(validate(model, data.val_loader, device, tp.berhu_c, data.val_depth))
+            metrics["epoch_s"] = time.perf_counter() - te
+            history.append(metrics)
+            save_atomic({"model": model.state_dict(), "optimizer": optim.state_dict(),
+                         "scheduler": sched.state_dict(), "epoch": epoch + 1, "rng": rng_state(),
+                         "history": history, "fingerprint": fingerprint}, ckpt_path)
+            log.info("epoch %d/%d: %s", epoch + 1, total,
+                     ", ".join(f"{k} {v:.4g}" for k, v in metrics.items()))
+            for cb in cbs:
+                cb.on_epoch(epoch, metrics)
+        if d.world > 1:
+            dist.barrier()
+        run += 1
+    finished = (start + run) >= total
+    if d.world > 1:
+        history = broadcast_object(history, d)
+    for cb in cbs:
+        cb.on_end()
+    return model.cpu().eval(), history, run, finished
+
+
 def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Sequence[Path],
                 out_dir: Path, features: Sequence[str] | None = None,
                 init_from: Path | None = None, epochs: int | None = None,
@@ -424,57 +499,27 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
         raise DataError(f"train.batch_size={tp.batch_size} is not divisible by WORLD_SIZE={d.world}")
     try:
         data = prepare_data(params, feature_stores, gt_stores, channels, prior)
-        torch.manual_seed(tp.seed)
-        model = model_from_config(params.model, len(channels))
-        if init_from:
-            _init_from(model, Path(init_from), channels)
-        model.to(device)
-        log.info("model: %d parameters (width %g, blocks %s)", count_parameters(model),
-                 params.model.width, list(params.model.blocks))
-        optim = torch.optim.Adam(model.parameters(), lr=lr0, weight_decay=tp.weight_decay)
-        gamma = tp.lr_low / lr0 if lr0 > 0 else 1.0
-        sched = torch.optim.lr_scheduler.MultiStepLR(optim, milestones=[n_epochs], gamma=gamma)
-        fingerprint = run_fingerprint(params, features, (n_epochs, n_low, lr0), feature_stores, gt_stores,
-                                      init_from, d.world)
-        ckpt_path = checkpoint_dir / CHECKPOINT_NAME
-        start, history = resume(ckpt_path, fingerprint, model, optim, sched, announce=d.main)
-
-        net: torch.nn.Module = model
-        if d.world > 1:
-            net = torch.nn.parallel.DistributedDataParallel(
-                model, device_ids=[device.index] if device.type == "cuda" else None)
-        cbs = list(callbacks) if d.main else []
-        for cb in cbs:
-            cb.on_start(history)
+        schedule = (n_epochs, n_low, lr0)
+        nets: list[FCRN] = []
+        history: list[dict[str, float]] = []
         run = 0
-        for epoch in range(start, total):
-            if stop_after is not None and run >= stop_after:
+        for i, member in enumerate(member_params(params)):
+            mt = member.train
+            crops = data.crops if tp.members == 1 else CropDataset(
+                data.sources, data.train_frames, data.stats, mt.crop_height, mt.crop_width,
+                mt.crops_per_frame, mt.seed, mt.hflip)
+            left = None if stop_after is None else stop_after - run
+            net, hist, ran, finished = _fit(member, crops, data, channels, features, schedule, feature_stores,
+                                            gt_stores, init_from, i, d, device,
+                                            checkpoint_dir if tp.members == 1 else checkpoint_dir / f"m{i}",
+                                            left, callbacks if i == 0 else ())
+            run += ran
+            nets.append(net)
+            history += hist if tp.members == 1 else [dict(h, member=i) for h in hist]
+            if not finished:
                 break
-            te = time.perf_counter()
-            loss = train_epoch(net, data.crops, epoch, params, d, optim, device)
-            metrics = {"train/loss": reduce_mean(loss, d, device), "lr": float(optim.param_groups[0]["lr"])}
-            sched.step()
-            broadcast_buffers(model, d)
-            if d.main:
-                metrics.update(validate(model, data.val_loader, device, tp.berhu_c, data.val_depth))
-                metrics["epoch_s"] = time.perf_counter() - te
-                history.append(metrics)
-                save_atomic({"model": model.state_dict(), "optimizer": optim.state_dict(),
-                              "scheduler": sched.state_dict(), "epoch": epoch + 1, "rng": rng_state(),
-                              "history": history, "fingerprint": fingerprint}, ckpt_path)
-                log.info("epoch %d/%d: %s", epoch + 1, total,
-                         ", ".join(f"{k} {v:.4g}" for k, v in metrics.items()))
-                for cb in cbs:
-                    cb.on_epoch(epoch, metrics)
-            if d.world > 1:
-                dist.barrier()
-            run += 1
-        finished = (start + run) >= total
-        if d.world > 1:
-            history = broadcast_object(history, d)
-        result = TrainResult(model.cpu().eval(), history, None, run, finished, data.stats, prior, data.val_depth)
-        for cb in cbs:
-            cb.on_end()
+        model: FCRN | Ensemble = nets[0] if tp.members == 1 else Ensemble(nets) if finished else nets[-1]
+        result = TrainResult(model, history, None, run, finished, data.stats, prior, data.val_depth)
         ks = list(tp.gate) if model.spec.confidence else []
         cv = None
         if finished and tp.gate_on == "sequences":
@@ -486,9 +531,10 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
                                               *offset_check_args(params))
             if cv is not None:  # chosen on the training sequences the cross-validation held out
                 val = cv["scales"].get(store.scale_group(tp.scale), {})
-            else:  # chosen on the shipped network's validation frames
-                val = (validate(model, data.val_loader, device, tp.berhu_c, data.val_depth, ks) if ks
-                       else (history[-1] if history else {}))
+            elif ks or isinstance(model, Ensemble):  # on the shipped network's validation frames
+                val = validate(model, data.val_loader, device, tp.berhu_c, data.val_depth, ks)
+            else:  # its last epoch's scores
+                val = history[-1] if history else {}
             chosen = gate_entry(val, tp.fallback)
             k, why = chosen["k"], chosen["fallback"]
             on = "held-out training sequences" if cv is not None else "validation frames"
