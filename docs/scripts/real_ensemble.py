@@ -1,5 +1,6 @@
 """A fold's seed models averaged into one corrector (a deep ensemble): an experiment run by hand,
-not a stage (docs/kitti.md, "Three seeds averaged").
+not a stage (docs/kitti.md, "Three seeds averaged"): it averages models already trained alone;
+the train stage's ``train.members`` trains an average as one model.
 
     .venv/bin/python docs/scripts/real_ensemble.py [folds] [--members 0,1,2] [--json OUT]
 
@@ -19,31 +20,14 @@ import json
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from _score import fold_rows, ungated   # docs/scripts/_score.py
 from meshedup.core.config import load_params
 from meshedup.core.device import select_device
+from meshedup.learn.model import Ensemble
 from meshedup.learn.predict import load_fold_predictor
 from meshedup.learn.train import fold_stores, gate_entry, prepare_data, scale_gates
 from meshedup.learn.validation import validate
-
-
-class Ensemble(torch.nn.Module):
-    """The members' (Δ*, log b) outputs as one: the mean Δ* and the log of the mixture's scale."""
-
-    def __init__(self, members):
-        super().__init__()
-        self.members = torch.nn.ModuleList(members)
-        self.spec = members[0].spec
-
-    def forward(self, x):
-        ys = [m(x) for m in self.members]
-        mu = torch.stack([y[:, 0] for y in ys])
-        b = torch.exp(torch.stack([y[:, 1] for y in ys]))
-        mean = mu.mean(0)
-        var = ((2 * b ** 2 + mu ** 2).mean(0) - mean ** 2).clamp(min=torch.finfo(mu.dtype).tiny)
-        return torch.stack([mean, 0.5 * torch.log(var / 2)], 1)
 
 
 ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

@@ -106,11 +106,12 @@ def open_inputs(model: Path, mesh: Path, images: Path, *, calib: Path | None = N
 
 def model_card(meta: dict[str, Any], scale: float) -> dict[str, Any]:
     """What ``model.pt`` says of itself: training sequences, scale, the gate and why it falls
-    back (if it does), the last epoch's validation scores against its prior's (``_zero``), and
-    the params it was trained with. Held-out scores are the evaluate stage's, not in here."""
+    back (if it does), the validation scores the gate was chosen on against its prior's
+    (``_zero``; of a model without them, its last epoch's), and the params it was trained with.
+    Held-out scores are the evaluate stage's, not in here."""
     hist = meta.get("history") or []
-    val = {k: v for k, v in (hist[-1] if hist else {}).items() if k.startswith("val/")}
     gate = meta.get("gate") or {}
+    val = {k: v for k, v in (gate.get("scores") or (hist[-1] if hist else {})).items() if k.startswith("val/")}
     return {"train_sequences": [Path(str(s)).name.removesuffix(".zarr") for s in meta.get("train_sequences") or []],
             "scale": float(scale), "gate_k": None if meta.get("fallback") else gate.get("k", 0.0),
             "fallback": meta.get("fallback"), "validation": val,
