@@ -2,11 +2,12 @@
 not a stage (docs/kitti.md, "Three seeds averaged"): it averages models already trained alone;
 the train stage's ``train.members`` trains an average as one model.
 
-    .venv/bin/python docs/scripts/real_ensemble.py [folds] [--members 0,1,2] [--json OUT]
+    .venv/bin/python docs/scripts/real_ensemble.py [folds] [--members 0,1,2] [--gate 0,0.1,0.5] [--json OUT]
 
 Run from a checkout whose data/ holds a finished leave-one-out with `seed_spread` (the members:
 data/models/<fold>/model.pt, seed 0 or train.seed, and data/seeds/<fold>/<seed>/model.pt; by
-default all of them, with --members those seeds only, e.g. 3,4,5). The members' outputs are
+default all of them, with --members those seeds only, e.g. 3,4,5; one model is scored as it is,
+its gate chosen again). --gate: other candidate k than train.gate. The members' outputs are
 combined per pixel as a mixture of their Laplace distributions: the correction is the members'
 mean, its scale b the mixture's, sqrt(mean(2 b_i^2 + mu_i^2) - mean(mu_i)^2) / sqrt(2) (a
 Laplace of scale b has variance 2 b^2), so members that disagree make the pixel less confident.
@@ -33,9 +34,10 @@ from meshedup.learn.validation import validate
 ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
 ap.add_argument("folds", nargs="*", help="folds to score (default: params.yaml's folds)")
 ap.add_argument("--members", help="the seeds to average, comma-separated (default: every model of the fold)")
+ap.add_argument("--gate", help="the gate's candidate k, comma-separated (default: train.gate)")
 ap.add_argument("--json", type=Path, help="also write every row here")
 args = ap.parse_args()
-params = load_params("params.yaml")
+params = load_params("params.yaml", [f"train.gate=[{args.gate}]"] if args.gate else [])
 tp = params.train
 device = select_device(tp.device, tp.threads)
 out = {}
@@ -54,7 +56,8 @@ for fold in args.folds or [str(f) for f in params.folds]:
         if not (np.array_equal(m.stats.mean, pred.stats.mean) and np.array_equal(m.stats.std, pred.stats.std)
                 and m.meta["surface_offset"] == pred.meta["surface_offset"] and m.channels == pred.channels):
             raise SystemExit(f"{mp}: normalisation, prior offset or channels differ from {paths[0]}'s")
-    pred.model = Ensemble([m.model for m in members]).eval()
+    if len(members) > 1:   # one model (itself a train.members average, or alone): its gate chosen again
+        pred.model = Ensemble([m.model for m in members]).eval()
     feats, gts = fold_stores(params, fold, Path("data/features"), Path("data/gt"))
     data = prepare_data(params, feats, gts, pred.channels, pred.prior)
     ks = list(tp.gate)
