@@ -419,9 +419,17 @@ train:
   fallback: true
   gate_on: frames   # what gate and fallback are chosen on: frames (each training sequence's last val_fraction) or sequences (each held out in turn; one training more each)
   # apply the correction where |r| > k b (b: its confidence's expected error); k chosen on
-  # validation frames among these (0 = everywhere), at each evaluated scale on its own
+  # validation frames among these (0 = everywhere), at each evaluated scale on its own; fine
+  # below 0.5, where the real models' |r| / b lies (docs/kitti.md, "Averaged in the train stage")
   gate:
   - 0.0
+  - 0.05
+  - 0.1
+  - 0.15
+  - 0.2
+  - 0.25
+  - 0.3
+  - 0.4
   - 0.5
   - 1.0
   - 1.5
