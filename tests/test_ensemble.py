@@ -149,3 +149,13 @@ def test_members_that_do_not_match_the_weights_are_refused(trained, tmp_path: Pa
     torch.save(ckpt, bad)
     with pytest.raises(DataError, match=str(bad)):
         Predictor.load(bad)
+
+
+def test_the_report_says_a_seed_is_an_average() -> None:
+    from meshedup.report.summary import seed_lines
+
+    summary = {"seeds": {"folds": {"06": {"seeds": [0, 1, 2], "train_seed": 0}}, "mean": {}}}
+    one = "\n".join(seed_lines(summary, ["06"], ["s0.25"]))
+    three = "\n".join(seed_lines(summary, ["06"], ["s0.25"], members=3))
+    assert "average" not in one
+    assert "an average of 3 networks" in three and "seeds 3s to 3s + 2" in three

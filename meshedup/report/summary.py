@@ -313,10 +313,12 @@ def _beyond(m: Mapping[str, Any], nd: int) -> str:
     return f"{m['margin']:+.{nd}f} ({tag})"
 
 
-def seed_lines(summary: Mapping[str, Any], folds: Sequence[str], scales: Sequence[str]) -> list[str]:
+def seed_lines(summary: Mapping[str, Any], folds: Sequence[str], scales: Sequence[str],
+               members: int = 1) -> list[str]:
     """The spread over training seeds (meshedup.eval.seeds): each seed's RMSE and δ1 on X, their
     mean ± sd, and the margin of the mean over the fold's strongest reference, called beyond the
-    spread only where it exceeds 2 sd. Empty without the evaluate stage's seeds.json."""
+    spread only where it exceeds 2 sd. ``members`` (``train.members``) > 1: each seed's model is
+    an average of that many networks, which the text says. Empty without the evaluate stage's seeds.json."""
     sp = summary.get("seeds")
     if not sp:
         return []
@@ -326,6 +328,9 @@ def seed_lines(summary: Mapping[str, Any], folds: Sequence[str], scales: Sequenc
            "from `seed_spread`, stage seeds), all scored alike on the held-out sequence." if len(seeds) > 1 else
            f"One training seed ({ship}), so no spread: `dvc exp run -S 'seed_spread=[1,2]'` trains every fold "
            "with two more (stage seeds) and fills the columns below.")
+    if members > 1:
+        who += (f" Each seed's model is an average of {members} networks (`train.members`: seed s averages "
+                f"the networks of seeds {members}s to {members}s + {members - 1}), so the spread is over averages.")
     L = ["### Over training seeds", "",
          who + " *vs reference*: the strongest reference minus the network's mean "
          "(RMSE; δ1: the network's mean minus the reference's), positive = the network is better; *yes* "
@@ -415,7 +420,7 @@ def markdown(summary: Mapping[str, Any], params: Params, figures: Mapping[str, A
     L.append("")
     L += bootstrap_lines(summary, folds, scales, params)
     L += confidence_lines(summary, folds, scales)
-    L += seed_lines(summary, folds, scales)
+    L += seed_lines(summary, folds, scales, params.train.members)
     c = summary["checks"]
     verdict = "yes" if c["corrected_beats_baseline_every_fold"] else "**no**"
     fails = [f"{f} ({', '.join(k for k, ok in v.items() if not ok)})" for f, v in c["per_fold"].items()
