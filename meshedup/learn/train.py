@@ -443,6 +443,12 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
                 scale_nets: dict[str, dict[str, Any]] | None = None) -> TrainResult:
     """Train an FCRN on the given sequences; publish ``<out_dir>/model.pt``.
 
+    With ``train.members`` K > 1, K networks are trained in turn (:func:`member_params`: the
+    same data and schedule, seeds ``seed * K + i``), each resumable from
+    ``<checkpoint_dir>/m<i>``, and shipped as their average (:class:`meshedup.learn.model.Ensemble`),
+    whose gate and fallback are chosen on the validation frames; ``callbacks`` see member 0's epochs,
+    the history holds every member's (``member``: i).
+
     Args:
         params: composed params (uses ``data.A``, ``model``, ``train``).
         feature_stores: ``data/features/<seq>.zarr`` of the *training* sequences only.
