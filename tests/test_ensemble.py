@@ -144,11 +144,12 @@ def test_fine_tuning_from_an_ensemble_takes_a_member(trained) -> None:
 def test_members_that_do_not_match_the_weights_are_refused(trained, tmp_path: Path) -> None:
     root, *_ = trained
     ckpt = load_checkpoint(root / "ens" / "model.pt")
-    ckpt["members"] = 3
     bad = tmp_path / "model.pt"
-    torch.save(ckpt, bad)
-    with pytest.raises(DataError, match=str(bad)):
-        Predictor.load(bad)
+    for members in (3, 0):
+        ckpt["members"] = members
+        torch.save(ckpt, bad)
+        with pytest.raises(DataError, match=f"{bad}: weights do not match its spec and {members} member"):
+            Predictor.load(bad)
 
 
 def test_the_report_says_a_seed_is_an_average() -> None:

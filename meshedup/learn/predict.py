@@ -82,7 +82,7 @@ def gate(out: Any, scale: Any, k: float | None) -> Any:
     return np.where(keep, out, np.zeros_like(out))
 
 
-def serving_model(model: FCRN | Ensemble, device: torch.device, channels_last: bool = False) -> FCRN:
+def serving_model(model: FCRN | Ensemble, device: torch.device, channels_last: bool = False) -> FCRN | Ensemble:
     """The network as :class:`Predictor` runs it: BatchNorm folded (:func:`fold_batchnorm`), in
     eval mode on ``device``, in channels-last memory if ``channels_last`` (a copy; ``model``
     is unchanged)."""
@@ -146,12 +146,12 @@ class Predictor:
         spec = FCRNSpec.from_dict(ckpt["spec"])
         if spec.in_channels != len(channels):
             raise DataError(f"{model_pt}: network has {spec.in_channels} inputs, {len(channels)} channels")
-        k = int(ckpt.get("members", 1))
-        model = FCRN(spec) if k == 1 else Ensemble([FCRN(spec) for _ in range(k)])
+        n_members = int(ckpt.get("members", 1))
         try:
+            model = FCRN(spec) if n_members == 1 else Ensemble([FCRN(spec) for _ in range(n_members)])
             model.load_state_dict(ckpt["state_dict"])
-        except RuntimeError as exc:   # missing or unexpected keys, wrong shapes
-            raise DataError(f"{model_pt}: weights do not match its spec and {k} member(s): {exc}") from exc
+        except (InputError, RuntimeError) as exc:   # no members; missing or unexpected keys, wrong shapes
+            raise DataError(f"{model_pt}: weights do not match its spec and {n_members} member(s): {exc}") from exc
         dev = torch.device(device)
         model = serving_model(model, dev, channels_last)
         meta = {k: ckpt.get(k) for k in ("train_sequences", "history", "params", "A", "surface_offset",

@@ -524,7 +524,7 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
             history += hist if tp.members == 1 else [dict(h, member=i) for h in hist]
             if not finished:
                 break
-        model: FCRN | Ensemble = nets[0] if tp.members == 1 else Ensemble(nets) if finished else nets[-1]
+        model: FCRN | Ensemble = Ensemble(nets) if tp.members > 1 and finished else nets[-1]
         result = TrainResult(model, history, None, run, finished, data.stats, prior, data.val_depth)
         ks = list(tp.gate) if model.spec.confidence else []
         cv = None
