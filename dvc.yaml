@@ -172,7 +172,7 @@ stages:
   groundtruth:
     foreach: ${data.sequences}
     do:
-      cmd: python -m pipeline.groundtruth data/features/${item}.zarr data/gt/${item}.zarr
+      cmd: python -m pipeline.groundtruth data/features/${item}.zarr data/gt/${item}.zarr --raw data/raw/${item}
       deps:
         - pipeline/__init__.py
         - pipeline/_stage.py
@@ -183,11 +183,17 @@ stages:
         - meshedup/core/errors.py
         - meshedup/core/isa.py
         - meshedup/core/store.py
+        - meshedup/io/__init__.py
+        - meshedup/io/kitti.py
         - meshedup/targets/__init__.py
         - meshedup/targets/groundtruth.py
+        - data/raw/${item}
         - data/features/${item}.zarr
       params:
         - data.A
+        - data.laser_support
+        - fusion.laser_min_depth
+        - fusion.voxel_length
       outs:
         - data/gt/${item}.zarr
 

@@ -83,6 +83,10 @@ data:
   - '06'
   - real
   A: 1.0
+  # laser-mesh surfaces that are targets (training and scoring): none = every one (the paper);
+  # nearest_return = not those nearer than the sequence's nearest Velodyne return in image_2
+  # less one fusion.voxel_length (the laser measured nothing there; docs/kitti.md)
+  laser_support: none
   features:
   - rgb
   - invdepth

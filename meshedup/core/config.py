@@ -79,6 +79,10 @@ class SequenceInput:
     :func:`sequence_fusion` gives a sequence's fusion settings."""
 
 
+LASER_SUPPORT: tuple[str, ...] = ("none", "nearest_return")
+"""Values of ``data.laser_support``."""
+
+
 @dataclass
 class DataConfig:
     """Where the sequences come from and which feature channels the network sees."""
@@ -104,6 +108,12 @@ class DataConfig:
     is never trained on (:func:`training_sequences`)."""
     A: float
     """Inverse-depth scale: inverse depth is A/d with d in metres (A = 1 gives 1/m)."""
+    laser_support: str
+    """Which laser-mesh surfaces are targets (the ground-truth mask; training and scoring both
+    read it): ``none`` every one (the paper); ``nearest_return`` not those nearer than the
+    sequence's nearest Velodyne return in image_2, less one ``fusion.voxel_length``: the laser
+    measured nothing there, so such a surface is a fusion artefact
+    (meshedup.targets.groundtruth.nearest_return)."""
     features: list[str]
     """Feature groups fed to the network, by name (see meshedup.core.channels.FEATURES)."""
 
@@ -969,6 +979,9 @@ def _check(p: Params, path: Path) -> None:
     if p.data.source not in ("synthetic", "kitti", "kitti_raw"):
         raise ConfigError(f"{path}: data.source must be 'synthetic', 'kitti' or 'kitti_raw', "
                           f"got '{p.data.source}'")
+    if p.data.laser_support not in LASER_SUPPORT:
+        raise ConfigError(f"{path}: data.laser_support must be one of {list(LASER_SUPPORT)}, "
+                          f"got '{p.data.laser_support}'")
     if p.data.source == "kitti" and not p.data.kitti_root:
         raise ConfigError(f"{path}: data.source=kitti needs data.kitti_root")
     r = p.realism
