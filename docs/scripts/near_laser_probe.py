@@ -5,8 +5,9 @@
 WORKSPACE: a checkout that ran the real leave-one-out (its params.yaml as that run applied it,
 data/features, data/gt, data/models). Copies each fold's ground-truth store to OUT/gt, drops from
 its mask the pixels whose laser inverse depth is above A/NEAR (a laser surface nearer than NEAR
-m: on these drives no Velodyne return that projects into the image is that close, so the laser
-mesh there is a fusion artefact, mostly a car that drove ahead), and scores the fold's shipped
+m: about the nearest Velodyne return that projects into the image on these drives, 2.35-3.66 m
+by docs/scripts/nearest_return.py, so the laser mesh there is a fusion artefact, mostly a car
+that drove ahead; data.laser_support=nearest_return is the stages' rule, per sequence), and scores the fold's shipped
 model with the harness (evaluate_fold) on those stores. The shipped models were trained on the
 unmasked targets: that measures the scoring rule alone. With --retrain each fold's model is
 trained anew (the workspace's params, seed included) on its training sequences' masked stores
