@@ -7,6 +7,11 @@ from meshedup.core import store
 from meshedup.eval.evaluate import evaluate_fold
 
 
+def pair(m):
+    """``"RMSE / δ1"`` of a metrics dict, as the docs' tables print it."""
+    return f"{m['rmse']:.4f} / {m['delta1']:.3f}"
+
+
 def ungated(meta):
     """A model's metadata with no fallback and the gate at k = 0 at every scale
     (Predictor.gate_at): the correction everywhere, a diagnostic."""

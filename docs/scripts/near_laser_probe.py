@@ -26,6 +26,8 @@ from meshedup.eval.evaluate import evaluate_fold
 from meshedup.learn.predict import load_fold_predictor
 from meshedup.learn.train import fold_stores, train_model
 
+from _score import pair
+
 RETRAIN = "--retrain" in sys.argv
 sys.argv = [a for a in sys.argv if a != "--retrain"]
 NEAR, WS, OUT, FOLDS = float(sys.argv[1]), Path(sys.argv[2]), Path(sys.argv[3]), sys.argv[4].split(",")
@@ -66,9 +68,9 @@ for fold in FOLDS:
     with store.atomic_dir(OUT / "eval" / fold) as tmp:
         r = evaluate_fold(pred, fold, fs, gs, p, tmp, ablation=False, outputs=[])
     for grp in share:
-        x, pooled = r[grp], (lambda m: f"{m['rmse']:.4f} / {m['delta1']:.3f}")
+        x = r[grp]
         ref = x["strongest_reference"]
-        print(f"| {fold} | {grp[1:]} | {100 * share[grp]:.2f} % | {pooled(x['corrected']['pooled'])} | "
-              f"{pooled(x['sets']['corrected']['surface'])} (uncorrected {pooled(x['sets']['baseline']['surface'])}) | "
-              f"{ref} {pooled(x[ref]['pooled'])} | {pooled(x['inpaint']['pooled'])} | {pooled(x['baseline']['pooled'])} |",
+        print(f"| {fold} | {grp[1:]} | {100 * share[grp]:.2f} % | {pair(x['corrected']['pooled'])} | "
+              f"{pair(x['sets']['corrected']['surface'])} (uncorrected {pair(x['sets']['baseline']['surface'])}) | "
+              f"{ref} {pair(x[ref]['pooled'])} | {pair(x['inpaint']['pooled'])} | {pair(x['baseline']['pooled'])} |",
               flush=True)

@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 import zarr
 
+from _score import pair
+
 WS, FOLDS = Path(sys.argv[1]), sys.argv[2].split(",")
 print("| fold | scale | left out | seeds 0 · 1 · 2: X RMSE / δ1, s surface δ1 | surface RMSE (uncorrected) | "
       "strongest reference | inpainting | uncorrected (s surface δ1) | margin mean ± sd (per seed) |")
@@ -27,15 +29,14 @@ for fold in FOLDS:
     for grp in (g for g in details if g.startswith("s") and g in seeds):
         x, per = details[grp], seeds[grp]["per_seed"]
         ref = x["strongest_reference"]
-        pooled = (lambda m: f"{m['rmse']:.4f} / {m['delta1']:.3f}")
         margins = [100 * (per[k]["rmse"] / x[ref]["pooled"]["rmse"] - 1) for k in sorted(per)]
-        cells = " · ".join(f"{per[k]['rmse']:.4f} / {per[k]['delta1']:.3f} s{per[k]['surface_delta1']:.3f}"
+        cells = " · ".join(f"{pair(per[k])} s{per[k]['surface_delta1']:.3f}"
                            for k in sorted(per))
         surf = " · ".join(f"{per[k]['surface_rmse']:.4f}" for k in sorted(per))
         base = x["sets"]["baseline"]["surface"]
         near = float(gt[grp].attrs.get("near_laser_fraction", 0.0))
         spread = f"{np.mean(margins):+.1f} ± {np.std(margins, ddof=1):.1f} %" if len(margins) > 1 else f"{margins[0]:+.1f} %"
         print(f"| {fold} | {grp[1:]} | {100 * near:.2f} % | {cells} | {surf} ({base['rmse']:.4f}) | "
-              f"{ref} {pooled(x[ref]['pooled'])} | {pooled(x['inpaint']['pooled'])} | "
-              f"{pooled(x['baseline']['pooled'])} (s{base['delta1']:.3f}) | "
+              f"{ref} {pair(x[ref]['pooled'])} | {pair(x['inpaint']['pooled'])} | "
+              f"{pair(x['baseline']['pooled'])} (s{base['delta1']:.3f}) | "
               f"{spread} ({', '.join(f'{m:+.1f}' for m in margins)}) |")
