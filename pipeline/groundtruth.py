@@ -11,6 +11,7 @@ import argparse
 from pathlib import Path
 
 from meshedup.core.config import Params
+from meshedup.core.errors import InputError
 from meshedup.io.kitti import open_raw
 from meshedup.targets.groundtruth import build_groundtruth, nearest_return
 from pipeline._stage import run_stage
@@ -27,7 +28,7 @@ def main(args: argparse.Namespace, params: Params) -> str:
     near, rule = 0.0, ""
     if params.data.laser_support == "nearest_return":
         if args.raw is None:
-            raise FileNotFoundError("data.laser_support=nearest_return needs --raw data/raw/<seq>")
+            raise InputError("data.laser_support=nearest_return needs --raw data/raw/<seq>")
         depth, frame = nearest_return(open_raw(args.raw), params.fusion.laser_min_depth)
         near = depth - params.fusion.voxel_length
         rule = (f"; laser surfaces nearer than {near:.2f} m left out (nearest return {depth:.2f} m, "

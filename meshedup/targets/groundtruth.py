@@ -52,8 +52,8 @@ def nearest_return(seq: KittiSequence, min_range: float) -> tuple[float, int]:
         if z.size and float(z.min()) < best[0]:
             best = (float(z.min()), i)
     if best[1] < 0:
-        raise KittiFormatError(f"{seq.velodyne_path(0).parent}: no laser return with range >= {min_range} m "
-                        "lands in image_2 in any frame")
+        raise KittiFormatError(f"{seq.velodyne_path(0).parent}: no laser return with range >= "
+                               f"{min_range} m lands in image_2 in any frame")
     return best
 
 
@@ -97,9 +97,8 @@ def build_groundtruth(features_path: Path, out_path: Path, A: float,
         summary: scales and mean valid fraction per scale.
     """
     max_linv = A / min_laser_depth if min_laser_depth > 0 else np.inf
-    mask_rule = "laser_valid (the laser mesh has a surface)"
-    if min_laser_depth > 0:
-        mask_rule = f"laser_valid and laser depth >= {min_laser_depth:.4g} m (data.laser_support)"
+    mask_rule = (f"laser_valid and laser depth >= {min_laser_depth:.4g} m (data.laser_support)"
+                 if min_laser_depth > 0 else "laser_valid (the laser mesh has a surface)")
     features_path, out_path = Path(features_path), Path(out_path)
     root = store.open_group(features_path)
     scales = sorted(k for k in root.group_keys() if k.startswith("s"))
