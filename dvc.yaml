@@ -133,6 +133,9 @@ stages:
       params:
         - data.A
         - render
+        - stereo.num_disparities
+        - stereo.min_depth
+        - fusion.voxel_length
       outs:
         - data/features/${item}.zarr
         - data/features/${item}/exr

@@ -395,6 +395,7 @@ render:
   - 0.25
   - 0.5
   znear: 0.1
+  camera_near: none   # or stereo_range: the camera mesh clipped at the stereo's nearest measurable depth
   zfar: 200.0
   write_exr: true
   shard_frames: 16

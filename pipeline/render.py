@@ -29,7 +29,11 @@ def main(args: argparse.Namespace, params: Params) -> str:
     with atomic_dir(args.out) as tmp_store, atomic_dir(args.exr_dir) as tmp_exr:
         s = render_sequence(inputs, params, tmp_store, tmp_exr if params.render.write_exr else None)
     fps = ", ".join(f"{k} {v:.1f} frames/s" for k, v in s["fps"].items())
-    return f"{args.out}: {s['frames']} frames x {len(s['scales'])} scales, {s['backend']} ({s['gl_renderer']}): {fps}"
+    near = s["near_planes"]
+    clip = "" if params.render.camera_near == "none" else \
+        f"; camera mesh clipped nearer than {near['camera']:.2f} m ({params.render.camera_near})"
+    return (f"{args.out}: {s['frames']} frames x {len(s['scales'])} scales, {s['backend']} "
+            f"({s['gl_renderer']}): {fps}{clip}")
 
 
 if __name__ == "__main__":

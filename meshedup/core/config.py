@@ -82,6 +82,9 @@ class SequenceInput:
 LASER_SUPPORT: tuple[str, ...] = ("none", "nearest_return")
 """Values of ``data.laser_support``."""
 
+CAMERA_NEAR: tuple[str, ...] = ("none", "stereo_range")
+"""Values of ``render.camera_near``."""
+
 
 @dataclass
 class DataConfig:
@@ -531,6 +534,12 @@ class RenderConfig:
     """Image scales relative to the camera resolution."""
     znear: float
     """Near clipping plane, metres."""
+    camera_near: str
+    """The camera mesh's near clipping plane: ``none`` is ``znear``; ``stereo_range`` the
+    stereo's nearest measurable depth, focal x baseline / ``stereo.num_disparities`` (3.0 m on
+    KITTI), less one ``fusion.voxel_length``: a camera-mesh surface nearer than that in a view
+    was not measured from it; it was fused from other frames, on real drives mostly a car that
+    drove ahead smeared along the road (meshedup.render.sequence.camera_znear)."""
     zfar: float
     """Far clipping plane, metres."""
     write_exr: bool
@@ -979,6 +988,9 @@ def _check(p: Params, path: Path) -> None:
     if p.data.source not in ("synthetic", "kitti", "kitti_raw"):
         raise ConfigError(f"{path}: data.source must be 'synthetic', 'kitti' or 'kitti_raw', "
                           f"got '{p.data.source}'")
+    if p.render.camera_near not in CAMERA_NEAR:
+        raise ConfigError(f"{path}: render.camera_near must be one of {list(CAMERA_NEAR)}, "
+                          f"got '{p.render.camera_near}'")
     if p.data.laser_support not in LASER_SUPPORT:
         raise ConfigError(f"{path}: data.laser_support must be one of {list(LASER_SUPPORT)}, "
                           f"got '{p.data.laser_support}'")

@@ -2,7 +2,7 @@
 
 A backend holds one or more named meshes (``"camera"``, ``"laser"``) for a whole sequence and
 answers :meth:`Backend.ids` per view: an ``(H, W)`` int32 image of visible-triangle indices (-1
-for no surface within ``[znear, zfar]``). Features are computed from those ids by
+for no surface within ``[znear, zfar]``; the near plane may differ per mesh). Features are computed from those ids by
 :func:`meshedup.render.triangles.surface_features`, so backends differ only here.
 
 - ``pyrender`` (:mod:`.pyrender_backend`): OpenGL via pyrender offscreen (EGL or OSMesa).
@@ -17,23 +17,22 @@ from __future__ import annotations
 
 from typing import Mapping
 
-from meshedup.render.base import Backend, BackendUnavailable, scene_origin
+from meshedup.render.base import Backend, BackendUnavailable, near_planes, scene_origin
 from meshedup.render.triangles import TriangleMesh
 
-__all__ = ["BACKENDS", "Backend", "BackendUnavailable", "open_backend", "scene_origin"]
+__all__ = ["BACKENDS", "Backend", "BackendUnavailable", "near_planes", "open_backend", "scene_origin"]
 
 BACKENDS = ("pyrender", "raycast")
 
 
-def open_backend(name: str, meshes: Mapping[str, TriangleMesh], znear: float, zfar: float,
-                 platform: str = "egl") -> Backend:
-    """Create backend ``name`` for ``meshes``.
+def open_backend(name: str, meshes: Mapping[str, TriangleMesh],
+                 znear: float | Mapping[str, float], zfar: float, platform: str = "egl") -> Backend:
+    """Create backend ``name`` for ``meshes``; ``znear`` one near plane or one per mesh key.
 
     Raises:
         BackendUnavailable: unknown name, or the backend cannot start here (e.g. no OpenGL).
     """
-    if not 0 < znear < zfar:
-        raise ValueError(f"render.znear/zfar must satisfy 0 < znear < zfar, got {znear}, {zfar}")
+    near_planes(meshes, znear, zfar)   # checked before a backend starts
     if not meshes:
         raise ValueError("no meshes to render")
     if name == "pyrender":

@@ -7,7 +7,7 @@ cycle.
 
 from __future__ import annotations
 
-from typing import Mapping, Protocol
+from typing import Iterable, Mapping, Protocol
 
 import numpy as np
 
@@ -29,6 +29,24 @@ class Backend(Protocol):
         """(H, W) int32 visible-triangle index of mesh ``key`` per pixel, -1 for none."""
 
     def close(self) -> None: ...
+
+
+def near_planes(keys: Iterable[str], znear: float | Mapping[str, float], zfar: float) -> dict[str, float]:
+    """Each mesh's near clipping plane, metres: ``znear`` for every mesh, or one per mesh key
+    (a mapping must name every key). ValueError unless ``0 < znear < zfar`` for each."""
+    keys = list(keys)
+    if isinstance(znear, Mapping):
+        missing = sorted(set(keys) - set(znear))
+        if missing:
+            raise ValueError(f"no near plane for mesh(es) {missing}")
+        near = {k: float(znear[k]) for k in keys}
+    else:
+        near = {k: float(znear) for k in keys}
+    for k, z in near.items():
+        if not 0 < z < zfar:
+            raise ValueError(f"render.znear/zfar must satisfy 0 < znear < zfar, got {z}, {zfar} "
+                             f"(mesh '{k}')")
+    return near
 
 
 def scene_origin(meshes: Mapping[str, TriangleMesh]) -> np.ndarray:

@@ -30,7 +30,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from meshedup.render import gl
-from meshedup.render.base import BackendUnavailable, scene_origin
+from meshedup.render.base import BackendUnavailable, near_planes, scene_origin
 from meshedup.render.camera import Camera
 from meshedup.render.triangles import MeshError, TriangleMesh
 
@@ -92,8 +92,8 @@ class PyrenderBackend:
 
     name = "pyrender"
 
-    def __init__(self, meshes: Mapping[str, TriangleMesh], znear: float, zfar: float,
-                 platform: str = "egl") -> None:
+    def __init__(self, meshes: Mapping[str, TriangleMesh], znear: float | Mapping[str, float],
+                 zfar: float, platform: str = "egl") -> None:
         try:
             pyrender = gl.import_pyrender(platform)
         except (gl.RendererUnavailable, ImportError, OSError) as exc:
@@ -102,7 +102,7 @@ class PyrenderBackend:
                 "use render.backend=raycast for the CPU ray caster") from exc
         self._pyrender = pyrender
         self.platform = gl.select_platform(platform)
-        self.znear, self.zfar = float(znear), float(zfar)
+        self.znear, self.zfar = near_planes(meshes, znear, zfar), float(zfar)
         self.origin = scene_origin(meshes)
         self.meshes = dict(meshes)
         self.scene = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 0.0], ambient_light=[0.0, 0.0, 0.0])
@@ -153,13 +153,13 @@ class PyrenderBackend:
             r._renderer.__class__ = id_cls
         return r
 
-    def _set_camera(self, camera: Camera) -> None:
+    def _set_camera(self, camera: Camera, znear: float) -> None:
         K = camera.K
         if K[0, 1] != 0:
             raise ValueError(f"pyrender backend needs zero skew, got K[0, 1] = {K[0, 1]}")
         cam = self._pyrender.IntrinsicsCamera(
             fx=K[0, 0], fy=K[1, 1], cx=K[0, 2] + 0.5, cy=K[1, 2] + 0.5,
-            znear=self.znear, zfar=self.zfar)
+            znear=znear, zfar=self.zfar)
         T = camera.T_world_cam.copy()
         T[:3, 3] -= self.origin
         pose = T @ gl.CV_TO_GL
@@ -182,7 +182,7 @@ class PyrenderBackend:
     def render(self, key: str, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
         """Triangle ids (H, W) int32 and the depth buffer (H, W) float32 metres (0 = none)."""
         r = self._ensure_renderer(camera.width, camera.height)
-        self._set_camera(camera)
+        self._set_camera(camera, self.znear[key])
         self._show_only(key)
         flags = self._pyrender.RenderFlags
         color, depth = r.render(self.scene, flags=flags.FLAT | flags.RGBA)
@@ -203,7 +203,7 @@ class PyrenderBackend:
             mesh = self.meshes[key]
             self._add_node(bare, mesh, mesh.faces, np.arange(len(mesh.vertices)))
         r = self._ensure_renderer(camera.width, camera.height)
-        self._set_camera(camera)
+        self._set_camera(camera, self.znear[key])
         self._show_only(bare)
         return r.render(self.scene, flags=self._pyrender.RenderFlags.DEPTH_ONLY)
 

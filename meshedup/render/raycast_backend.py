@@ -12,7 +12,7 @@ from typing import Mapping
 
 import numpy as np
 
-from meshedup.render.base import BackendUnavailable, scene_origin
+from meshedup.render.base import BackendUnavailable, near_planes, scene_origin
 from meshedup.render.camera import Camera, pixel_rays
 from meshedup.render.triangles import TriangleMesh
 
@@ -22,14 +22,14 @@ class RaycastBackend:
 
     name = "raycast"
 
-    def __init__(self, meshes: Mapping[str, TriangleMesh], znear: float, zfar: float,
-                 threads: int = 0) -> None:
+    def __init__(self, meshes: Mapping[str, TriangleMesh], znear: float | Mapping[str, float],
+                 zfar: float, threads: int = 0) -> None:
         try:
             import open3d as o3d
         except ImportError as exc:  # pragma: no cover - open3d is a dependency
             raise BackendUnavailable(f"render.backend 'raycast' needs open3d: {exc}") from exc
         self._o3d = o3d
-        self.znear, self.zfar, self.threads = float(znear), float(zfar), int(threads)
+        self.znear, self.zfar, self.threads = near_planes(meshes, znear, zfar), float(zfar), int(threads)
         self.origin = scene_origin(meshes)
         self.renderer = f"open3d {o3d.__version__} RaycastingScene (CPU)"
         self._scenes = {}
@@ -54,12 +54,13 @@ class RaycastBackend:
             raise KeyError(f"no mesh '{key}' in this backend (has {sorted(self._scenes)})")
         H, W = camera.height, camera.width
         dirs = self._camera_rays(camera).reshape(-1, 3) @ camera.R.T   # camera z component = 1
-        origins = (camera.centre - self.origin) + self.znear * dirs
+        znear = self.znear[key]
+        origins = (camera.centre - self.origin) + znear * dirs
         rays = np.concatenate([origins, dirs], axis=1).astype(np.float32)
         hit = self._scenes[key].cast_rays(self._o3d.core.Tensor(rays), nthreads=self.threads)
         t = hit["t_hit"].numpy()
         prim = hit["primitive_ids"].numpy()
-        ok = np.isfinite(t) & (self.znear + t <= self.zfar) & \
+        ok = np.isfinite(t) & (znear + t <= self.zfar) & \
             (prim != self._o3d.t.geometry.RaycastingScene.INVALID_ID)
         return np.where(ok, prim.astype(np.int64), -1).astype(np.int32).reshape(H, W)
 

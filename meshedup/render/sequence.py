@@ -58,7 +58,8 @@ def resample_rgb(image: np.ndarray, width: int, height: int) -> np.ndarray:
 
 def render_frame(backend: Backend, meshes: Mapping[str, TriangleMesh], camera: Camera,
                  image: np.ndarray, A: float, rays: Optional[np.ndarray] = None,
-                 depth_range: tuple[float, float] = (0.0, np.inf)) -> tuple[np.ndarray, np.ndarray]:
+                 depth_ranges: Optional[Mapping[str, tuple[float, float]]] = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
     """All channels of one view.
 
     Args:
@@ -68,17 +69,18 @@ def render_frame(backend: Backend, meshes: Mapping[str, TriangleMesh], camera: C
         image: (H0, W0, 3) uint8 real image_2 of this frame (any size; resampled to the view).
         A: inverse-depth scale.
         rays: optional cached :func:`pixel_rays` of ``camera``.
-        depth_range: the backend's (znear, zfar), metres.
+        depth_ranges: each mesh's (znear, zfar) in the backend, metres (None: unclipped).
 
     Returns:
         ``(features (C, H, W) float32 in CHANNELS order, ids (2, H, W) int32)``.
     """
     if rays is None:
         rays = pixel_rays(camera.K, camera.width, camera.height)
+    ranges = dict(depth_ranges or {})
     cam_f, cam_ids = surface_features(meshes["camera"], backend.ids("camera", camera), camera, A,
-                                      rays, full=True, depth_range=depth_range)
+                                      rays, full=True, depth_range=ranges.get("camera", (0.0, np.inf)))
     las_f, las_ids = surface_features(meshes["laser"], backend.ids("laser", camera), camera, A,
-                                      rays, full=False, depth_range=depth_range)
+                                      rays, full=False, depth_range=ranges.get("laser", (0.0, np.inf)))
     rgb = resample_rgb(image, camera.width, camera.height)  # the real image: defined everywhere
     chans = dict(cam_f)
     chans.update({"rgb.R": rgb[0], "rgb.G": rgb[1], "rgb.B": rgb[2],
@@ -99,6 +101,8 @@ class SequenceInputs:
     """(N, 4, 4) cam2 -> world."""
     K: np.ndarray
     """(3, 3) intrinsics of cam2 at full size."""
+    baseline: float
+    """cam2-cam3 stereo baseline, metres (the camera mesh's stereo)."""
     width: int
     height: int
     source: dict = field(default_factory=dict)
@@ -121,8 +125,27 @@ def open_inputs(raw_dir: Path, fused_dir: Path) -> SequenceInputs:
             raise FileNotFoundError(f"{p}: mesh not found (run the fuse stage first)")
     width, height = seq.image_size
     return SequenceInputs(raw_dir=Path(raw_dir), camera_ply=camera_ply, laser_ply=laser_ply,
-                          poses=seq.poses_cam(2), K=seq.calib.K(2), width=width, height=height,
+                          poses=seq.poses_cam(2), K=seq.calib.K(2), baseline=seq.calib.baseline,
+                          width=width, height=height,
                           source=dict(seq.meta))
+
+
+def camera_znear(params: Params, focal: float, baseline: float) -> float:
+    """The camera mesh's near clipping plane, metres (``render.camera_near``).
+
+    ``none``: ``render.znear``. ``stereo_range``: the stereo's nearest measurable depth,
+    ``focal * baseline / stereo.num_disparities`` (or ``stereo.min_depth`` if farther), less one
+    ``fusion.voxel_length`` (a fused surface lies within a voxel of its samples), and never
+    nearer than ``render.znear``. Nearer camera-mesh surfaces were not measured from this view.
+    """
+    r = params.render
+    if r.camera_near == "none":
+        return float(r.znear)
+    if not (focal > 0 and baseline > 0):
+        raise InputError(f"render.camera_near=stereo_range needs focal ({focal} px) and stereo "
+                         f"baseline ({baseline} m) > 0")
+    nearest = max(focal * baseline / params.stereo.num_disparities, float(params.stereo.min_depth))
+    return max(float(r.znear), nearest - float(params.fusion.voxel_length))
 
 
 class _FrameSource:
@@ -134,9 +157,11 @@ class _FrameSource:
 
         r = params.render
         self.inputs, self.A, self.exr_dir = inputs, float(params.data.A), exr_dir
-        self.depth_range = (float(r.znear), float(r.zfar))
+        near = {"camera": camera_znear(params, float(inputs.K[0, 0]), inputs.baseline),
+                "laser": float(r.znear)}
+        self.depth_ranges = {k: (z, float(r.zfar)) for k, z in near.items()}
         self.meshes = {"camera": load_mesh(inputs.camera_ply), "laser": load_mesh(inputs.laser_ply)}
-        self.backend = open_backend(r.backend, self.meshes, r.znear, r.zfar, r.platform)
+        self.backend = open_backend(r.backend, self.meshes, near, r.zfar, r.platform)
         self.seq = open_raw(inputs.raw_dir)
         self._views: dict[float, tuple[np.ndarray, int, int, np.ndarray]] = {}
         self._image: tuple[int, np.ndarray] | None = None
@@ -162,7 +187,7 @@ class _FrameSource:
         K, w, h, rays = self.view(scale)
         camera = Camera(K, w, h, self.inputs.poses[i])
         feats, ids = render_frame(self.backend, self.meshes, camera, self.image(i), self.A, rays,
-                                  self.depth_range)
+                                  self.depth_ranges)
         if self.exr_dir is not None:
             from meshedup.io.exr import frame_path, write_frame
 
@@ -230,6 +255,8 @@ def render_sequence(inputs: SequenceInputs, params: Params, store: Path,
     if not r.scales:
         raise InputError("render.scales is empty")
     hashes = {"camera": sha256(inputs.camera_ply), "laser": sha256(inputs.laser_ply)}
+    near = {"camera": camera_znear(params, float(inputs.K[0, 0]), inputs.baseline),
+            "laser": float(r.znear)}   # metres, as _FrameSource clips
     common = {
         "A": float(params.data.A), "poses": np.asarray(inputs.poses), "backend": r.backend,
         "mesh_sha256": hashes, "meshes": {"camera": str(inputs.camera_ply), "laser": str(inputs.laser_ply)},
@@ -237,6 +264,7 @@ def render_sequence(inputs: SequenceInputs, params: Params, store: Path,
         "units": {c: unit_of(c) for c in CHANNELS}, "id_channels": list(ID_CHANNELS),
         "camera_convention": "OpenCV (x right, y down, z forward); pixel centres at integers",
         "pose_convention": "cam2 -> world 4x4, world = cam0 of the first frame",
+        "near_planes": near, "camera_near": r.camera_near,
     }
     root = create_group(store, common)
     if exr_dir is not None:
@@ -282,7 +310,7 @@ def render_sequence(inputs: SequenceInputs, params: Params, store: Path,
     log.info("rendered with %s", renderer)
     return {"frames": n, "scales": scales, "seconds": seconds, "total_seconds": total,
             "fps": {k: n / v for k, v in seconds.items()}, "backend": r.backend,
-            "gl_renderer": renderer}
+            "gl_renderer": renderer, "near_planes": near}
 
 
 class _BackgroundWriter:
