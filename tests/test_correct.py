@@ -109,7 +109,7 @@ def test_correct_writes_corrected_depth_and_mesh(project: dict, tmp_path: Path, 
     for i in (0, N - 1):
         image = kitti.read_image(project["images"] / kitti.frame_name(i, "png"))
         feats, _ = render_frame(be, {"camera": mesh, "laser": mesh}, Camera(Ks, w, h, poses[i]), image, A,
-                                pixel_rays(Ks, w, h), (params.render.znear, params.render.zfar))
+                                pixel_rays(Ks, w, h), {"camera": (params.render.znear, params.render.zfar)})
         feats[[CHANNELS.index("laser_invdepth"), CHANNELS.index("laser_valid")]] = 0.0  # no laser
         inv_c = feats[CHANNELS.index("invdepth")]
         np.testing.assert_allclose(arrays["camera_invdepth"][i], inv_c, atol=1e-6)

@@ -169,6 +169,55 @@ def test_near_and_far_planes_clip(backend_name: str) -> None:
     assert (open_backend(backend_name, {"m": mesh}, 0.1, 6.0).ids("m", cam) >= 0).all()
 
 
+def test_near_planes_per_mesh(backend_name: str) -> None:
+    """A plane at 2 m in front of one at 4 m: with the camera mesh's near plane at 3 m the camera
+    raster sees the 4 m plane (A/d = 0.25), the laser raster of the same mesh still the 2 m one."""
+    v1, f1 = fx.grid_plane(2.0, half=6.0, n=3)
+    v2, f2 = fx.grid_plane(4.0, half=12.0, n=3)
+    mesh = mesh_from_arrays(np.concatenate([v1, v2]), np.concatenate([f1, f2 + len(v1)]))
+    meshes = {"camera": mesh, "laser": mesh}
+    near = {"camera": 3.0, "laser": 0.1}
+    be = open_backend(backend_name, meshes, near, 200.0)
+    feats, _ = render_frame(be, meshes, Camera(K, W, H, np.eye(4)), np.zeros((H, W, 3), np.uint8),
+                            A=1.0, depth_ranges={k: (z, 200.0) for k, z in near.items()})
+    np.testing.assert_allclose(_channel(feats, "invdepth"), 0.25, rtol=1e-4)
+    np.testing.assert_allclose(_channel(feats, "laser_invdepth"), 0.5, rtol=1e-4)
+    be.close()
+
+
+def test_near_planes_must_name_every_mesh_and_lie_before_zfar() -> None:
+    from meshedup.render.backends import near_planes
+
+    assert near_planes(["camera", "laser"], 0.5, 10.0) == {"camera": 0.5, "laser": 0.5}
+    with pytest.raises(ValueError, match=r"\['laser'\]"):
+        near_planes(["camera", "laser"], {"camera": 3.0}, 10.0)
+    with pytest.raises(ValueError, match="mesh 'camera'"):
+        near_planes(["camera", "laser"], {"camera": 12.0, "laser": 0.1}, 10.0)
+
+
+def test_camera_near_plane_is_the_stereo_range_less_a_voxel() -> None:
+    """stereo_range: focal x baseline / num_disparities (KITTI: 721.5 px x 0.532 m / 128 = 3.0 m),
+    less fusion.voxel_length; stereo.min_depth if that is farther; never nearer than znear."""
+    from meshedup.render.sequence import camera_znear
+
+    def znear(*overrides: str) -> float:
+        return camera_znear(load_params(PARAMS, ["stereo.num_disparities=128", "fusion.voxel_length=0.2",
+                                                 "stereo.min_depth=1.0", "render.znear=0.1",
+                                                 *overrides]), 721.5377, 0.5327)
+
+    assert znear() == 0.1   # none: the camera mesh as every other
+    assert znear("render.camera_near=stereo_range") == pytest.approx(721.5377 * 0.5327 / 128 - 0.2)
+    assert znear("render.camera_near=stereo_range", "stereo.min_depth=5.0") == pytest.approx(4.8)
+    assert znear("render.camera_near=stereo_range", "render.znear=3.5") == 3.5
+
+
+def test_unknown_camera_near_rule_names_the_key() -> None:
+    from meshedup.core.config import ConfigError
+
+    with pytest.raises(ConfigError, match="render.camera_near.*'disparity'"):
+        load_params(PARAMS, ["render.camera_near=disparity"])
+
+
 # ----------------------------------------------------------------------------- cross-check
 def test_pyrender_and_raycast_agree_on_a_fused_mesh() -> None:
     """A TSDF mesh whose triangles are 1-3 pixels wide (denser than the pipeline's meshes).
@@ -407,6 +456,31 @@ def test_stage_writes_readable_store_and_exr(tmp_path: Path) -> None:
                 np.testing.assert_array_equal(chans[name], data[i, k])  # bit-exact
             np.testing.assert_array_equal(header["pose"], inputs.poses[i])
             np.testing.assert_allclose(header["K"], g.attrs["K"])
+
+
+def test_stage_clips_the_camera_mesh_at_the_stereo_range(tmp_path: Path) -> None:
+    """The fixture's ground is seen from 2.05 m; with 16 disparities (100 px x 0.54 m / 16 =
+    3.375 m, less a 0.2 m voxel) no camera surface is nearer than 3.175 m, the laser keeps it."""
+    import zarr
+
+    raw, fused = _sequence(tmp_path)
+    rule = ("render.camera_near=stereo_range", "stereo.num_disparities=16", "fusion.voxel_length=0.2")
+    got = {}
+    for name, overrides in (("none", ()), ("stereo_range", rule)):
+        out = tmp_path / name / "features.zarr"
+        summary = _run_stage(raw, fused, out, tmp_path / name / "exr", *overrides)
+        g = zarr.open_group(str(out), mode="r")["s0.5"]
+        got[name] = (summary, dict(g.attrs["near_planes"]), np.asarray(g["features"][:]))
+    zc = 100.0 * 0.54 / 16 - 0.2
+    (s0, near0, f0), (s1, near1, f1) = got["none"], got["stereo_range"]
+    assert near0 == {"camera": 0.1, "laser": 0.1} and "clipped" not in s0
+    assert near1["camera"] == pytest.approx(zc) and near1["laser"] == 0.1
+    assert f"camera mesh clipped nearer than {zc:.2f} m (stereo_range)" in s1
+    inv = CHANNELS.index("invdepth")
+    assert f0[:, inv].max() > 1.0 / 2.2           # near ground without the rule
+    assert f1[:, inv].max() <= 1.0 / zc + 1e-5    # none nearer than the plane with it
+    las = CHANNELS.index("laser_invdepth")
+    np.testing.assert_array_equal(f0[:, las], f1[:, las])
 
 
 @pytest.mark.slow
