@@ -148,6 +148,13 @@ def camera_znear(params: Params, focal: float, baseline: float) -> float:
     return max(float(r.znear), nearest - float(params.fusion.voxel_length))
 
 
+def mesh_near_planes(inputs: SequenceInputs, params: Params) -> dict[str, float]:
+    """Each mesh's near clipping plane for ``inputs``, metres: the camera mesh's
+    :func:`camera_znear`, the laser mesh's ``render.znear``."""
+    return {"camera": camera_znear(params, float(inputs.K[0, 0]), inputs.baseline),
+            "laser": float(params.render.znear)}
+
+
 class _FrameSource:
     """Renders (scale, frame) items of one sequence; one per process (worker or main)."""
 
@@ -157,8 +164,7 @@ class _FrameSource:
 
         r = params.render
         self.inputs, self.A, self.exr_dir = inputs, float(params.data.A), exr_dir
-        near = {"camera": camera_znear(params, float(inputs.K[0, 0]), inputs.baseline),
-                "laser": float(r.znear)}
+        near = mesh_near_planes(inputs, params)
         self.depth_ranges = {k: (z, float(r.zfar)) for k, z in near.items()}
         self.meshes = {"camera": load_mesh(inputs.camera_ply), "laser": load_mesh(inputs.laser_ply)}
         self.backend = open_backend(r.backend, self.meshes, near, r.zfar, r.platform)
@@ -255,8 +261,7 @@ def render_sequence(inputs: SequenceInputs, params: Params, store: Path,
     if not r.scales:
         raise InputError("render.scales is empty")
     hashes = {"camera": sha256(inputs.camera_ply), "laser": sha256(inputs.laser_ply)}
-    near = {"camera": camera_znear(params, float(inputs.K[0, 0]), inputs.baseline),
-            "laser": float(r.znear)}   # metres, as _FrameSource clips
+    near = mesh_near_planes(inputs, params)
     common = {
         "A": float(params.data.A), "poses": np.asarray(inputs.poses), "backend": r.backend,
         "mesh_sha256": hashes, "meshes": {"camera": str(inputs.camera_ply), "laser": str(inputs.laser_ply)},
