@@ -209,6 +209,10 @@ def test_camera_near_plane_is_the_stereo_range_less_a_voxel() -> None:
     assert znear("render.camera_near=stereo_range") == pytest.approx(721.5377 * 0.5327 / 128 - 0.2)
     assert znear("render.camera_near=stereo_range", "stereo.min_depth=5.0") == pytest.approx(4.8)
     assert znear("render.camera_near=stereo_range", "render.znear=3.5") == 3.5
+    from meshedup.core.errors import InputError
+
+    with pytest.raises(InputError, match=r"baseline \(0.0 m\)"):   # a calibration without a stereo pair
+        camera_znear(load_params(PARAMS, ["render.camera_near=stereo_range"]), 721.5377, 0.0)
 
 
 def test_unknown_camera_near_rule_names_the_key() -> None:
