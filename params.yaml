@@ -373,6 +373,8 @@ fusion:
   laser_pixel_deg_y: 0.35
   laser_stride: 1
   camera_stride: 4
+  carve_views: 0   # free-space carving of both meshes (moving objects' trails; meshedup/recon/carving.py); 0 = off
+  carve_ratio: 1.0   # a vertex goes when >= carve_views views see through it, and more than this x the views that see it
   volume_unit_resolution: 16
   prefetch: 2
   quality_pixel_stride: 4

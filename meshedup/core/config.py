@@ -490,6 +490,14 @@ class FusionConfig:
     """open3d depth sampling stride for block allocation (1 so sparse depth allocates)."""
     camera_stride: int
     """open3d depth sampling stride for the camera volume."""
+    carve_views: int
+    """Free-space carving (meshedup.recon.carving): a mesh vertex that at least this many of the
+    integrated views saw through (measured a surface beyond it by more than the mesh's
+    truncation), and more than ``carve_ratio`` times the views that measured it, is removed (the
+    trail of a moving object, which the TSDF does not carve). 0 = no carving."""
+    carve_ratio: float
+    """Free-space carving: views seeing through a vertex must exceed this times the views that
+    see it (1 = a majority)."""
     volume_unit_resolution: int
     """Voxels per side of an open3d volume unit (block)."""
     prefetch: int
@@ -991,6 +999,9 @@ def _check(p: Params, path: Path) -> None:
     if p.render.camera_near not in CAMERA_NEAR:
         raise ConfigError(f"{path}: render.camera_near must be one of {list(CAMERA_NEAR)}, "
                           f"got '{p.render.camera_near}'")
+    if p.fusion.carve_views < 0 or p.fusion.carve_ratio < 0:
+        raise ConfigError(f"{path}: fusion.carve_views and fusion.carve_ratio must be >= 0, got "
+                          f"{p.fusion.carve_views}, {p.fusion.carve_ratio}")
     if p.data.laser_support not in LASER_SUPPORT:
         raise ConfigError(f"{path}: data.laser_support must be one of {list(LASER_SUPPORT)}, "
                           f"got '{p.data.laser_support}'")

@@ -41,7 +41,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Iterator, Optional
+from typing import Any, Callable, Iterable, Iterator, Optional
 
 import numpy as np
 
@@ -252,20 +252,23 @@ class VolumeStats:
     seconds_prepare: float = 0.0
     seconds_integrate: float = 0.0
     seconds_extract: float = 0.0
+    seconds_carve: float = 0.0
+    carved: int = 0
+    """Vertices removed by free-space carving (meshedup.recon.carving)."""
     skipped: list[int] = field(default_factory=list)
 
     def report(self) -> dict[str, Any]:
         """What went in: a pure function of the inputs (report.json, a cached output)."""
         return {"frames": self.frames, "frames_integrated": self.frames_integrated,
                 "frames_skipped": self.skipped, "depth_images": self.images,
-                "valid_pixels": self.valid_pixels}
+                "valid_pixels": self.valid_pixels, "vertices_carved": self.carved}
 
     def timing(self) -> dict[str, float]:
         """How long it took (the stage's separate, uncached timing file)."""
         n = max(self.frames_integrated, 1)
         return {"seconds_per_frame": (self.seconds_prepare + self.seconds_integrate) / n,
                 "seconds_integrate_per_frame": self.seconds_integrate / n,
-                "seconds_extract": self.seconds_extract}
+                "seconds_extract": self.seconds_extract, "seconds_carve": self.seconds_carve}
 
 
 # ----------------------------------------------------------------------------- inputs per frame
@@ -411,7 +414,10 @@ def fuse_camera(seq: KittiSequence, stereo_path: Path, cfg: FusionConfig) -> tup
     volume = new_volume(cfg, color=True, stride=cfg.camera_stride, sdf_trunc=cfg.camera_sdf_trunc)
     stats = integrate_all(volume, camera_inputs(seq, depth, stereo_path, cfg),
                           VolumeStats(frames=len(seq)), f"fuse camera {seq.seq}", cfg.prefetch)
-    return extract_mesh(volume, f"camera volume from {stereo_path}", stats), stats
+    what = f"camera volume from {stereo_path}"
+    mesh = extract_mesh(volume, what, stats)
+    return carve_mesh(mesh, lambda: (x for _, x in camera_inputs(seq, depth, stereo_path, cfg)),
+                      cfg.camera_sdf_trunc, cfg, stats, what), stats
 
 
 def fuse_laser(seq: KittiSequence, cfg: FusionConfig) -> tuple[Any, VolumeStats]:
@@ -419,7 +425,30 @@ def fuse_laser(seq: KittiSequence, cfg: FusionConfig) -> tuple[Any, VolumeStats]
     volume = new_volume(cfg, color=False, stride=cfg.laser_stride)
     stats = integrate_all(volume, laser_inputs(seq, cfg), VolumeStats(frames=len(seq)),
                           f"fuse laser {seq.seq}", cfg.prefetch)
-    return extract_mesh(volume, f"laser volume from {seq.seq_dir / 'velodyne'}", stats), stats
+    what = f"laser volume from {seq.seq_dir / 'velodyne'}"
+    mesh = extract_mesh(volume, what, stats)
+    return carve_mesh(mesh, lambda: (x for _, xs in laser_inputs(seq, cfg) for x in xs),
+                      cfg.sdf_trunc, cfg, stats, what), stats
+
+
+def carve_mesh(mesh: Any, integrations: Callable[[], Iterable[Integration]], trunc: float,
+               cfg: FusionConfig, stats: VolumeStats, what: str) -> Any:
+    """Free-space carving (meshedup.recon.carving) of ``mesh`` against the depth images it was
+    fused from (``integrations()`` replays them), when ``fusion.carve_views`` > 0; FusionError if
+    no triangle is left."""
+    if cfg.carve_views <= 0:
+        return mesh
+    from meshedup.recon.carving import View, carve
+
+    t0 = time.perf_counter()
+    views = (View(np.asarray(x.rgbd.depth), np.asarray(x.intrinsic.intrinsic_matrix), x.extrinsic)
+             for x in integrations() if x.valid > 0)
+    mesh, stats.carved = carve(mesh, views, trunc, cfg.carve_views, cfg.carve_ratio)
+    stats.seconds_carve = time.perf_counter() - t0
+    if len(mesh.triangles) == 0:
+        raise FusionError(f"{what}: free-space carving removed every triangle "
+                          f"(fusion.carve_views={cfg.carve_views}, carve_ratio={cfg.carve_ratio})")
+    return mesh
 
 
 def mesh_summary(mesh: Any) -> dict[str, Any]:
