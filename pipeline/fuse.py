@@ -42,8 +42,12 @@ def main(args: argparse.Namespace, params: Params) -> str:
         acc = (f"; accuracy median camera {q['camera']['accuracy_median']:.3f} m, laser "
                f"{q['laser']['accuracy_median']:.3f} m; completeness camera "
                f"{q['camera']['completeness']:.2f}, laser {q['laser']['completeness']:.2f}")
+    carved = ""
+    if params.fusion.carve_views > 0:
+        carved = (f"; carved {c['vertices_carved']} camera and {l['vertices_carved']} laser "
+                  "vertices (seen through)")
     return (f"{args.out}: camera {c['triangles']} triangles ({c['frames_integrated']} frames), "
-            f"laser {l['triangles']} triangles ({l['frames_integrated']} frames){acc}")
+            f"laser {l['triangles']} triangles ({l['frames_integrated']} frames){acc}{carved}")
 
 
 if __name__ == "__main__":

@@ -30,6 +30,9 @@ edges by up to a voxel; faces themselves are exact to a fraction of a voxel (tes
 Behind a surface a voxel is updated only within the truncation along the ray, so a surface seen
 at a grazing angle θ (the road) gets a band ``trunc * sin θ`` thick: below a voxel, no zero
 crossing, a hole. Hence the camera's own ``camera_sdf_trunc`` (README, "Camera-mesh completeness").
+For the same reason a surface fused once and then vacated (a car that drove on) is not carved by
+the views that later look through it; ``fusion.carve_views`` > 0 removes it after marching cubes
+(meshedup.recon.carving, against the same depth images).
 
 Every function that can be handed bad data raises :class:`FusionError` naming the input.
 """
