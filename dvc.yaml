@@ -87,6 +87,7 @@ stages:
         - meshedup/io/kitti.py
         - meshedup/recon/__init__.py
         - meshedup/recon/fusion.py
+        - meshedup/recon/carving.py
         - meshedup/recon/preview.py
         - meshedup/recon/quality.py
         - meshedup/render/__init__.py
@@ -466,6 +467,7 @@ stages:
         - meshedup/learn/domain.py
         - meshedup/recon/__init__.py
         - meshedup/recon/fusion.py
+        - meshedup/recon/carving.py
         - meshedup/recon/preview.py
         - meshedup/recon/quality.py
         - meshedup/render/__init__.py

@@ -252,8 +252,9 @@ class Predictor:
         scale's own choice where the model has one (``gate["scales"]``), else the training
         scale's; None (the prior everywhere) whenever the model falls back. A network trained at
         ``scale`` (:meth:`at`) answers with its own gate."""
-        if self.at(scale) is not self:
-            return self.at(scale).gate_at(None)
+        net = self.at(scale)
+        if net is not self:
+            return net.gate_at(None)
         if self.meta.get("fallback"):
             return None
         g = self.meta.get("gate") or {}
@@ -293,8 +294,9 @@ class Predictor:
         network's elsewhere; with a fallback model, the prior's everywhere. ``scale``: the
         frames' feature scale, whose gate applies (:meth:`gate_at`) and whose network runs
         where the model has one trained there (:meth:`at`)."""
-        if self.at(scale) is not self:
-            return self.at(scale).predict_all(features, channels, disabled, None)
+        net = self.at(scale)
+        if net is not self:
+            return net.predict_all(features, channels, disabled, None)
         x, (h, w), offset = self.input_tensor(features, channels, disabled)
         n = x.shape[0]
         out = np.empty((n, h, w), dtype=np.float32)

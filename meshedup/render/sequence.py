@@ -269,7 +269,7 @@ def render_sequence(inputs: SequenceInputs, params: Params, store: Path,
         "units": {c: unit_of(c) for c in CHANNELS}, "id_channels": list(ID_CHANNELS),
         "camera_convention": "OpenCV (x right, y down, z forward); pixel centres at integers",
         "pose_convention": "cam2 -> world 4x4, world = cam0 of the first frame",
-        "near_planes": near, "camera_near": r.camera_near,
+        "near_planes": near,
     }
     root = create_group(store, common)
     if exr_dir is not None:
