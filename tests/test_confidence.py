@@ -167,11 +167,14 @@ def test_at_k_zero_the_shipped_model_skips_an_overflowed_scale(stores, tmp_path)
     np.testing.assert_array_equal(pr.delta[pr.applied], pr.raw[pr.applied])
 
 
-def test_the_gate_is_chosen_at_every_evaluated_scale(tmp_path):
-    """A model trained at 0.25 carries a gate chosen on the same validation frames read at 0.5
-    (the same candidates k), and is applied at 0.5 as that scale's choice says: a fallback
-    there gives the prior at 0.5 and leaves 0.25 as it was; a fallback at the training scale
+def test_other_scales_get_the_training_scale_output_resized(tmp_path):
+    """A network trained at 0.25 never runs on 0.5 frames: it runs on the same frames at 0.25,
+    its output and log-confidence are resized to the 0.5 grid and gated with its one k, and the
+    prior is the 0.5 frames' own. Without the 0.25 frames the 0.5 ones are refused; a fallback
     gives the prior at every scale."""
+    from meshedup.learn.data import DataError
+    from meshedup.learn.predict import resize_frames
+
     fdir, gdir = tmp_path / "features", tmp_path / "gt"
     for k, s in enumerate(("00", "05", "06")):
         write_feature_store(fdir / f"{s}.zarr", {0.25: learnable_frames(4, 36, 44, seed=k),
@@ -179,27 +182,47 @@ def test_the_gate_is_chosen_at_every_evaluated_scale(tmp_path):
         build_groundtruth(fdir / f"{s}.zarr", gdir / f"{s}.zarr", 1.0)
     path = _train((fdir, gdir), tmp_path, "model.confidence=true", "train.fallback=false")
     ck = torch.load(path, weights_only=True)
-    half = ck["gate"]["scales"]["s0.5"]
-    assert set(ck["gate"]["scales"]) == {"s0.5"} and half["fallback"] is None
-    assert [r["k"] for r in half["rows"]] == [r["k"] for r in ck["gate"]["rows"]]
-    assert half["rows"] != ck["gate"]["rows"]  # scored on other pixels
-    ck["gate"]["k"], half["k"] = 0.0, 1.0
-    torch.save(ck, path)
+    assert "scales" not in ck["gate"]  # one gate: the training scale's
     p = Predictor.load(path)
-    assert (p.gate_k, p.gate_at(0.25), p.gate_at(0.5)) == (0.0, 0.0, 1.0)
-    arr = store.open_group(fdir / "06.zarr", "s0.5")["features"]
-    frames, channels = np.asarray(arr[:2]), list(arr.attrs["channels"])
-    gated = p.predict_all(frames, channels, scale=0.5)
-    assert not gated.applied.all() and p.predict_all(frames, channels).applied.all()
-    half["fallback"], half["k"] = "rmse worse at 0.5", None
+    assert p.runs_at(0.5) == p.runs_at(0.25) == 0.25 and p.gate_at(0.5) == p.gate_k
+    half, quarter = (store.open_group(fdir / "06.zarr", g)["features"] for g in ("s0.5", "s0.25"))
+    channels = list(half.attrs["channels"])
+    x, c = np.asarray(half[:2]), np.asarray(quarter[:2])
+    with pytest.raises(DataError, match="coarse"):
+        p.predict_all(x, channels, scale=0.5)
+    pr = p.predict_all(x, channels, scale=0.5, coarse=c)
+    assert pr.raw.shape == (2, 72, 88)
+    out, _, log_b, _ = p._network(c, channels, ())
+    ci = channels.index("invdepth")
+    _, off, sc = p.prior.inputs(np.ascontiguousarray(x[:, ci]), None)
+    np.testing.assert_allclose(pr.raw, off + sc * resize_frames(out, (72, 88)), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(pr.scale, np.abs(sc) * np.exp(resize_frames(log_b, (72, 88))), rtol=1e-5)
+    # the 0.25 frames themselves: the network's own output, as before
+    np.testing.assert_array_equal(p.predict_all(c, channels, scale=0.25).raw, p.predict_all(c, channels).raw)
+    ck["gate"]["k"] = 1e9  # a gate that never applies: the prior's Δ at 0.5 too
     torch.save(ck, path)
-    p = Predictor.load(path)
-    assert (p.gate_at(0.25), p.gate_at(0.5)) == (0.0, None)
-    assert not p.predict_all(frames, channels, scale=0.5).applied.any()
-    ck["fallback"], half["fallback"], half["k"] = "rmse worse at 0.25", None, 0.0
+    q = Predictor.load(path)
+    gated = q.predict_all(x, channels, scale=0.5, coarse=c)
+    assert not gated.applied.any()
+    np.testing.assert_allclose(gated.delta, off, rtol=0, atol=1e-7)
+    ck["fallback"], ck["gate"]["k"] = "rmse worse at 0.25", None
     torch.save(ck, path)
-    p = Predictor.load(path)
-    assert p.gate_at(0.25) is None and p.gate_at(0.5) is None
+    q = Predictor.load(path)
+    assert q.gate_at(0.25) is None and q.gate_at(0.5) is None
+    assert not q.predict_all(x, channels, scale=0.5, coarse=c).applied.any()
+
+
+def test_resize_frames_is_bilinear_with_aligned_pixel_centres():
+    """2x upsampling: fine pixel j's centre lies at coarse coordinate j/2 - 1/4; a linear ramp
+    stays that ramp inside, a constant stays constant, the border is held."""
+    from meshedup.learn.predict import resize_frames
+
+    ramp = np.tile(np.arange(8, dtype=np.float32), (3, 1))[None]          # (1, 3, 8): f(x) = x
+    up = resize_frames(ramp, (6, 16))
+    assert up.shape == (1, 6, 16) and up.dtype == np.float32
+    np.testing.assert_allclose(up[0, :, 1:15], np.tile(np.arange(1, 15) / 2 - 0.25, (6, 1)), atol=1e-6)
+    assert up[0, 0, 0] == 0.0 and up[0, 0, 15] == 7.0
+    np.testing.assert_array_equal(resize_frames(np.full((2, 4, 5), 3.5, np.float32), (8, 10)), 3.5)
 
 
 def test_sparsification_of_a_perfect_and_of_an_uninformative_confidence():

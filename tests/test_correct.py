@@ -314,3 +314,35 @@ def test_camera_mistakes_give_one_named_error_and_write_nothing(project: dict, r
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and expect in err[0], err
     assert not out.exists() and not list(tmp_path.glob(".out.tmp-*"))
+
+
+def test_at_another_scale_the_network_runs_at_its_own(project: dict, tmp_path: Path) -> None:
+    """``--scale 0.5`` with a model trained at 0.25: each view is rendered at both scales, the
+    network runs on the 0.25 one and its output is resized to 0.5 (Predictor with ``coarse``)."""
+    from meshedup.learn.predict import Predictor
+    from meshedup.render.camera import Camera, pixel_rays, scale_intrinsics
+    from meshedup.render.backends import open_backend
+    from meshedup.core.channels import CHANNELS
+    from meshedup.render.sequence import render_frame
+    from meshedup.render.triangles import load_mesh
+
+    out = tmp_path / "out"
+    assert main(_argv(project, out) + ["--scale", "0.5"]) == 0
+    delta = np.asarray(store.open_group(out / "pred.zarr", "s0.5")["delta"])
+    assert delta.shape == (N, 72, 96)
+    p, params = Predictor.load(project["model"]), project["params"]
+    A = float(p.meta["A"])
+    mesh = load_mesh(project["mesh"])
+    be = open_backend("raycast", {"camera": mesh, "laser": mesh}, params.render.znear, params.render.zfar)
+    pose = (kitti.read_poses(project["poses"]) @ np.linalg.inv(kitti.read_calib(project["calib"]).T_cam_cam0(2)))[0]
+    image = kitti.read_image(project["images"] / kitti.frame_name(0, "png"))
+    views = []
+    for s in (0.5, 0.25):
+        Ks, w, h = scale_intrinsics(K, W, H, s)
+        f, _ = render_frame(be, {"camera": mesh, "laser": mesh}, Camera(Ks, w, h, pose), image, A,
+                            pixel_rays(Ks, w, h), {"camera": (params.render.znear, params.render.zfar)})
+        f[[CHANNELS.index("laser_invdepth"), CHANNELS.index("laser_valid")]] = 0.0
+        views.append(f[None])
+    expect = p.predict_all(views[0], CHANNELS, scale=0.5, coarse=views[1]).raw[0]
+    np.testing.assert_allclose(delta[0], expect, atol=1e-5)
+    assert not np.allclose(delta[0], p.predict_all(views[0], CHANNELS).raw[0], atol=1e-5)  # not run at 0.5

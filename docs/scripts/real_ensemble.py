@@ -12,8 +12,8 @@ combined per pixel as a mixture of their Laplace distributions: the correction i
 mean, its scale b the mixture's, sqrt(mean(2 b_i^2 + mu_i^2) - mean(mu_i)^2) / sqrt(2) (a
 Laplace of scale b has variance 2 b^2), so members that disagree make the pixel less confident.
 The gate and the fallback are chosen for the ensemble as the train stage chooses them for one
-network (meshedup.learn.train.gate_entry and scale_gates, on the training sequences' validation
-frames; nothing here reads the held-out sequence before scoring). Each fold is scored by the
+network (meshedup.learn.train.gate_entry, on the training sequences' validation frames; other
+scales get the output resized, gated as at the training scale; nothing here reads the held-out sequence before scoring). Each fold is scored by the
 evaluation's own harness (evaluate_fold), gated as it would ship and, as a diagnostic,
 ungated (the correction on every pixel)."""
 import argparse
@@ -27,7 +27,7 @@ from meshedup.core.config import load_params
 from meshedup.core.device import select_device
 from meshedup.learn.model import Ensemble
 from meshedup.learn.predict import load_fold_predictor
-from meshedup.learn.train import fold_stores, gate_entry, prepare_data, scale_gates
+from meshedup.learn.train import fold_stores, gate_entry, prepare_data
 from meshedup.learn.validation import validate
 
 
@@ -62,12 +62,8 @@ for fold in args.folds or [str(f) for f in params.folds]:
     data = prepare_data(params, feats, gts, pred.channels, pred.prior)
     ks = list(tp.gate)
     chosen = gate_entry(validate(pred.model, data.val_loader, device, tp.berhu_c, data.val_depth, ks), tp.fallback)
-    scales = {} if chosen["fallback"] else scale_gates(pred.model, params, feats, gts, pred.channels,
-                                                       pred.prior, data, device, ks)
-    print(fold, f"{len(members)} members; gate k {chosen['k']}", chosen["fallback"] or "",
-          {s: e["fallback"] or e["k"] for s, e in scales.items()}, flush=True)
-    shipped = dict(pred.meta, fallback=chosen["fallback"],
-                   gate={"k": chosen["k"], "rows": chosen["rows"], "scales": scales})
+    print(fold, f"{len(members)} members; gate k {chosen['k']}", chosen["fallback"] or "", flush=True)
+    shipped = dict(pred.meta, fallback=chosen["fallback"], gate={"k": chosen["k"], "rows": chosen["rows"]})
     for mode, meta in (("gated", shipped), ("ungated", ungated(pred.meta))):
         pred.meta = meta
         for s, row in fold_rows(pred, fold, params).items():

@@ -10,7 +10,8 @@ millimetres fail with an error naming the check and the likely cause).
 
 Per frame, at ``scale`` (default: the model's training scale): the mesh's features are rendered
 at the cam2 view (backend and depth range from ``render`` in params, inverse-depth scale A from
-the model), the network predicts Δ* and its confidence, and the corrected inverse depth is
+the model; at another scale than the model's, also at the model's, where the network runs and
+from which its output is resized), the network predicts Δ* and its confidence, and the corrected inverse depth is
 ``metrics.correct(invdepth, Δ*, A / render.zfar)``, 0 where clamped (no surface), as in the
 evaluate stage's ``pred.zarr``, on the pixels where the model's gate applies the correction;
 where it abstains the input is left as it was (the mesh's own inverse depth; a hole stays a
@@ -302,6 +303,12 @@ def run(inp: Inputs, out: Path, params: Params, scale: Optional[float] = None,
     counts = {"surface_pixels": 0, "hole_pixels": 0, "hole_pixels_integrated": 0, "clamped_pixels": 0,
               "applied_pixels": 0, "abstained_pixels": 0}
     rays = pixel_rays(K, w, h)
+    # the network runs at its training scale: frames at another scale are rendered there too
+    net_scale = float(predictor.runs_at(scale))
+    coarse_view = None
+    if not np.isclose(net_scale, scale):
+        Kc, wc, hc = scale_intrinsics(rig.K, rig.width, rig.height, net_scale)
+        coarse_view = (Kc, wc, hc, pixel_rays(Kc, wc, hc))
     depth_range = (float(r.znear), float(r.zfar))
     backend = open_backend(r.backend, {"camera": mesh}, r.znear, r.zfar, r.platform)
 
@@ -319,7 +326,12 @@ def run(inp: Inputs, out: Path, params: Params, scale: Optional[float] = None,
             valid = feats[valid_c] > 0
             norm.add(feats, valid)
             inv_c = feats[inv_ci]
-            pr = predictor.predict_all(feats[None], CHANNELS, scale=scale)
+            coarse = None
+            if coarse_view is not None:
+                Kc, wc, hc, rays_c = coarse_view
+                coarse = camera_features(backend, mesh, Camera(Kc, wc, hc, rig.poses[i]), image, A, rays_c,
+                                         depth_range)[None]
+            pr = predictor.predict_all(feats[None], CHANNELS, scale=scale, coarse=coarse)
             delta, applied = pr.raw[0], pr.applied[0]
             corr, clamped = correct(inv_c, delta, min_inv)
             # where the gate abstains the input stays as it was: its surface, its holes

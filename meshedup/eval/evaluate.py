@@ -171,6 +171,23 @@ def open_scale(features_store: Path, gt_store: Path, scale: float) -> ScaleInput
     return ScaleInputs(feats, delta, mask, channels, n, h, w, grp)
 
 
+def coarse_frames(predictor: Any, features_store: Path, inp: ScaleInputs, scale: float) -> Any | None:
+    """The feature array the network that corrects frames at ``scale`` runs on, when that is
+    another scale (its training scale: ``Predictor.runs_at``; it is resized from there), else
+    None. StoreError naming the store if that scale's frames do not match ``inp``'s."""
+    runs_at = getattr(predictor, "runs_at", None)
+    at = float(runs_at(scale)) if runs_at is not None else scale
+    if np.isclose(at, scale):
+        return None
+    grp = store.scale_group(at)
+    feats = store.open_array(store.open_group(features_store, grp), "features", features_store)
+    if feats.shape[0] != inp.n or list(feats.attrs.get("channels", [])) != inp.channels:
+        raise StoreError(f"{features_store}/{grp}/features: {feats.shape[0]} frames of channels "
+                         f"{list(feats.attrs.get('channels', []))}, the network's scale for {inp.group} "
+                         f"({inp.n} frames of {inp.channels}) must match")
+    return feats
+
+
 def figure_indices(n: int, k: int) -> list[int]:
     """``k`` evenly spaced frame indices of ``n`` (first and last included), no picking."""
     if k <= 0:
@@ -641,16 +658,20 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
             o.begin_scale(scale, inp)
         clamped_total = 0
         conf = ConfidenceTally() if getattr(predictor, "has_confidence", False) else None
+        coarse_store = coarse_frames(predictor, Path(features_store), inp, scale)
         for start in progress(range(0, inp.n, ev.batch_frames), desc=f"evaluate {fold} s{scale:g}",
                               total=-(-inp.n // ev.batch_frames), unit="batch"):
-            b = read_batch(inp, slice(start, min(start + ev.batch_frames, inp.n)), features_store, gt_store,
-                           truth, truth_store)
+            sl = slice(start, min(start + ev.batch_frames, inp.n))
+            b = read_batch(inp, sl, features_store, gt_store, truth, truth_store)
+            at = {"scale": scale}
+            if coarse_store is not None:
+                at["coarse"] = store.read_frames(coarse_store, sl, features_store).astype(np.float32)
             if conf is not None:
-                pr = predictor.predict_all(b.features, inp.channels, scale=scale)
+                pr = predictor.predict_all(b.features, inp.channels, **at)
                 conf.add(pr, b.delta_gt, b.mask)
                 b.delta_pred = _check_delta(pr.delta, b.inv_c.shape, f"fold {fold} s{scale:g}")
             else:
-                b.delta_pred = _check_delta(predictor.predict(b.features, inp.channels, scale=scale), b.inv_c.shape,
+                b.delta_pred = _check_delta(predictor.predict(b.features, inp.channels, **at), b.inv_c.shape,
                                             f"fold {fold} s{scale:g}")
             preds = {name: fn(b) for name, fn in fns}
             clamped_total += int(preds["corrected"][1].sum())

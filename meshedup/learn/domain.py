@@ -89,12 +89,12 @@ class OutOfDomain:
                 "nothing learnt is applied (surface kept, holes filled by the prior without its offset)")
 
     def predict(self, features: np.ndarray, channels: Sequence[str], disabled: Sequence[str] = (),
-                scale: float | None = None) -> np.ndarray:
-        return self.predict_all(features, channels, disabled, scale).delta
+                scale: float | None = None, coarse: np.ndarray | None = None) -> np.ndarray:
+        return self.predict_all(features, channels, disabled, scale, coarse).delta
 
     def predict_all(self, features: np.ndarray, channels: Sequence[str], disabled: Sequence[str] = (),
-                    scale: float | None = None) -> Any:
-        pr = self.inner.predict_all(features, channels, disabled, scale)
+                    scale: float | None = None, coarse: np.ndarray | None = None) -> Any:
+        pr = self.inner.predict_all(features, channels, disabled, scale, coarse)
         channels = list(channels)
         inv_c = np.asarray(features[:, channels.index("invdepth")], dtype=np.float32)
         net = self.inner.at(scale) if hasattr(self.inner, "at") else self.inner

@@ -21,9 +21,12 @@
   correction is applied where ``|r| > k * b`` (:func:`gate`), ``k`` chosen on the validation
   frames of the training sequences (``rows``; meshedup.learn.validation.choose_gate); ``k`` None
   with ``fallback`` (why, one line): the network did not beat its prior and ships as the prior.
-  ``gate["scales"]``: ``{"s<scale>": {"k", "fallback", "rows"}}``, the same choice on the same
-  validation frames read at each other evaluated scale (:meth:`Predictor.gate_at`); a model
-  that falls back at its training scale falls back at every scale.
+
+A network runs only at the scale it was trained at. Frames of another scale (without a network
+trained there, ``per_scale``) are corrected from the same frames at the training scale: the
+network's output and log-confidence there are resized bilinearly to the frames' grid
+(:func:`resize_frames`), gated with the training scale's k, and composed with the prior
+computed on the frames themselves (:meth:`Predictor.predict_all` with ``coarse``).
 
 Example::
 
@@ -243,71 +246,99 @@ class Predictor:
 
     @property
     def gate_k(self) -> float | None:
-        """The shipped gate's k at the training scale (None: the prior everywhere; 0: the
-        network everywhere)."""
-        return self.gate_at(None)
-
-    def gate_at(self, scale: float | None) -> float | None:
-        """The gate's k for frames at feature scale ``scale`` (None: the training scale): that
-        scale's own choice where the model has one (``gate["scales"]``), else the training
-        scale's; None (the prior everywhere) whenever the model falls back. A network trained at
-        ``scale`` (:meth:`at`) answers with its own gate."""
-        net = self.at(scale)
-        if net is not self:
-            return net.gate_at(None)
+        """The shipped gate's k (None: the prior everywhere; 0: the network everywhere)."""
         if self.meta.get("fallback"):
             return None
         g = self.meta.get("gate") or {}
-        if scale is not None and not np.isclose(scale, self.scale):
-            e = (g.get("scales") or {}).get(store.scale_group(scale))
-            if e is not None:
-                g = e
-                if e.get("fallback"):
-                    return None
         return float(g["k"]) if g.get("k") is not None else 0.0
+
+    def gate_at(self, scale: float | None) -> float | None:
+        """The gate's k for frames at feature scale ``scale``: that of the network that
+        corrects them (:meth:`at`; a network trained at ``scale``, else this one, whose output
+        is resized from its training scale and gated as there)."""
+        return self.at(scale).gate_k
+
+    def runs_at(self, scale: float | None) -> float:
+        """The scale whose frames the network that corrects frames at ``scale`` runs on (its
+        training scale): where it differs from ``scale``, :meth:`predict_all` needs them as
+        ``coarse``."""
+        return self.at(scale).scale
 
     @property
     def has_confidence(self) -> bool:
         return bool(self.model.spec.confidence)
 
     def predict(self, features: np.ndarray, channels: Sequence[str],
-                disabled: Sequence[str] = (), scale: float | None = None) -> np.ndarray:
+                disabled: Sequence[str] = (), scale: float | None = None,
+                coarse: np.ndarray | None = None) -> np.ndarray:
         """Δ* for full frames, as the model ships: gated (:meth:`predict_all`).
 
         Args:
             features: ``(N, C_store, H, W)`` float32, a feature store's ``features`` frames.
             channels: the store's channel names (its ``channels`` attribute), ``C_store`` long.
             disabled: feature groups to switch off (set to their training mean).
-            scale: the frames' feature scale, for its gate (:meth:`gate_at`; None: the training scale's).
+            scale: the frames' feature scale (None: the training scale's).
+            coarse: the same frames at :meth:`runs_at` ``(scale)``, same channels, when that
+                differs from ``scale``.
         Returns:
             ``(N, H, W)`` float32, predicted inverse-depth error Δ* (A/m, the model's A) on
             every pixel (mask it yourself); corrected inverse depth = ``invdepth - Δ*``.
         """
-        return self.predict_all(features, channels, disabled, scale).delta
+        return self.predict_all(features, channels, disabled, scale, coarse).delta
 
-    def predict_all(self, features: np.ndarray, channels: Sequence[str],
-                    disabled: Sequence[str] = (), scale: float | None = None) -> "Prediction":
-        """Every output for full frames (:class:`Prediction`, each ``(N, H, W)``, A/m): Δ* as it
-        ships (gated), the network's Δ* everywhere, its confidence and where it is applied.
-
-        Gated: the prior's Δ where the network abstains (:func:`gate` with :attr:`gate_k`), the
-        network's elsewhere; with a fallback model, the prior's everywhere. ``scale``: the
-        frames' feature scale, whose gate applies (:meth:`gate_at`) and whose network runs
-        where the model has one trained there (:meth:`at`)."""
-        net = self.at(scale)
-        if net is not self:
-            return net.predict_all(features, channels, disabled, None)
+    def _network(self, features: np.ndarray, channels: Sequence[str], disabled: Sequence[str]
+                 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, Any]:
+        """On frames of the network's own scale: its output, its Laplace scale b and log b
+        (None without a confidence channel), ``(N, H, W)`` each, and the prior's ``(offset, scale)``."""
         x, (h, w), offset = self.input_tensor(features, channels, disabled)
         n = x.shape[0]
         out = np.empty((n, h, w), dtype=np.float32)
         b = np.empty((n, h, w), dtype=np.float32) if self.has_confidence else None
+        log_b = np.empty((n, h, w), dtype=np.float32) if self.has_confidence else None
         with torch.inference_mode():
             for s in range(0, n, self.batch):
                 y = self.model(torch.from_numpy(x[s:s + self.batch]).to(self.device))[:, :, :h, :w]
                 out[s:s + self.batch] = y[:, 0].float().cpu().numpy()
                 if b is not None:
                     b[s:s + self.batch] = torch.exp(y[:, 1]).float().cpu().numpy()
-        k = self.gate_at(scale)
+                    log_b[s:s + self.batch] = y[:, 1].float().cpu().numpy()
+        return out, b, log_b, offset
+
+    def predict_all(self, features: np.ndarray, channels: Sequence[str],
+                    disabled: Sequence[str] = (), scale: float | None = None,
+                    coarse: np.ndarray | None = None) -> "Prediction":
+        """Every output for full frames (:class:`Prediction`, each ``(N, H, W)``, A/m): Δ* as it
+        ships (gated), the network's Δ* everywhere, its confidence and where it is applied.
+
+        Gated: the prior's Δ where the network abstains (:func:`gate` with :meth:`gate_at`), the
+        network's elsewhere; with a fallback model, the prior's everywhere. ``scale``: the
+        frames' feature scale. A network trained at that scale (:meth:`at`) runs on them; else
+        this network runs on ``coarse`` (the same frames at its training scale, required then)
+        and its output and log-confidence are resized to the frames' grid; the prior is the
+        frames' own."""
+        net = self.at(scale)
+        if net is not self:
+            return net.predict_all(features, channels, disabled, None)
+        if scale is None or np.isclose(scale, self.scale):
+            out, b, _, offset = self._network(features, channels, disabled)
+        else:
+            if coarse is None or coarse.shape[0] != features.shape[0]:
+                raise DataError(f"predict: frames at scale {scale:g} are corrected by the network of "
+                                f"scale {self.scale:g} run on the same frames at that scale: pass them "
+                                f"as coarse ({features.shape[0]} frames)")
+            out, _, log_b, _ = self._network(coarse, channels, disabled)
+            size = features.shape[2:]
+            out = resize_frames(out, size)
+            with np.errstate(over="ignore"):  # an overflowed scale is never applied (:func:`gate`)
+                b = None if log_b is None else np.exp(resize_frames(log_b, size))
+            offset = None
+            if self.prior is not None:  # the prior's fill and offset of the frames themselves
+                chans = list(channels)
+                guide = (features[:, [chans.index(c) for c in self.prior.guide_channels]]
+                         if self.prior.guide_channels else None)
+                _, off, sc = self._prior_inputs(features[:, chans.index("invdepth")], guide)
+                offset = (off, sc)
+        k = self.gate_k
         if k == 0.0:  # everywhere, as validation scored it (:func:`gate`): not where b overflowed
             applied = np.ones(out.shape, bool) if b is None else np.isfinite(b)
             gated = out if applied.all() else np.where(applied, out, np.zeros_like(out))
@@ -316,9 +347,19 @@ class Predictor:
             applied = gated != 0
         if offset is None:
             return Prediction(gated, out, b, applied)
-        off, scale = offset
-        return Prediction((off + scale * gated).astype(np.float32), (off + scale * out).astype(np.float32),
-                          None if b is None else (np.abs(scale) * b).astype(np.float32), applied)
+        off, sc = offset
+        return Prediction((off + sc * gated).astype(np.float32), (off + sc * out).astype(np.float32),
+                          None if b is None else (np.abs(sc) * b).astype(np.float32), applied)
+
+
+def resize_frames(a: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """``(N, h, w)`` float32 frames resized bilinearly to ``size`` = ``(H, W)`` (OpenCV,
+    pixel centres aligned: a 2x upsampling spreads each coarse pixel over its 2x2 fine pixels)."""
+    import cv2
+
+    h, w = int(size[0]), int(size[1])
+    return np.stack([cv2.resize(np.ascontiguousarray(f, dtype=np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
+                     for f in a]).astype(np.float32, copy=False)
 
 
 @dataclass

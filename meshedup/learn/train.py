@@ -201,33 +201,6 @@ def prepare_data(params: Params, feature_stores: Sequence[Path], gt_stores: Sequ
     return TrainData(sources, train_frames, val_frames, stats, crops, val_loader, val_depth)
 
 
-def scale_gates(model: FCRN, params: Params, feature_stores: Sequence[Path], gt_stores: Sequence[Path],
-                channels: Sequence[str], prior: Prior | None, data: TrainData, device: torch.device,
-                ks: Sequence[float]) -> dict[str, dict[str, Any]]:
-    """The gate and fallback of every evaluated scale (``evaluate.scales``, those every
-    training store holds) but the training scale: chosen as the training scale's
-    (:func:`choose_gate` over ``ks``) on the same validation frames of the training sequences,
-    read at that scale: ``{"s<scale>": {"k", "fallback", "rows"}}``. The model is applied at a scale only as that scale's validation
-    allows (a network trained at 0.25 can beat its prior there and lower δ1 at 0.5). Without
-    validation frames there is nothing to choose on: ``{}``, the training scale's choice."""
-    tp = params.train
-    out: dict[str, dict[str, Any]] = {}
-    if not any(data.val_frames):  # nothing to choose on: the training scale's choice stands
-        return out
-    for sc in held_scales(feature_stores, gt_stores, params.evaluate.scales):
-        if np.isclose(sc, tp.scale):
-            continue
-        sources = [SequenceFrames(f, g, sc, list(channels), 0.0, prior, tp.outlier_ratio)
-                   for f, g in zip(feature_stores, gt_stores)]
-        loader = DataLoader(FrameDataset(sources, data.val_frames, data.stats), batch_size=tp.infer_batch,
-                            collate_fn=collate)
-        val = validate(model, loader, device, tp.berhu_c, data.val_depth, ks)
-        entry = out[store.scale_group(sc)] = gate_entry(val, tp.fallback)
-        log.info("gate at scale %g: %s", sc,
-                 f"the prior ({entry['fallback']})" if entry["fallback"] else f"|Δ*| > {entry['k']:g} b")
-    return out
-
-
 def gate_entry(val: dict[str, Any], fallback: bool) -> dict[str, Any]:
     """One scale's gate record from its validation scores: ``{"k", "fallback", "rows"}``
     (:func:`choose_gate`; no scores: the network everywhere)."""
@@ -242,16 +215,15 @@ def cross_validate(params: Params, feature_stores: Sequence[Path], gt_stores: Se
     """Cross-validation over the training sequences (``train.gate_on: sequences``): each training
     sequence is held out in turn, a network is trained as the shipped one (same params,
     ``schedule`` = epochs, epochs_low, lr, and ``init_from``) on the others, in ``work_dir/<seq>``,
-    and scored on every frame of the sequence it did not see, at every evaluated scale all the
-    stores hold. Returns ``{"scales": {"s<scale>": scores pooled over the held sequences
-    (:func:`validate_pooled`, with the gate rows of ``ks``)}, "sequences": [each held sequence's
-    own scores and gate rows at the training scale]}`` on the main rank, None on the others (the trainings
-    are collective; scoring is the main rank's). Nothing here opens a store outside
-    ``feature_stores`` and ``gt_stores``."""
+    and scored on every frame of the sequence it did not see, at the training scale (the network
+    runs only there; other scales get its output resized, :mod:`meshedup.learn.predict`). Returns
+    ``{"pooled": scores pooled over the held sequences (:func:`validate_pooled`, with the gate
+    rows of ``ks``), "sequences": [each held sequence's own scores and gate rows]}`` on the main
+    rank, None on the others (the trainings are collective; scoring is the main rank's). Nothing
+    here opens a store outside ``feature_stores`` and ``gt_stores``."""
     tp = params.train
     inner = replace(params, train=replace(tp, gate_on="frames"))  # no cross-validation inside
-    scales = held_scales(feature_stores, gt_stores, params.evaluate.scales)
-    parts: dict[float, list[Any]] = {sc: [] for sc in scales}
+    parts: list[Any] = []
     per_seq = []
     device = select_device(tp.device, tp.threads)
     n_epochs, n_low, lr0 = schedule
@@ -264,21 +236,18 @@ def cross_validate(params: Params, feature_stores: Sequence[Path], gt_stores: Se
         if not main:
             continue
         model = res.model.to(device)
-        for sc in scales:
-            src = SequenceFrames(f, g, sc, list(channels), 0.0, res.prior, tp.outlier_ratio)
-            loader = DataLoader(FrameDataset([src], [list(range(src.n_frames))], res.stats),
-                                batch_size=tp.infer_batch, collate_fn=collate)
-            parts[sc].append((model, loader, res.val_depth))
-            if np.isclose(sc, tp.scale):
-                own = validate(model, loader, device, tp.berhu_c, res.val_depth, ks)
-                per_seq.append({"held": f.stem, "gates": own.pop("gates", []),
-                                **{k[4:]: v for k, v in own.items() if k != "val/loss"}})
-                log.info("cross-validation: without %s, on it: %s", f.stem,
-                         ", ".join(f"{k} {v:.4g}" for k, v in own.items()))
+        src = SequenceFrames(f, g, tp.scale, list(channels), 0.0, res.prior, tp.outlier_ratio)
+        loader = DataLoader(FrameDataset([src], [list(range(src.n_frames))], res.stats),
+                            batch_size=tp.infer_batch, collate_fn=collate)
+        parts.append((model, loader, res.val_depth))
+        own = validate(model, loader, device, tp.berhu_c, res.val_depth, ks)
+        per_seq.append({"held": f.stem, "gates": own.pop("gates", []),
+                        **{k[4:]: v for k, v in own.items() if k != "val/loss"}})
+        log.info("cross-validation: without %s, on it: %s", f.stem,
+                 ", ".join(f"{k} {v:.4g}" for k, v in own.items()))
     if not main:
         return None
-    pooled = {store.scale_group(sc): validate_pooled(ps, device, tp.berhu_c, ks) for sc, ps in parts.items()}
-    return {"scales": pooled, "sequences": per_seq}
+    return {"pooled": validate_pooled(parts, device, tp.berhu_c, ks), "sequences": per_seq}
 
 
 def train_epoch(net: torch.nn.Module, crops: CropDataset, epoch: int, params: Params, d: Dist,
@@ -536,7 +505,7 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
             offsets, checks = surface_offsets(feature_stores, gt_stores, params.evaluate.scales,
                                               *offset_check_args(params))
             if cv is not None:  # chosen on the training sequences the cross-validation held out
-                val = cv["scales"].get(store.scale_group(tp.scale), {})
+                val = cv["pooled"]
             elif ks or isinstance(model, Ensemble):  # on the shipped network's validation frames
                 val = validate(model, data.val_loader, device, tp.berhu_c, data.val_depth, ks)
             else:  # its last epoch's scores
@@ -547,13 +516,9 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
             if why:
                 log.warning("the network does not beat its prior on the %s (%s): "
                             "model.pt ships the prior (train.fallback)", on, why)
-                per_scale = {}
             else:
                 log.info("gate: the correction is applied where |Δ*| > %g b (train.gate, on the %s)", k, on)
-                per_scale = ({sg: gate_entry(v, tp.fallback) for sg, v in cv["scales"].items()
-                              if sg != store.scale_group(tp.scale)} if cv is not None else
-                             scale_gates(model, params, feature_stores, gt_stores, channels, prior, data, device, ks))
-            gate = {"k": k, "rows": chosen["rows"], "scales": per_scale, "on": tp.gate_on,
+            gate = {"k": k, "rows": chosen["rows"], "on": tp.gate_on,
                     "scores": {n: v for n, v in val.items() if n.startswith("val/")}}
             if cv is not None:
                 gate["sequences"] = cv["sequences"]
