@@ -589,6 +589,7 @@ stages:
       - realism.sequence
       - data.features
       - model
+      - train.scale
       - profile
       - profiles
     outs:
