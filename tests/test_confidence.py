@@ -210,6 +210,16 @@ def test_other_scales_get_the_training_scale_output_resized(tmp_path):
     q = Predictor.load(path)
     assert q.gate_at(0.25) is None and q.gate_at(0.5) is None
     assert not q.predict_all(x, channels, scale=0.5, coarse=c).applied.any()
+    # a store without the network's scale cannot be scored at 0.5: the error names store and group
+    from meshedup.core.store import StoreError
+    from meshedup.eval.evaluate import evaluate_fold
+
+    write_feature_store(fdir / "07.zarr", {0.5: learnable_frames(2, 72, 88, seed=30)})
+    build_groundtruth(fdir / "07.zarr", gdir / "07.zarr", 1.0)
+    params = load_params("params.yaml", TINY_OVERRIDES)
+    with pytest.raises(StoreError, match=r"07\.zarr: no group 's0\.25'"):
+        evaluate_fold(p, "07", fdir / "07.zarr", gdir / "07.zarr", params, tmp_path / "ev", ablation=False,
+                      outputs=[], scales=[0.5], references=False, out_of_domain="apply")
 
 
 def test_resize_frames_is_bilinear_with_aligned_pixel_centres():
