@@ -13,6 +13,9 @@
    memory format ``evaluate.channels_last`` picks per profile), beside the other memory format
    (the two interleaved) and the eager network it was trained as (same weights, same run),
    with the largest output difference, and the paper's 72 ms.
+4. A frame of ``--scale`` corrected as the evaluation does it when that is not the training
+   scale (the network on the training-scale frame, its output resized; ``Predictor.predict``
+   with ``coarse``), beside the network run on the frame itself (cpu profile).
 
 Usage::
 
@@ -164,6 +167,18 @@ def main() -> None:
         if profile == "cpu":
             report("network: cpu profile per 620x188 frame, as served, 2 threads", res[profile], 50,
                    at_most=True, unit=" ms")
+            q = preds[served]
+            if not np.isclose(args.scale, q.scale):  # as the evaluation corrects a frame of another scale
+                hc, wc = int(round(params.synth.image_height * q.scale)), int(round(params.synth.image_width * q.scale))
+                coarse = np.zeros((1, len(CHANNELS), hc, wc), np.float32)
+                coarse[0, CHANNELS.index("invdepth")] = _frame(hc, wc)[0]
+                tr = _time_interleaved({"run": lambda: q.predict(feats, CHANNELS),
+                                        "resized": lambda: q.predict(feats, CHANNELS, scale=args.scale, coarse=coarse)},
+                                       args.repeats)
+                print(f"4. a {w}x{h} frame corrected as the evaluation does it (the network on the {wc}x{hc} frame "
+                      f"of its training scale {q.scale:g}, output and confidence resized, the prior at {args.scale:g}): "
+                      f"{tr['resized']:.1f} ms, the network run on the {w}x{h} frame {tr['run']:.1f} ms, "
+                      f"ratio {tr['resized'] / tr['run']:.2f}x")
     print(f"   paper/cpu network ratio {res['paper'] / res['cpu']:.1f}x; the paper reports 72 ms per half-size "
           f"frame (TensorFlow, its GPU); the full network here takes {res['paper'] / 72.0:.1f}x that")
 
