@@ -192,7 +192,7 @@ def test_other_scales_get_the_training_scale_output_resized(tmp_path):
         p.predict_all(x, channels, scale=0.5)
     pr = p.predict_all(x, channels, scale=0.5, coarse=c)
     assert pr.raw.shape == (2, 72, 88)
-    out, _, log_b, _ = p._network(c, channels, ())
+    out, log_b, _ = p._network(c, channels, (), log_scale=True)
     ci = channels.index("invdepth")
     _, off, sc = p.prior.inputs(np.ascontiguousarray(x[:, ci]), None)
     np.testing.assert_allclose(pr.raw, off + sc * resize_frames(out, (72, 88)), rtol=0, atol=1e-6)

@@ -13,7 +13,8 @@ mean, its scale b the mixture's, sqrt(mean(2 b_i^2 + mu_i^2) - mean(mu_i)^2) / s
 Laplace of scale b has variance 2 b^2), so members that disagree make the pixel less confident.
 The gate and the fallback are chosen for the ensemble as the train stage chooses them for one
 network (meshedup.learn.train.gate_entry, on the training sequences' validation frames; other
-scales get the output resized, gated as at the training scale; nothing here reads the held-out sequence before scoring). Each fold is scored by the
+scales get the output resized, gated as at the training scale; nothing here reads the held-out
+sequence before scoring). Each fold is scored by the
 evaluation's own harness (evaluate_fold), gated as it would ship and, as a diagnostic,
 ungated (the correction on every pixel)."""
 import argparse

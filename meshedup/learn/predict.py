@@ -286,23 +286,21 @@ class Predictor:
         """
         return self.predict_all(features, channels, disabled, scale, coarse).delta
 
-    def _network(self, features: np.ndarray, channels: Sequence[str], disabled: Sequence[str]
-                 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, Any]:
-        """On frames of the network's own scale: its output, its Laplace scale b and log b
-        (None without a confidence channel), ``(N, H, W)`` each, and the prior's ``(offset, scale)``."""
+    def _network(self, features: np.ndarray, channels: Sequence[str], disabled: Sequence[str],
+                 log_scale: bool = False) -> tuple[np.ndarray, np.ndarray | None, Any]:
+        """On frames of the network's own scale: its output and its Laplace scale b (``log_scale``:
+        log b; None without a confidence channel), ``(N, H, W)`` each, and the prior's ``(offset, scale)``."""
         x, (h, w), offset = self.input_tensor(features, channels, disabled)
         n = x.shape[0]
         out = np.empty((n, h, w), dtype=np.float32)
         b = np.empty((n, h, w), dtype=np.float32) if self.has_confidence else None
-        log_b = np.empty((n, h, w), dtype=np.float32) if self.has_confidence else None
         with torch.inference_mode():
             for s in range(0, n, self.batch):
                 y = self.model(torch.from_numpy(x[s:s + self.batch]).to(self.device))[:, :, :h, :w]
                 out[s:s + self.batch] = y[:, 0].float().cpu().numpy()
                 if b is not None:
-                    b[s:s + self.batch] = torch.exp(y[:, 1]).float().cpu().numpy()
-                    log_b[s:s + self.batch] = y[:, 1].float().cpu().numpy()
-        return out, b, log_b, offset
+                    b[s:s + self.batch] = (y[:, 1] if log_scale else torch.exp(y[:, 1])).float().cpu().numpy()
+        return out, b, offset
 
     def predict_all(self, features: np.ndarray, channels: Sequence[str],
                     disabled: Sequence[str] = (), scale: float | None = None,
@@ -320,13 +318,13 @@ class Predictor:
         if net is not self:
             return net.predict_all(features, channels, disabled, None)
         if scale is None or np.isclose(scale, self.scale):
-            out, b, _, offset = self._network(features, channels, disabled)
+            out, b, offset = self._network(features, channels, disabled)
         else:
             if coarse is None or coarse.shape[0] != features.shape[0]:
                 raise DataError(f"predict: frames at scale {scale:g} are corrected by the network of "
                                 f"scale {self.scale:g} run on the same frames at that scale: pass them "
                                 f"as coarse ({features.shape[0]} frames)")
-            out, _, log_b, _ = self._network(coarse, channels, disabled)
+            out, log_b, _ = self._network(coarse, channels, disabled, log_scale=True)
             size = features.shape[2:]
             out = resize_frames(out, size)
             with np.errstate(over="ignore"):  # an overflowed scale is never applied (:func:`gate`)

@@ -202,7 +202,7 @@ def prepare_data(params: Params, feature_stores: Sequence[Path], gt_stores: Sequ
 
 
 def gate_entry(val: dict[str, Any], fallback: bool) -> dict[str, Any]:
-    """One scale's gate record from its validation scores: ``{"k", "fallback", "rows"}``
+    """The gate record from validation scores at the training scale: ``{"k", "fallback", "rows"}``
     (:func:`choose_gate`; no scores: the network everywhere)."""
     k, why = choose_gate(val, fallback) if val else (0.0, None)
     return {"k": k, "fallback": why, "rows": val.get("gates", [])}

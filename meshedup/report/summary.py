@@ -510,8 +510,9 @@ def markdown(summary: Mapping[str, Any], params: Params, figures: Mapping[str, A
               f"a shared machine; median of the folds' medians {_f(t['ms_per_frame'], 1)} ms; per fold: "
               + ", ".join(f"{f}: {_f(v, 1)} ms" for f, v in t["folds"].items())
               + f"): the network's forward pass on a frame of that size, as the paper times it (the "
-              f"evaluation at a scale other than train.scale, {params.train.scale:g}, runs the network on the "
-              f"frame at {params.train.scale:g} and resizes its output). Machine: {mach.get('cpu', '?')}, {mach.get('logical_cores', '?')} logical cores, "
+              f"evaluation at a scale other than train.scale, {params.train.scale:g}, runs the network on "
+              f"the frame at {params.train.scale:g} and resizes its output). Machine: "
+              f"{mach.get('cpu', '?')}, {mach.get('logical_cores', '?')} logical cores, "
               f"torch {mach.get('torch', '?')} with {mach.get('torch_threads', '?')} threads, device "
               f"{t.get('device', 'cpu')}. Network: width {params.model.width:g}, blocks {list(params.model.blocks)} "
               f"(profile `{params.profile}`). The paper: {PAPER_MS_PER_FRAME:g} ms per half-size KITTI frame "
