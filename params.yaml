@@ -414,6 +414,7 @@ model:
   refine: 16   # full-resolution refinement head (meshedup/model.py); chosen on training-data validation (README)
   skips: true      # encoder-decoder skips (meshedup/model.py); chosen on training-data validation (README)
   prior: guided   # the network corrects this method's output: guided (the one-number reference), shifted, a references.fillers name, or none (docs/configuration.md)
+  abstain: prior   # what ships where the gate abstains or the model falls back: prior, or another method (guided_fill: the camera surface kept; docs/configuration.md)
   relative: true   # the residual is relative to the filled inverse depth (README)
   confidence: true   # per-pixel confidence channel (Laplace scale of the residual); gates the correction
 
@@ -426,8 +427,8 @@ train:
   fallback: true
   gate_on: frames   # what gate and fallback are chosen on: frames (each training sequence's last val_fraction) or sequences (each held out in turn; one training more each)
   # apply the correction where |r| > k b (b: its confidence's expected error); k chosen on
-  # validation frames among these (0 = everywhere), at each evaluated scale on its own; fine
-  # below 0.5, where the real models' |r| / b lies (docs/kitti.md, "Averaged in the train stage")
+  # validation frames at train.scale among these (0 = everywhere); fine below 0.5, where the
+  # real models' |r| / b lies (docs/kitti.md, "Averaged in the train stage")
   gate:
   - 0.0
   - 0.05

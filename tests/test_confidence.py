@@ -61,6 +61,19 @@ def test_an_overflowed_scale_is_never_applied():
         np.testing.assert_array_equal(gate(out, b, 1.0), np.array([0.0, 0.0, 0.05], np.float32))
 
 
+def test_gate_with_an_abstaining_method_keeps_it_where_the_output_is_not_far_enough_from_it():
+    """With ``model.abstain`` the gate compares the output with the abstaining method's output
+    r0: kept where |out - r0| > k b, else r0; None gives r0 everywhere; r0 = 0 is the plain gate."""
+    out = np.array([0.1, -0.3, 0.05, 0.0], np.float32)
+    b = np.array([0.2, 0.1, 0.01, 0.1], np.float32)
+    r0 = np.array([0.35, -0.25, 0.05, -0.5], np.float32)
+    # |out - r0| = 0.25, 0.05, 0, 0.5 against k b = 0.2, 0.1, 0.01, 0.1
+    np.testing.assert_array_equal(gate(out, b, 1.0, r0), np.array([0.1, -0.25, 0.05, 0.0], np.float32))
+    np.testing.assert_array_equal(gate(out, b, 0.0, r0), np.array([0.1, -0.3, 0.05, 0.0], np.float32))
+    np.testing.assert_array_equal(gate(out, b, None, r0), r0)
+    np.testing.assert_array_equal(gate(out, b, 1.0, np.zeros_like(out)), gate(out, b, 1.0))
+
+
 ZERO = {"val/rmse_zero": 0.040, "val/delta1_zero": 0.85, "val/delta1_surface_zero": 0.90}
 
 
@@ -135,6 +148,53 @@ def test_the_shipped_gate_keeps_the_prior_where_the_network_abstains(stores, tmp
     np.testing.assert_allclose(pr.delta[~pr.applied], prior[~pr.applied], atol=1e-7)
     np.testing.assert_array_equal(pr.delta[pr.applied], pr.raw[pr.applied])
     np.testing.assert_array_equal(p.predict(frames, channels), pr.delta)
+
+
+def test_a_model_abstains_to_model_abstain(stores, tmp_path):
+    """``model.abstain=guided_fill`` under ``model.prior=guided``: training is the same bit for
+    bit (the network corrects the guided reference either way), validation's "zero" is the
+    unsmoothed camera surface, and where the gate abstains, or the model falls back, the model
+    ships guided_fill's Δ, not guided's."""
+    from meshedup.depth.shift import learnt_reference
+
+    extra = ("model.prior=guided", "model.confidence=true", "train.fallback=false")
+    plain = torch.load(_train(stores, tmp_path / "a", *extra), weights_only=True)
+    path = _train(stores, tmp_path / "b", *extra, "model.abstain=guided_fill")
+    ck = torch.load(path, weights_only=True)
+    assert ck["abstain"] == "guided_fill" and "abstain" not in plain
+    for k, v in plain["state_dict"].items():
+        assert torch.equal(ck["state_dict"][k], v), k
+    last, last0 = ck["history"][-1], plain["history"][-1]
+    assert last["val/rmse"] == pytest.approx(last0["val/rmse"], rel=1e-6)
+    assert last["val/rmse_surface_zero"] != pytest.approx(last0["val/rmse_surface_zero"], rel=1e-3)
+
+    ck["gate"]["k"], ck["fallback"] = 1.0, None
+    torch.save(ck, path)
+    p = Predictor.load(path)
+    assert p.prior.abstain == "guided_fill"
+    arr = store.open_group(stores[0] / "06.zarr", "s0.25")["features"]
+    frames, channels = np.asarray(arr[:2]), list(arr.attrs["channels"])
+    inv_c = frames[:, channels.index("invdepth")]
+    inv_c[:, 5:9, 5:9] = 0
+    rgb = frames[:, [channels.index(c) for c in ("rgb.R", "rgb.G", "rgb.B")]]
+    pr_ = p.prior
+    fill_of = {m: learnt_reference(m, inv_c, rgb, pr_.offset, pr_.references, pr_.A, pr_.min_inv)
+               for m in ("guided", "guided_fill")}
+    off, off0 = inv_c - fill_of["guided"], inv_c - fill_of["guided_fill"]
+    pr = p.predict_all(frames, channels)
+    scale = np.where(fill_of["guided"] > 0, fill_of["guided"], 1.0)
+    r, r0, b = (pr.raw - off) / scale, (off0 - off) / scale, pr.scale / scale
+    np.testing.assert_array_equal(pr.applied, np.abs(r - r0) > b)
+    assert 0 < pr.applied.mean() < 1
+    np.testing.assert_allclose(pr.delta[~pr.applied], off0[~pr.applied], atol=1e-6)
+    np.testing.assert_array_equal(pr.delta[pr.applied], pr.raw[pr.applied])
+    surface = inv_c > 0
+    assert np.abs(off0[surface] - off0[surface].flat[0]).max() < 1e-6  # guided_fill: the shift only
+    assert np.abs(off - off0)[surface].max() > 1e-4                  # guided smooths the surface
+
+    ck["fallback"] = "the prior wins"
+    torch.save(ck, path)
+    np.testing.assert_allclose(Predictor.load(path).predict(frames, channels), off0, atol=1e-6)
 
 
 def test_at_k_zero_the_shipped_model_skips_an_overflowed_scale(stores, tmp_path):

@@ -95,11 +95,16 @@ def test_missing_file(tmp_path):
     ("seed_spread=[0]", "seed_spread"),   # train.seed is 0: the same model twice
     ("seed_spread=[1,1]", "seed_spread"),
     ("model.prior=bilateral", r"model\.prior: unknown prior 'bilateral'.*'guided'"),
+    ("model.abstain=median", r"model\.abstain: unknown method 'median'.*'guided_fill'"),
+    ("model.prior=none", "model.relative needs a model.prior"),
+    (["model.prior=none", "model.relative=false", "model.abstain=guided_fill"],
+     "model.abstain needs a model.prior"),
+    (["model.prior=nearest", "model.abstain=guided_fill"], "model.prior must be one too"),
     ("references.shift_filler=guided", r"references\.shift_filler: unknown filler"),
 ])
 def test_cross_field_checks(override, match):
     with pytest.raises(ConfigError, match=match):
-        load_params(PARAMS, [override])
+        load_params(PARAMS, override if isinstance(override, list) else [override])
 
 
 # ----------------------------------------------------------------------------- one source of numbers

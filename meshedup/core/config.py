@@ -581,6 +581,12 @@ class ModelConfig:
     sees the filled inverse depth and the hole mask, and predicts the residual error of the
     filled depth: Δ* = A/d_c - filled + r, so an output r = 0 (or a model that falls back or
     abstains) equals that method (meshedup.learn.prior)."""
+    abstain: str
+    """What a model ships where its gate abstains and where it falls back: ``prior`` (the method
+    it corrects, the default) or another method of the same kinds, for example ``guided_fill``
+    under a ``guided`` prior, so that a network correcting the smoothed reference leaves the
+    camera surface as the unsmoothed one where it is not confident (meshedup.learn.prior). A
+    one-number reference here needs one as the prior (they share its offset)."""
     relative: bool
     """With a prior: the residual is relative to the filled inverse depth, r = filled * output
     (meshedup.learn.prior); needs ``prior`` other than ``none``."""
@@ -1095,6 +1101,15 @@ def _check(p: Params, path: Path) -> None:
     priors = (*FILLER_NAMES, *LEARNT_REFERENCE_NAMES, "none")
     if p.model.prior not in priors:
         raise ConfigError(f"{path}: model.prior: unknown prior '{p.model.prior}'; known: {list(priors)}")
+    if p.model.abstain != "prior":
+        if p.model.abstain not in priors[:-1]:
+            raise ConfigError(f"{path}: model.abstain: unknown method '{p.model.abstain}'; known: "
+                              f"{['prior', *priors[:-1]]}")
+        if p.model.prior == "none":
+            raise ConfigError(f"{path}: model.abstain needs a model.prior (the method the network corrects)")
+        if p.model.abstain in LEARNT_REFERENCE_NAMES and p.model.prior not in LEARNT_REFERENCE_NAMES:
+            raise ConfigError(f"{path}: model.abstain '{p.model.abstain}' is a one-number reference: "
+                              f"model.prior must be one too (they share its offset), got '{p.model.prior}'")
 
 
 def to_dict(p: Params) -> dict[str, Any]:

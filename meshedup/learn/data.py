@@ -225,6 +225,17 @@ class SequenceFrames:
             delta = (delta - offset[0]) / scale[0]
         return delta, mask
 
+    def abstain_output(self, i: int) -> np.ndarray | None:
+        """``(H, W)`` float32: what the model ships where it abstains (``model.abstain``) as a
+        network output, r0 (:meth:`meshedup.learn.prior.Prior.abstain_output`), for frame ``i``;
+        None when that is the prior itself (r0 = 0)."""
+        if self.prior is None or self.prior.abstain is None:
+            return None
+        block = store.read_frames(self._feat, slice(i, i + 1), self.features_path)
+        guide = block[:, self._guide_idx] if self._guide_idx is not None else None
+        offset, scale = self._inputs(block)[1]
+        return self.prior.abstain_output(block[:, self._inv_idx], guide, offset, scale)[0]
+
     def _kept(self, mask: np.ndarray, delta_gt: np.ndarray, inv_c: np.ndarray) -> np.ndarray:
         """``mask`` without the camera-surface outliers of ``outlier_ratio`` (Δgt = A/d_c - A/d_l,
         so the laser's inverse depth is ``inv_c - delta_gt``)."""
@@ -332,9 +343,11 @@ def pad_frame(x: np.ndarray, stride: int = STRIDE, mode: str = "edge") -> np.nda
 
 
 class FrameDataset(Dataset):
-    """Whole frames, padded to the stride: item -> ``(x (C, Hp, Wp), delta, mask)`` tensors.
+    """Whole frames, padded to the stride: item -> ``(x (C, Hp, Wp), delta, mask)`` tensors,
+    and with a ``model.abstain`` other than the prior a fourth, what the model ships where it
+    abstains as a network output (:meth:`SequenceFrames.abstain_output`), for validation.
 
-    ``x`` is edge-padded; ``delta``/``mask`` are zero-padded (padding never counts).
+    ``x`` is edge-padded; ``delta``/``mask`` (and the fourth) are zero-padded (padding never counts).
     """
 
     def __init__(self, sources: Sequence[SequenceFrames], frames: Sequence[Sequence[int]],
@@ -347,14 +360,16 @@ class FrameDataset(Dataset):
     def __len__(self) -> int:
         return len(self.items)
 
-    def __getitem__(self, j: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def __getitem__(self, j: int) -> tuple[torch.Tensor, ...]:
         k, i = self.items[j]
         src = self.sources[k]
         feat = pad_frame(self.stats.apply(src.features(i)))
         delta, mask = src.target(i)
-        return (torch.from_numpy(np.ascontiguousarray(feat, dtype=np.float32)),
+        item = (torch.from_numpy(np.ascontiguousarray(feat, dtype=np.float32)),
                 torch.from_numpy(pad_frame(delta, mode="zero")),
                 torch.from_numpy(pad_frame(mask, mode="zero")))
+        r0 = src.abstain_output(i)
+        return item if r0 is None else (*item, torch.from_numpy(pad_frame(r0, mode="zero")))
 
 
 def collate(batch: Sequence[tuple[torch.Tensor, ...]]) -> tuple[torch.Tensor, ...]:

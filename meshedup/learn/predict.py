@@ -72,17 +72,20 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     return ckpt
 
 
-def gate(out: Any, scale: Any, k: float | None) -> Any:
-    """The gated network output: ``out`` where ``|out| > k * scale``, else 0 (the prior's
-    correction); ``k`` None (or infinite) gives 0 everywhere, ``k`` 0 the output as it is
-    wherever ``scale`` is finite. A scale that overflowed (``exp`` of the log-scale channel past
-    float32's range: the network's confidence head saturated) is never applied, whatever ``k``.
-    ``out`` and ``scale`` (the Laplace scale b of its residual, same units) are numpy arrays."""
+def gate(out: Any, scale: Any, k: float | None, base: Any = None) -> Any:
+    """The gated network output: ``out`` where ``|out - base| > k * scale``, else ``base``, the
+    abstaining method as a network output (:meth:`meshedup.learn.prior.Prior.abstain_output`;
+    None: 0, the prior's correction); ``k`` None (or infinite) gives ``base`` everywhere, ``k``
+    0 the output as it is wherever ``scale`` is finite. A scale that overflowed (``exp`` of the
+    log-scale channel past float32's range: the network's confidence head saturated) is never
+    applied, whatever ``k``. ``out``, ``scale`` (the Laplace scale b of its residual, same units)
+    and ``base`` are numpy arrays."""
+    base = np.zeros_like(out) if base is None else np.asarray(base, dtype=out.dtype)
     if k is None or not np.isfinite(k):
-        return np.zeros_like(out)
+        return base.copy()
     finite = np.isfinite(scale)
-    keep = finite & (np.abs(out) > k * np.where(finite, scale, 0))
-    return np.where(keep, out, np.zeros_like(out))
+    keep = finite & (np.abs(out - base) > k * np.where(finite, scale, 0))
+    return np.where(keep, out, base)
 
 
 def serving_model(model: FCRN | Ensemble, device: torch.device, channels_last: bool = False) -> FCRN | Ensemble:
@@ -212,9 +215,7 @@ class Predictor:
             inner[:, j] = features[:, channels.index(name)]
         offset = None
         if self.prior is not None:
-            guide = (features[:, [channels.index(c) for c in self.prior.guide_channels]]
-                     if self.prior.guide_channels else None)
-            pri, off, scale = self._prior_inputs(features[:, channels.index("invdepth")], guide)
+            pri, off, scale = self._prior_inputs(*self._prior_frames(features, channels))
             offset = (off, scale)
             inner[:, len(own):] = pri
         # in place: the same float32 operations as NormStats.apply, without its temporaries
@@ -229,6 +230,15 @@ class Predictor:
         x[:, :, h:, :w] = inner[:, :, h - 1:h]       # replicate padding, as pad_to_stride
         x[:, :, :, w:] = x[:, :, :, w - 1:w]
         return x, (h, w), offset
+
+    def _prior_frames(self, features: np.ndarray, channels: Sequence[str]
+                      ) -> tuple[np.ndarray, np.ndarray | None]:
+        """The camera inverse depth ``(N, H, W)`` and the prior's guide of store frames."""
+        assert self.prior is not None
+        chans = list(channels)
+        guide = (features[:, [chans.index(c) for c in self.prior.guide_channels]]
+                 if self.prior.guide_channels else None)
+        return features[:, chans.index("invdepth")], guide
 
     def _prior_inputs(self, inv_c: np.ndarray, guide: np.ndarray | None = None
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -308,8 +318,9 @@ class Predictor:
         """Every output for full frames (:class:`Prediction`, each ``(N, H, W)``, A/m): Δ* as it
         ships (gated), the network's Δ* everywhere, its confidence and where it is applied.
 
-        Gated: the prior's Δ where the network abstains (:func:`gate` with :meth:`gate_at`), the
-        network's elsewhere; with a fallback model, the prior's everywhere. ``scale``: the
+        Gated: the abstaining method's Δ (``model.abstain``, by default the prior's) where the
+        network abstains (:func:`gate` with :meth:`gate_at`), the network's elsewhere; with a
+        fallback model, the abstaining method's everywhere. ``scale``: the
         frames' feature scale. A network trained at that scale (:meth:`at`) runs on them; else
         this network runs on ``coarse`` (the same frames at its training scale, required then)
         and its output and log-confidence are resized to the frames' grid; the prior is the
@@ -331,18 +342,22 @@ class Predictor:
                 b = None if log_b is None else np.exp(resize_frames(log_b, size))
             offset = None
             if self.prior is not None:  # the prior's fill and offset of the frames themselves
-                chans = list(channels)
-                guide = (features[:, [chans.index(c) for c in self.prior.guide_channels]]
-                         if self.prior.guide_channels else None)
-                _, off, sc = self._prior_inputs(features[:, chans.index("invdepth")], guide)
+                _, off, sc = self._prior_inputs(*self._prior_frames(features, channels))
                 offset = (off, sc)
+        base = None  # the abstaining method as a network output (model.abstain; None: the prior)
+        if offset is not None and self.prior is not None and self.prior.abstain is not None:
+            base = self.prior.abstain_output(*self._prior_frames(features, channels), *offset)
         k = self.gate_k
         if k == 0.0:  # everywhere, as validation scored it (:func:`gate`): not where b overflowed
             applied = np.ones(out.shape, bool) if b is None else np.isfinite(b)
-            gated = out if applied.all() else np.where(applied, out, np.zeros_like(out))
-        else:
+            zero = np.zeros_like(out) if base is None else base
+            gated = out if applied.all() else np.where(applied, out, zero)
+        elif base is None:
             gated = gate(out, b, k) if b is not None else np.zeros_like(out)
             applied = gated != 0
+        else:
+            gated = gate(out, b, k, base) if b is not None else base.copy()
+            applied = gated != base
         if offset is None:
             return Prediction(gated, out, b, applied)
         off, sc = offset
@@ -365,11 +380,12 @@ class Prediction:
     """:meth:`Predictor.predict_all`'s outputs, each ``(N, H, W)``.
 
     Attributes:
-        delta: Δ* as the model ships it (gated; the prior's where it abstains), float32 A/m.
+        delta: Δ* as the model ships it (gated; the prior's, or ``model.abstain``'s, where it
+            abstains), float32 A/m.
         raw: the network's Δ* on every pixel (ungated), float32 A/m.
         scale: the Laplace scale b of ``raw``'s error (its expected absolute error, A/m), or None
             for a network without a confidence channel.
-        applied: bool, where ``delta`` is the network's (elsewhere: the prior's).
+        applied: bool, where ``delta`` is the network's (elsewhere: the abstaining method's).
     """
 
     delta: np.ndarray

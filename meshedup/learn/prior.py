@@ -22,6 +22,14 @@ depth: the network predicts ``s`` with ``r = filled * s`` (target ``(filled - A/
 so the same output changes a far surface as little, relatively, as a near one; δ1 is a relative
 measure, an absolute residual is not.
 
+With ``model.abstain`` another method than the prior (for example ``guided_fill`` under
+``guided``): where the gate abstains, and in a model that falls back, Δ* is that method's Δ
+instead of the prior's. The gate then asks whether the network's correction differs from the
+abstaining method's by more than k times its expected error: in the network's units the
+abstaining method is the output ``r0 = (offset0 - offset) / scale`` (:meth:`Prior.abstain_output`),
+and the gate keeps ``r`` where ``|r - r0| > k b``, else ``r0``. With the default (the prior
+itself) ``r0 = 0`` and everything is as without it.
+
 ``model.prior: none`` is the paper's formulation (input = features, output = Δ*).
 """
 
@@ -62,6 +70,8 @@ class Prior:
     relative: bool = False
     offset: float = 0.0
     min_inv: float = 0.0
+    abstain: str | None = None
+    """``model.abstain``: the method shipped where the gate abstains (None: this prior)."""
 
     @property
     def learnt(self) -> bool:
@@ -71,7 +81,7 @@ class Prior:
     @property
     def guide_channels(self) -> tuple[str, ...]:
         """Store channels :meth:`inputs` needs besides ``invdepth`` (a guided prior's colour)."""
-        return GUIDE_CHANNELS if self.filler in ("guided", "guided_fill") else ()
+        return GUIDE_CHANNELS if {self.filler, self.abstain} & {"guided", "guided_fill"} else ()
 
     @staticmethod
     def from_params(params: "Params", offset: float = 0.0) -> "Prior | None":
@@ -82,7 +92,8 @@ class Prior:
         if m.prior == "none":
             return None
         return Prior(m.prior, params.references, float(params.data.A), m.relative, float(offset),
-                     float(params.data.A) / float(params.render.zfar))
+                     float(params.data.A) / float(params.render.zfar),
+                     None if m.abstain in ("prior", m.prior) else m.abstain)
 
     @staticmethod
     def from_checkpoint(ckpt: dict[str, Any]) -> "Prior | None":
@@ -104,16 +115,32 @@ class Prior:
             raise InputError(f"model trained with prior '{name}' but without its 'prior_offset' "
                              "and 'far_invdepth'")
         return Prior(name, refs, float(ckpt.get("A", 1.0)), bool(ckpt.get("relative", False)),
-                     float(ckpt.get("prior_offset") or 0.0), float(ckpt.get("far_invdepth") or 0.0))
+                     float(ckpt.get("prior_offset") or 0.0), float(ckpt.get("far_invdepth") or 0.0),
+                     ckpt.get("abstain") or None)
 
     def filled(self, inv_c: np.ndarray, guide: np.ndarray | None = None) -> np.ndarray:
         """``(N, H, W)`` camera inverse depth -> the prior's inverse depth (holes filled; for a
         one-number reference the surface shifted too); ``guide``: the :attr:`guide_channels`
         of the same frames, ``(N, 3, H, W)``."""
-        if self.learnt:
-            return learnt_reference(self.filler, inv_c, guide, self.offset, self.references,
+        return self._fill(self.filler, inv_c, guide)
+
+    def _fill(self, method: str, inv_c: np.ndarray, guide: np.ndarray | None) -> np.ndarray:
+        if method in LEARNT_REFERENCE_NAMES:
+            return learnt_reference(method, inv_c, guide, self.offset, self.references,
                                     self.A, self.min_inv)
-        return fill(self.filler, inv_c, self.references, self.A)
+        return fill(method, inv_c, self.references, self.A)
+
+    def abstain_output(self, inv_c: np.ndarray, guide: np.ndarray | None, offset: np.ndarray,
+                       scale: np.ndarray) -> np.ndarray | None:
+        """The abstaining method (``model.abstain``) as a network output: ``r0 = (offset0 -
+        offset) / scale`` ``(N, H, W)``, with ``offset0 = inv_c - `` its filled inverse depth and
+        ``offset``, ``scale`` those of :meth:`inputs` for the same frames; None when it is the
+        prior itself (r0 = 0)."""
+        if self.abstain is None:
+            return None
+        inv_c = np.asarray(inv_c, dtype=np.float32)
+        offset0 = inv_c - self._fill(self.abstain, inv_c, guide)
+        return ((offset0 - offset) / scale).astype(np.float32)
 
     def inputs(self, inv_c: np.ndarray, guide: np.ndarray | None = None
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -128,9 +155,11 @@ class Prior:
                  else np.ones_like(filled))
         return np.stack([filled, hole], axis=1), (inv_c - filled).astype(np.float32), scale
 
-    def checkpoint_entries(self) -> dict[str, float]:
-        """What ``model.pt`` records of a one-number reference beside ``prior`` and ``references``."""
-        return {"prior_offset": self.offset, "far_invdepth": self.min_inv} if self.learnt else {}
+    def checkpoint_entries(self) -> dict[str, Any]:
+        """What ``model.pt`` records beside ``prior`` and ``references``: a one-number reference's
+        offset and far plane, and ``model.abstain`` where it is not the prior."""
+        entries = {"prior_offset": self.offset, "far_invdepth": self.min_inv} if self.learnt else {}
+        return {**entries, "abstain": self.abstain} if self.abstain else entries
 
 
 def input_channels(feature_channels: Sequence[str], prior: Prior | None) -> list[str]:

@@ -514,8 +514,10 @@ def train_model(params: Params, feature_stores: Sequence[Path], gt_stores: Seque
             k, why = chosen["k"], chosen["fallback"]
             on = "held-out training sequences" if cv is not None else "validation frames"
             if why:
-                log.warning("the network does not beat its prior on the %s (%s): "
-                            "model.pt ships the prior (train.fallback)", on, why)
+                base = (f"model.abstain ({prior.abstain})" if prior is not None and prior.abstain
+                        else "its prior")
+                log.warning("the network does not beat %s on the %s (%s): model.pt ships it "
+                            "(train.fallback)", base, on, why)
             else:
                 log.info("gate: the correction is applied where |Δ*| > %g b (train.gate, on the %s)", k, on)
             gate = {"k": k, "rows": chosen["rows"], "on": tp.gate_on,

@@ -1,5 +1,6 @@
 """Validation on the training sequences' held-back frames, and what a model ships with: the
-scores of the network, of its prior (``_zero``) and of each gate, the checks a network must pass
+scores of the network, of its prior (``_zero``: what it ships where it abstains, the prior or
+``model.abstain``) and of each gate, the checks a network must pass
 against its prior, and the gate chosen from them. Nothing here reads a held-out sequence."""
 
 from __future__ import annotations
@@ -38,7 +39,8 @@ class ValDepth:
 
 def validate(model: FCRN, loader: DataLoader, device: torch.device, c_fraction: float,
              depth: ValDepth | None = None, gates: Sequence[float] = ()) -> dict[str, Any]:
-    """BerHu (mean over batches) and pooled RMSE of the network output and of an output of 0 on
+    """BerHu (mean over batches) and pooled RMSE of the network output and of an output of 0 (or,
+    with ``model.abstain``, of the abstaining method's output r0, the loader's fourth tensor) on
     full frames; with ``depth``, also δ1 of the corrected inverse depth ``base - out`` (clamped
     as in evaluation) against the laser's ``base - target``, where ``base`` is the camera inverse
     depth (or, with a prior, the filled one, so "0" is the filler), and both split into
@@ -46,7 +48,7 @@ def validate(model: FCRN, loader: DataLoader, device: torch.device, c_fraction: 
     hyper-parameters are chosen on: validation frames come from training sequences.
 
     ``gates`` (a network with a confidence channel): the same scores of the gated output
-    (:func:`meshedup.learn.predict.gate`: the output where ``|out| > k * b``, else 0 = the prior)
+    (:func:`meshedup.learn.predict.gate`: the output where ``|out - r0| > k * b``, else r0: 0 = the prior)
     for each ``k``, under ``"gates"`` as a list of rows (``k``, ``rmse``, ``delta1``,
     ``delta1_surface``, ``applied``: the share of valid pixels corrected)."""
     return validate_pooled([(model, loader, depth)], device, c_fraction, gates)
@@ -105,23 +107,25 @@ def _accumulate(model: FCRN, loader: DataLoader, device: torch.device, c_fractio
 
     was_training = model.training
     model.eval()
-    for x, delta, mask in loader:
-        x, delta, mask = x.to(device), delta.to(device), mask.to(device)
+    for batch in loader:  # (x, delta, mask[, r0: the abstaining method as an output, model.abstain])
+        x, delta, mask = (a.to(device) for a in batch[:3])
+        r0 = batch[3].to(device) if len(batch) > 3 else None
         y = model(x)
         pred = y[:, 0]
         if not mask.any():
             continue
         losses.append(float(berhu(pred, delta, mask, c_fraction)))
         p, t = pred[mask].cpu().numpy().astype(np.float64), delta[mask].cpu().numpy().astype(np.float64)
-        cand = {"net": p, "zero": np.zeros_like(p)}
+        z = np.zeros_like(p) if r0 is None else r0[mask].cpu().numpy().astype(np.float64)
+        cand = {"net": p, "zero": z}
         if gates:
             if y.shape[1] < 2:
                 raise ValueError("validate: gates need a network with a confidence channel (model.confidence)")
             b = torch.exp(y[:, 1])[mask].cpu().numpy().astype(np.float64)
-            cand.update({f"k{i}": gate_fn(p, b, k) for i, k in enumerate(gates)})
+            cand.update({f"k{i}": gate_fn(p, b, k, None if r0 is None else z) for i, k in enumerate(gates)})
         if depth is None:
             for o, v in cand.items():
-                acc[o][""] += [((v - t) ** 2).sum(), 0, v.size, (v != 0).sum()]
+                acc[o][""] += [((v - t) ** 2).sum(), 0, v.size, (v != z).sum()]
             continue
         base = (x[:, depth.channel] * depth.std + depth.mean)[mask].cpu().numpy()
         scale = np.where(base > 0, base, 1.0) if depth.relative else 1.0
@@ -133,7 +137,7 @@ def _accumulate(model: FCRN, loader: DataLoader, device: torch.device, c_fractio
         inv_l = base - t
         keep = inv_l > 0
         for o, v in cand.items():
-            applied = v != 0
+            applied = v != z
             v = v * scale
             cv, _ = correct(base[keep], v[keep], depth.min_invdepth)
             hit = depth_ratio(cv, inv_l[keep]) < depth.threshold
