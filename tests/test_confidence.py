@@ -295,6 +295,28 @@ def test_resize_frames_is_bilinear_with_aligned_pixel_centres():
     np.testing.assert_array_equal(resize_frames(np.full((2, 4, 5), 3.5, np.float32), (8, 10)), 3.5)
 
 
+def test_an_overflowed_log_scale_resized_is_never_applied_and_never_nan():
+    """An ensemble's log b is +inf where its mixture variance overflows float32 (seen on the
+    real 13b fold, train.members=3). Resized 2x, the fine pixels whose bilinear stencil holds it
+    (coarse pixel 1 reaches fine pixels 1-4) get b = inf, never NaN (0 * inf), and every other
+    pixel the b it has without it."""
+    from meshedup.learn.predict import resize_frames, resize_log_scale
+
+    log_b = np.log(np.linspace(0.01, 0.05, 16, dtype=np.float32)).reshape(1, 4, 4)
+    finite = resize_log_scale(log_b, (8, 8))
+    np.testing.assert_allclose(finite, np.exp(resize_frames(log_b, (8, 8))), rtol=1e-6)
+    log_b[0, 1, 1] = np.inf
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        b = resize_log_scale(log_b, (8, 8))
+    near = np.zeros((8, 8), bool)
+    near[1:5, 1:5] = True
+    assert not np.isnan(b).any()
+    np.testing.assert_array_equal(np.isinf(b[0]), near)
+    np.testing.assert_array_equal(b[0][~near], finite[0][~near])
+    assert not gate(np.ones_like(b), b, 0.0)[0][near].any()
+
+
 def test_sparsification_of_a_perfect_and_of_an_uninformative_confidence():
     rng = np.random.default_rng(0)
     err = rng.normal(0, 1, 10_000)

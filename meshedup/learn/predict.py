@@ -338,8 +338,7 @@ class Predictor:
             out, log_b, _ = self._network(coarse, channels, disabled, log_scale=True)
             size = features.shape[2:]
             out = resize_frames(out, size)
-            with np.errstate(over="ignore"):  # an overflowed scale is never applied (:func:`gate`)
-                b = None if log_b is None else np.exp(resize_frames(log_b, size))
+            b = None if log_b is None else resize_log_scale(log_b, size)
             offset = None
             if self.prior is not None:  # the prior's fill and offset of the frames themselves
                 _, off, sc = self._prior_inputs(*self._prior_frames(features, channels))
@@ -373,6 +372,18 @@ def resize_frames(a: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     h, w = int(size[0]), int(size[1])
     return np.stack([cv2.resize(np.ascontiguousarray(f, dtype=np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
                      for f in a]).astype(np.float32, copy=False)
+
+
+def resize_log_scale(log_b: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """The Laplace scale b on a grid of ``size`` from ``(N, h, w)`` log b: log b resized
+    (:func:`resize_frames`), then exponentiated. An overflowed log b (+inf: an ensemble's mixture
+    variance past float32, a saturated head) enters the interpolation as float32's largest
+    value, so every fine pixel it contributes to gets b = inf (never applied, :func:`gate`) and
+    the others keep their finite b; as +inf itself it would give 0 · inf = NaN where its weight
+    is 0."""
+    top = np.float32(np.finfo(np.float32).max)
+    with np.errstate(over="ignore"):
+        return np.exp(resize_frames(np.minimum(log_b, top), size))
 
 
 @dataclass
