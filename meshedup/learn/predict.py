@@ -343,17 +343,16 @@ class Predictor:
             if self.prior is not None:  # the prior's fill and offset of the frames themselves
                 _, off, sc = self._prior_inputs(*self._prior_frames(features, channels))
                 offset = (off, sc)
-        base = None  # the abstaining method as a network output (model.abstain; None: the prior)
+        # what ships where the network abstains, as a network output: 0 (the prior) or model.abstain's
+        base = None
         if offset is not None and self.prior is not None and self.prior.abstain is not None:
             base = self.prior.abstain_output(*self._prior_frames(features, channels), *offset)
+        if base is None:
+            base = np.zeros_like(out)
         k = self.gate_k
         if k == 0.0:  # everywhere, as validation scored it (:func:`gate`): not where b overflowed
             applied = np.ones(out.shape, bool) if b is None else np.isfinite(b)
-            zero = np.zeros_like(out) if base is None else base
-            gated = out if applied.all() else np.where(applied, out, zero)
-        elif base is None:
-            gated = gate(out, b, k) if b is not None else np.zeros_like(out)
-            applied = gated != 0
+            gated = out if applied.all() else np.where(applied, out, base)
         else:
             gated = gate(out, b, k, base) if b is not None else base.copy()
             applied = gated != base
