@@ -31,6 +31,7 @@ stages:
         - data.kitti_root
         - data.kitti_raw
         - data.inputs
+        - data.inputs_step
         - data.real_root
         - realism.sequence
         - realism.drive
@@ -585,6 +586,7 @@ stages:
       - data.source
       - data.sequences
       - data.inputs
+      - data.inputs_step
       - data.kitti_raw
       - realism.sequence
       - data.features

@@ -49,6 +49,9 @@ data:
   # (so synthetic, odometry and raw drives can share one run); entries of sequences not in
   # `sequences` are a catalogue. The real KITTI sequences below are laid out by
   # ../shared/real-kitti/extract.sh under real_root (docs/kitti.md, "Real leave-one-out").
+  # the frame step of every inputs entry when set, their own `step` then unused: one override for
+  # all (-S data.inputs_step=1), since DVC's -S cannot address entries named 13a or '09'
+  inputs_step:   # empty = null: each entry's own step
   real_root:   # the folder extract.sh wrote (an absolute path); empty = null
   inputs:
     13a:

@@ -26,9 +26,9 @@ def _hydra(v) -> str:
     return f"'{v}'" if isinstance(v, str) else str(v)
 
 
-def _params(tmp_path: Path, **inputs):
+def _params(tmp_path: Path, *extra: str, **inputs):
     over = [*(f"++data.inputs.{k}={_hydra(v)}" for k, v in inputs.items()), f"data.real_root='{tmp_path}'",
-            "data.sequences=[" + ",".join(["'00'", *inputs]) + "]", "folds=['00']"]
+            "data.sequences=[" + ",".join(["'00'", *inputs]) + "]", "folds=['00']", *extra]
     return over, load_params("params.yaml", over)
 
 
@@ -61,6 +61,21 @@ def test_a_whole_odometry_sequence_is_read_where_it_is(tmp_path):
     run_stage("synthesize", stage._paths, stage.main, ["od", str(tmp_path / "raw/od"), *over])
     assert not (tmp_path / "raw/od/dataset").exists()
     assert kitti.open_raw(tmp_path / "raw/od").root == tmp_path / "odometry"
+
+
+def test_inputs_step_sets_every_entrys_step(tmp_path):
+    entries = {"rw": {"source": "kitti_raw", "drive": str(SNIPPET), "first": 0, "last": 2, "step": 2},
+               "od": {"source": "kitti", "root": "odometry", "first": 1, "last": 2}}
+    _, own = _params(tmp_path, **entries)
+    assert [sequence_input(own, s).step for s in ("rw", "od")] == [2, 1]  # null: each entry's own
+    over, p = _params(tmp_path, "data.inputs_step=3", **entries)
+    assert [sequence_input(p, s).step for s in ("rw", "od")] == [3, 3]
+    assert sequence_input(p, "00").step == 1                      # not an entry: untouched
+    run_stage("synthesize", stage._paths, stage.main, ["rw", str(tmp_path / "raw/rw"), *over])
+    rw = kitti.open_raw(tmp_path / "raw/rw").validate()
+    assert len(rw) == 1                                            # raw frame 0 of 0..2 at step 3
+    with pytest.raises(ConfigError, match=r"data\.inputs_step must be >= 1"):
+        _params(tmp_path, "data.inputs_step=0", **entries)
 
 
 @pytest.mark.parametrize("entry, match", [

@@ -102,6 +102,10 @@ class DataConfig:
     """Per-sequence sources: a sequence named here comes from its entry, whatever ``source``
     says, so synthetic, odometry and raw sequences can share one run (entries of sequences not
     in ``sequences`` are unused: a catalogue)."""
+    inputs_step: Optional[int]
+    """When set, the frame step of every ``inputs`` entry, whose own ``step`` is then unused: one
+    override for all of them (``-S data.inputs_step=1``), since DVC's ``-S`` cannot address
+    entries named ``13a`` or ``'09'`` (Hydra keys start with a letter). None: each entry's own."""
     real_root: Optional[str]
     """Folder that relative paths of ``inputs`` start from (the real KITTI data, kept outside
     the repository); None: relative to the working directory."""
@@ -944,7 +948,8 @@ def sequence_input(p: Params, seq: str) -> SequenceInput:
     if seq in d.inputs:
         s = d.inputs[seq]
         key = f"data.inputs.{seq}"
-        spec = SequenceInput(s.source, s.root, s.seq, s.drive, s.calib_dir, s.first, s.last, s.step,
+        step = s.step if d.inputs_step is None else d.inputs_step
+        spec = SequenceInput(s.source, s.root, s.seq, s.drive, s.calib_dir, s.first, s.last, step,
                              s.camera_sdf_trunc)
     elif d.source == "kitti":
         key, spec = "data.kitti_root", SequenceInput("kitti", root=d.kitti_root)
@@ -1026,6 +1031,8 @@ def _check(p: Params, path: Path) -> None:
             if d.first < 0 or (d.last is not None and d.last < d.first):
                 raise ConfigError(f"{path}: data.kitti_raw[{i}]: frame range {d.first}..{d.last} "
                                   "is empty or negative")
+    if p.data.inputs_step is not None and p.data.inputs_step < 1:
+        raise ConfigError(f"{path}: data.inputs_step must be >= 1 (or null), got {p.data.inputs_step}")
     for seq in p.data.sequences:
         if not seq.isalnum():
             raise ConfigError(f"{path}: data.sequences: '{seq}' must be letters and digits (a folder name)")
@@ -1098,13 +1105,13 @@ def _check(p: Params, path: Path) -> None:
         bad = [n for n in names if n not in FILLER_NAMES]
         if bad:
             raise ConfigError(f"{path}: {key}: unknown filler(s) {bad}; known: {sorted(FILLER_NAMES)}")
-    priors = (*FILLER_NAMES, *LEARNT_REFERENCE_NAMES, "none")
-    if p.model.prior not in priors:
-        raise ConfigError(f"{path}: model.prior: unknown prior '{p.model.prior}'; known: {list(priors)}")
+    methods = (*FILLER_NAMES, *LEARNT_REFERENCE_NAMES)  # what a network can correct, or ship instead
+    if p.model.prior not in (*methods, "none"):
+        raise ConfigError(f"{path}: model.prior: unknown prior '{p.model.prior}'; known: {[*methods, 'none']}")
     if p.model.abstain != "prior":
-        if p.model.abstain not in priors[:-1]:
+        if p.model.abstain not in methods:
             raise ConfigError(f"{path}: model.abstain: unknown method '{p.model.abstain}'; known: "
-                              f"{['prior', *priors[:-1]]}")
+                              f"{['prior', *methods]}")
         if p.model.prior == "none":
             raise ConfigError(f"{path}: model.abstain needs a model.prior (the method the network corrects)")
         if p.model.abstain in LEARNT_REFERENCE_NAMES and p.model.prior not in LEARNT_REFERENCE_NAMES:
