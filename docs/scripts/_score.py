@@ -35,3 +35,36 @@ def fold_rows(pred, fold, params):
                        uncorrected_surface_rmse=bs["rmse"], uncorrected_surface_delta1=bs["delta1"],
                        margin_pct=100 * (c["rmse"] / r["rmse"] - 1))
     return rows
+
+
+def masked_fold(params, ws, out, fold, retrain):
+    """The evaluation of ``fold`` on the masked gt stores under ``out/gt`` (a probe's copies):
+    the workspace's shipped model, or with ``retrain`` one trained anew on the fold's training
+    sequences' masked stores (``out/models/<fold>``); written to ``out/eval/<fold>``."""
+    from meshedup.learn.predict import load_fold_predictor
+    from meshedup.learn.train import fold_stores, train_model
+
+    model_pt = Path(ws) / "data/models" / fold / "model.pt"
+    if retrain:
+        tf, tg = fold_stores(params, fold, Path(ws) / "data/features", Path(out) / "gt")
+        with store.atomic_dir(Path(out) / "models" / fold) as tmp:
+            train_model(params, tf, tg, tmp)
+        model_pt = Path(out) / "models" / fold / "model.pt"
+    pred = load_fold_predictor(model_pt, fold, params)
+    with store.atomic_dir(Path(out) / "eval" / fold) as tmp:
+        return evaluate_fold(pred, fold, Path(ws) / f"data/features/{fold}.zarr", Path(out) / "gt" / f"{fold}.zarr",
+                             params, tmp, ablation=False, outputs=[])
+
+
+MASKED_HEADER = ("| fold | scale | left out of X | corrected X | camera surface | strongest reference | "
+                 "inpainting | uncorrected X |\n| --- | --- | --- | --- | --- | --- | --- | --- |")
+"""The header of :func:`masked_row`'s table."""
+
+
+def masked_row(fold, scale, share, x):
+    """One row of a probe's table: ``x`` one scale group of :func:`masked_fold`'s result,
+    ``share`` the fraction of X the probe left out."""
+    ref = x["strongest_reference"]
+    return (f"| {fold} | {scale} | {100 * share:.2f} % | {pair(x['corrected']['pooled'])} | "
+            f"{pair(x['sets']['corrected']['surface'])} (uncorrected {pair(x['sets']['baseline']['surface'])}) | "
+            f"{ref} {pair(x[ref]['pooled'])} | {pair(x['inpaint']['pooled'])} | {pair(x['baseline']['pooled'])} |")

@@ -22,19 +22,15 @@ import zarr
 
 from meshedup.core import store
 from meshedup.core.config import load_params, training_sequences
-from meshedup.eval.evaluate import evaluate_fold
-from meshedup.learn.predict import load_fold_predictor
-from meshedup.learn.train import fold_stores, train_model
 
-from _score import pair
+from _score import MASKED_HEADER, masked_fold, masked_row
 
 RETRAIN = "--retrain" in sys.argv
 sys.argv = [a for a in sys.argv if a != "--retrain"]
 NEAR, WS, OUT, FOLDS = float(sys.argv[1]), Path(sys.argv[2]), Path(sys.argv[3]), sys.argv[4].split(",")
 p = load_params(WS / "params.yaml", sys.argv[5:])
 A = float(p.data.A)
-print("| fold | scale | near share of X | corrected X | camera surface | strongest reference | inpainting | uncorrected X |")
-print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+print(MASKED_HEADER)
 
 
 def masked_store(seq: str) -> dict[str, float]:
@@ -57,20 +53,6 @@ def masked_store(seq: str) -> dict[str, float]:
 
 shares = {seq: masked_store(seq) for seq in training_sequences(p)}  # every fold's training set
 for fold in FOLDS:
-    fs, gs, share = WS / "data/features" / f"{fold}.zarr", OUT / "gt" / f"{fold}.zarr", shares[fold]
-    model_pt = WS / "data/models" / fold / "model.pt"
-    if RETRAIN:
-        tf, tg = fold_stores(p, fold, WS / "data/features", OUT / "gt")
-        with store.atomic_dir(OUT / "models" / fold) as tmp:
-            train_model(p, tf, tg, tmp)
-        model_pt = OUT / "models" / fold / "model.pt"
-    pred = load_fold_predictor(model_pt, fold, p)
-    with store.atomic_dir(OUT / "eval" / fold) as tmp:
-        r = evaluate_fold(pred, fold, fs, gs, p, tmp, ablation=False, outputs=[])
-    for grp in share:
-        x = r[grp]
-        ref = x["strongest_reference"]
-        print(f"| {fold} | {grp[1:]} | {100 * share[grp]:.2f} % | {pair(x['corrected']['pooled'])} | "
-              f"{pair(x['sets']['corrected']['surface'])} (uncorrected {pair(x['sets']['baseline']['surface'])}) | "
-              f"{ref} {pair(x[ref]['pooled'])} | {pair(x['inpaint']['pooled'])} | {pair(x['baseline']['pooled'])} |",
-              flush=True)
+    r = masked_fold(p, WS, OUT, fold, RETRAIN)
+    for grp, share in shares[fold].items():
+        print(masked_row(fold, grp[1:], share, r[grp]), flush=True)

@@ -144,11 +144,7 @@ if args.score:  # the folds scored (and with --retrain trained) without the seen
 
     import zarr
 
-    from meshedup.eval.evaluate import evaluate_fold
-    from meshedup.learn.predict import load_fold_predictor
-    from meshedup.learn.train import fold_stores, train_model
-
-    from _score import pair
+    from _score import MASKED_HEADER, masked_fold, masked_row
 
     out, shares = args.score, {}
     for name in args.seqs.split(","):  # every sequence's gt store, masked
@@ -161,24 +157,9 @@ if args.score:  # the folds scored (and with --retrain trained) without the seen
             mask = np.asarray(gt[grp]["mask"])
             shares[name, grp] = seen_masks[name, scale].sum() / max(int((mask > 0).sum()), 1)
             gt[grp]["mask"][...] = np.where(seen_masks[name, scale], 0, mask).astype(mask.dtype)
-    print("\n| fold | scale | left out of X | corrected X | camera surface (uncorrected) | strongest reference | "
-          "inpainting | uncorrected X |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("\n" + MASKED_HEADER)
     for fold in args.folds.split(","):
-        gs, model_pt = out / "gt" / f"{fold}.zarr", WS / "data/models" / fold / "model.pt"
-        if args.retrain:
-            tf, tg = fold_stores(p, fold, WS / "data/features", out / "gt")
-            with store.atomic_dir(out / "models" / fold) as tmp:
-                train_model(p, tf, tg, tmp)
-            model_pt = out / "models" / fold / "model.pt"
-        pred = load_fold_predictor(model_pt, fold, p)
-        with store.atomic_dir(out / "eval" / fold) as tmp:
-            r = evaluate_fold(pred, fold, WS / f"data/features/{fold}.zarr", gs, p, tmp, ablation=False, outputs=[])
+        r = masked_fold(p, WS, out, fold, args.retrain)
         for scale in p.evaluate.scales:
             grp = store.scale_group(scale)
-            x = r[grp]
-            ref = x["strongest_reference"]
-            print(f"| {fold} | {scale} | {100 * shares[fold, grp]:.2f} % | {pair(x['corrected']['pooled'])} | "
-                  f"{pair(x['sets']['corrected']['surface'])} ({pair(x['sets']['baseline']['surface'])}) | "
-                  f"{ref} {pair(x[ref]['pooled'])} | {pair(x['inpaint']['pooled'])} | {pair(x['baseline']['pooled'])} |",
-                  flush=True)
+            print(masked_row(fold, scale, shares[fold, grp], r[grp]), flush=True)
