@@ -62,7 +62,7 @@ ratio = float(p.evaluate.thresholds[0])
 A = float(p.data.A)
 
 
-def returns_in_view(seq, i, Ks, scale, w, h):
+def returns_in_view(seq, i, Ks, w, h):
     """Pixel (row, col) and depth (cam2 z, m) of frame i's returns in image_2 at the scale."""
     P2, T = seq.calib.P[2], seq.calib.T_cam0_velo
     pts = np.asarray(seq.velodyne(i)[:, :3], np.float64)
@@ -103,7 +103,7 @@ def see_through(name, scale):
         d_c = np.where(surf, A / np.where(inv > 0, inv, 1), 0.0)
         d_l = np.where(linv > 0, A / np.where(linv > 0, linv, 1), np.inf)
         front = surf & (d_l > ratio * d_c)
-        r, c, z = returns_in_view(seq, i, Ks, scale, w, h)
+        r, c, z = returns_in_view(seq, i, Ks, w, h)
         any_ret = np.zeros((h, w), bool)
         any_ret[r, c] = True
         on = surf[r, c]
