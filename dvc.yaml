@@ -224,6 +224,7 @@ stages:
         - meshedup/depth/shift.py
         - meshedup/learn/__init__.py
         - meshedup/learn/data.py
+        - meshedup/learn/domain.py
         - meshedup/learn/losses.py
         - meshedup/learn/model.py
         - meshedup/learn/predict.py
@@ -278,6 +279,7 @@ stages:
         - meshedup/depth/shift.py
         - meshedup/learn/__init__.py
         - meshedup/learn/data.py
+        - meshedup/learn/domain.py
         - meshedup/learn/losses.py
         - meshedup/learn/model.py
         - meshedup/learn/predict.py

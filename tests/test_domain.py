@@ -1,9 +1,12 @@
 """Out of its training domain a model abstains (meshedup.learn.domain): a synthetic-trained
 model on real frames keeps the camera surface exactly and fills holes by its prior without the
-learnt offset; in its own domain it is the model as it ships."""
+learnt offset; in its own domain it is the model as it ships. On frames of another camera
+calibration than its training sequences' the learnt offset is withheld (for the references too)."""
 
 from __future__ import annotations
 
+import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +19,8 @@ from meshedup.core.channels import CHANNELS
 from meshedup.core.config import load_params
 from meshedup.eval.evaluate import evaluate_fold
 from meshedup.learn import train as mt
-from meshedup.learn.domain import OutOfDomain, for_domain, model_domains, store_domain
+from meshedup.learn.domain import (OutOfDomain, for_calibration, for_domain, model_domains, store_calibration,
+                                   store_domain)
 from meshedup.learn.predict import Predictor
 from meshedup.targets.groundtruth import build_groundtruth
 
@@ -104,3 +108,62 @@ def test_evaluate_fold_scores_an_out_of_domain_model_as_the_uncorrected_surface(
     # its own domain: the model's correction, and no abstention recorded
     own = evaluate_fold(m, "06", fdir / "06.zarr", gdir / "06.zarr", p, tmp_path / "e2", ablation=False, outputs=[])
     assert own["model"]["abstains"] is None
+
+
+def _recalibrate(path: Path, focal: float) -> Path:
+    """Give every scale group of a fixture store other rectified intrinsics (focal ``focal``)."""
+    g = zarr.open_group(str(path), mode="r+")
+    for grp in g.group_keys():
+        K = np.asarray(g[grp].attrs["K"], np.float64)
+        K[0, 0] = K[1, 1] = focal
+        g[grp].attrs["K"] = K.tolist()
+    return path
+
+
+def _with_offset(p: Predictor, offset: float) -> Predictor:
+    """The model as if its training sequences' checked median surface error were ``offset``."""
+    return replace(p, prior=replace(p.prior, offset=offset),
+                   meta=dict(p.meta, surface_offset={k: offset for k in p.meta["surface_offset"]}))
+
+
+def test_the_offset_applies_only_on_the_calibrations_it_was_learnt_on(synthetic_model, tmp_path) -> None:
+    pt, fdir, _ = synthetic_model
+    p = _with_offset(Predictor.load(pt), 0.02)
+    K = store_calibration(fdir / "06.zarr", 0.25)
+    # the fixture stores' K at 0.25 (focal 100 * 0.25, centre at half the 44 x 36 frame), one calibration
+    np.testing.assert_array_equal(K, [[25.0, 0, 22.0], [0, 25.0, 18.0], [0, 0, 1]])
+    assert p.meta["calibrations"] == [K.tolist()]
+    assert store_calibration(fdir / "06.zarr", 0.5) is None  # no such scale group
+    assert for_calibration(p, K) is p and for_calibration(p, None) is p
+    other = K.copy()
+    other[0, 0] = other[1, 1] = 26.0
+    q = for_calibration(p, other)
+    assert q.prior.offset == 0.0
+    assert set(q.meta["surface_offset"]) == set(p.meta["surface_offset"]) and not any(q.meta["surface_offset"].values())
+    assert "25" in q.meta["offset_withheld"] and "26" in q.meta["offset_withheld"]
+    assert p.meta.get("offset_withheld") is None and p.prior.offset == 0.02  # the model itself is unchanged
+    # shipping its prior (no gate): the shifted surface, or with the offset withheld the surface as it is
+    shipped, withheld = (replace(m, meta=dict(m.meta, fallback="test")) for m in (p, q))
+    x = plane_frames(2, 32, 40, 0.5, 0.5, seed=3, camera_hole=(slice(12, 20), slice(16, 24)))
+    hole = x[:, CHANNELS.index("invdepth")] <= 0
+    a, b = shipped.predict_all(x, CHANNELS).delta, withheld.predict_all(x, CHANNELS).delta
+    np.testing.assert_allclose(a[~hole], p.prior.offset, rtol=1e-5)  # Δ* = the offset on the surface
+    np.testing.assert_array_equal(b[~hole], 0.0)
+    np.testing.assert_allclose(-b[hole], 0.5, atol=1e-4)  # holes filled from the unshifted plane
+    np.testing.assert_allclose(-a[hole], 0.5 - p.prior.offset, atol=1e-4)
+
+
+def test_evaluate_fold_withholds_the_offset_on_another_calibration(synthetic_model, tmp_path) -> None:
+    pt, fdir, gdir = synthetic_model
+    p = load_params("params.yaml", TINY_OVERRIDES + ["evaluate.scales=[0.25]"])
+    m = _with_offset(Predictor.load(pt), 0.02)
+    own = evaluate_fold(m, "06", fdir / "06.zarr", gdir / "06.zarr", p, tmp_path / "e", ablation=False, outputs=[])
+    assert own["model"]["offset_withheld"] is None and own["one_number_offset"] == {"s0.25": 0.02}
+    shutil.copytree(fdir / "06.zarr", tmp_path / "06.zarr")
+    other = _recalibrate(tmp_path / "06.zarr", 26.0)
+    got = evaluate_fold(m, "06", other, gdir / "06.zarr", p, tmp_path / "e2", ablation=False, outputs=[])
+    assert got["model"]["offset_withheld"] and got["one_number_offset"] == {"s0.25": 0.0}
+    # the shifted reference is then the camera surface itself there, its holes filled
+    x, o = got["s0.25"]["sets"], own["s0.25"]["sets"]
+    assert x["shifted"]["surface"]["rmse"] == x["baseline"]["surface"]["rmse"]
+    assert o["shifted"]["surface"]["rmse"] != o["baseline"]["surface"]["rmse"]

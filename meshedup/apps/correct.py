@@ -51,7 +51,7 @@ import numpy as np
 from meshedup.core.config import Params, to_dict
 from meshedup.core.errors import InputError
 from meshedup.io.cameras import CameraRig, check_rig, motion_warning, read_rig
-from meshedup.learn.domain import REAL, for_domain
+from meshedup.learn.domain import REAL, for_calibration, for_domain
 
 OUT_CHANNELS = ("invdepth", "delta", "camera_invdepth", "confidence", "applied")
 """Arrays of ``pred.zarr`` and channels of the EXR files, in this order."""
@@ -259,8 +259,10 @@ def run(inp: Inputs, out: Path, params: Params, scale: Optional[float] = None,
         raise CorrectError(f"--warn-sigma must be > 0, got {warn_sigma}")
     rig = inp.rig
     device = select_device(params.train.device, params.train.threads)
-    predictor = for_domain(Predictor.load(inp.model, device=device, batch=1,
-                                          channels_last=params.evaluate.channels_last), domain)
+    loaded = Predictor.load(inp.model, device=device, batch=1, channels_last=params.evaluate.channels_last)
+    # the learnt offset only on a calibration it was learnt on: the rig's K at the model's scale
+    predictor = for_domain(for_calibration(loaded, scale_intrinsics(rig.K, rig.width, rig.height,
+                                                                    float(loaded.scale))[0]), domain)
     A = float(predictor.meta.get("A") or params.data.A)
     scale = float(predictor.scale if scale is None else scale)
     if not 0 < scale <= 1:
@@ -277,13 +279,16 @@ def run(inp: Inputs, out: Path, params: Params, scale: Optional[float] = None,
         warn(view_check["motion_warning"])
     if getattr(predictor, "abstains", None):
         warn(f"the model abstains everywhere: {predictor.abstains} (--domain {domain})")
+    elif predictor.meta.get("offset_withheld"):
+        warn(f"the model's learnt offset is withheld: {predictor.meta['offset_withheld']}")
     K, w, h = scale_intrinsics(rig.K, rig.width, rig.height, scale)
     views = Views(K=K, width=w, height=h, poses=rig.poses)
     n = len(rig)
     grp = store.scale_group(scale)
     sources = {"model": str(inp.model), "mesh": str(inp.mesh), **rig.sources}
     card = {**model_card(predictor.meta, predictor.scale), "gate_k_applied": predictor.gate_at(scale),
-            "domain": domain, "abstains": getattr(predictor, "abstains", None)}
+            "domain": domain, "abstains": getattr(predictor, "abstains", None),
+            "offset_withheld": predictor.meta.get("offset_withheld")}
     pred_path = out / "pred.zarr"
     store.create_group(pred_path, {
         "A": A, "far_invdepth": min_inv, "units": "A/m", "inputs": sources,

@@ -47,7 +47,7 @@ from meshedup.depth.scoring import Scoreboard
 from meshedup.depth.sparsification import sparsification
 from meshedup.depth.shift import LEARNT_REFERENCES, guided_frames, shifted_fill
 from meshedup.core.channels import channels_of
-from meshedup.learn.domain import for_domain, store_domain
+from meshedup.learn.domain import for_calibration, for_domain, store_calibration, store_domain
 from meshedup.core.store import StoreError
 
 log = logging.getLogger("meshedup")
@@ -608,7 +608,10 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
     temporary directory that the caller publishes atomically. ``surface_offset``: per scale
     group, the training data's checked median surface Δgt for the one-number references (default: the
     model's, ``predictor.meta["surface_offset"]``; scales without one score without them).
-    ``references``: score the references too (False: only the uncorrected mesh and the model,
+    A model whose offset was learnt on other camera calibrations than the fold's
+    (:func:`meshedup.learn.domain.for_calibration`) is scored without it, and so are the
+    one-number references (``model.offset_withheld`` says why). ``references``: score the
+    references too (False: only the uncorrected mesh and the model,
     for a second model of a fold whose references the first one's evaluation already scored:
     the fine-tuned reduced model, the other seeds; no bootstrap then). ``out_of_domain``: a model
     trained in another domain than the fold's frames (meshedup.learn.domain) ``abstain`` s (as it
@@ -620,6 +623,8 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
     train_scale = float(predictor.scale)  # the scale the model was trained at (= train.scale)
     if out_of_domain not in ("abstain", "apply"):
         raise ValueError(f"evaluate_fold: out_of_domain must be 'abstain' or 'apply', got {out_of_domain!r}")
+    # the learnt offset only on frames of a calibration it was learnt on (the references' too)
+    predictor = for_calibration(predictor, store_calibration(Path(features_store), train_scale))
     if out_of_domain == "abstain":
         predictor = for_domain(predictor, store_domain(Path(features_store)))
     out_dir = Path(out_dir)
@@ -629,7 +634,8 @@ def evaluate_fold(predictor: PredictorLike, fold: str, features_store: Path, gt_
         "model": {"features": list(predictor.features), "scale": float(predictor.scale),
                   "scales_trained": [float(x) for x in getattr(predictor, "scales", [predictor.scale])],
                   "fallback": (getattr(predictor, "meta", None) or {}).get("fallback"),
-                  "abstains": getattr(predictor, "abstains", None)},
+                  "abstains": getattr(predictor, "abstains", None),
+                  "offset_withheld": (getattr(predictor, "meta", None) or {}).get("offset_withheld")},
         "units": {"rmse": "1/m (inverse depth, A divided out)", "rmse_m": "m", "delta": "fraction"},
     }
     plot_dir = out_dir / "plots"

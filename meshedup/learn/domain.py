@@ -16,9 +16,21 @@ score (Mahalanobis distance of the encoder's features) separated real frames fro
 synthetic ones for two of the three default models only (docs/kitti.md, "Out of the training
 domain").
 
+Within its domain, a model's learnt **offset** (the training sequences' checked median
+camera-surface Δgt, :mod:`meshedup.depth.shift`: mostly the stereo's rectification error) is a
+property of the camera calibration it was learnt on, and is applied only to frames of one of
+those calibrations (:func:`for_calibration`). A calibration is recognised by the rectified
+intrinsics of image_2 at the model's training scale (a feature store's ``K`` there; KITTI
+calibrates again each recording day, with other rectified intrinsics). On frames of another
+calibration (another KITTI day, a user's rig) the offset is withheld: the network's correction is
+applied as learnt, without the constant, and the one-number references the evaluation scores
+beside it drop it too. Measured: the offset learnt on the 2011-09-26 drives lowered odometry
+04's (2011-09-30) camera-surface δ1 where the model shipped its prior (docs/kitti.md).
+
 Example::
 
-    p = for_domain(Predictor.load(pt), store_domain(features_zarr))
+    p = for_calibration(Predictor.load(pt), store_calibration(features_zarr, scale))
+    p = for_domain(p, store_domain(features_zarr))
     delta = p.predict(frames, channels)   # 0 on the surface if the domains differ
 """
 
@@ -61,6 +73,68 @@ def store_domain(features_store: Path) -> str | None:
     the store does not say (a store written by hand)."""
     src = store.open_group(Path(features_store)).attrs.get("source")
     return SOURCE_DOMAIN.get(src.get("source")) if isinstance(src, dict) else None
+
+
+CALIBRATION_RTOL = 1e-6
+"""Two intrinsics matrices are one calibration when every entry agrees to this relative
+tolerance (both are computed from a calibration file's numbers by the same code)."""
+
+
+def store_calibration(features_store: Path, scale: float) -> np.ndarray | None:
+    """The rectified intrinsics ``K`` (3 x 3) of a feature store's frames at ``scale`` (the render
+    stage's ``K`` of that scale group), or None when the store has no such group or ``K``."""
+    root = store.open_group(Path(features_store))
+    grp = store.scale_group(scale)
+    if grp not in root.group_keys():
+        return None
+    K = root[grp].attrs.get("K")
+    return None if K is None else np.asarray(K, np.float64).reshape(3, 3)
+
+
+def store_calibrations(feature_stores: Sequence[Path], scale: float) -> list[list[list[float]]]:
+    """The distinct calibrations (:func:`store_calibration` at ``scale``) of training stores, as
+    ``model.pt``'s ``calibrations`` entry (nested lists, in the stores' order)."""
+    out: list[np.ndarray] = []
+    for path in feature_stores:
+        K = store_calibration(path, scale)
+        if K is not None and not any(np.allclose(K, k, rtol=CALIBRATION_RTOL, atol=0) for k in out):
+            out.append(K)
+    return [k.tolist() for k in out]
+
+
+def offset_carries(meta: Mapping[str, Any], K: np.ndarray | None) -> bool:
+    """Whether a model's learnt offset applies to frames of intrinsics ``K`` at its training
+    scale: ``K`` is one of its ``calibrations`` (unknown ``K``, or a model that does not record
+    them: True, nothing is withheld)."""
+    cals = meta.get("calibrations")
+    if K is None or not cals:
+        return True
+    return any(np.allclose(np.asarray(K, np.float64), np.asarray(c, np.float64), rtol=CALIBRATION_RTOL, atol=0)
+               for c in cals)
+
+
+def without_offset(predictor: Any, why: str) -> Any:
+    """A :class:`meshedup.learn.predict.Predictor` (and its networks of other scales) with its
+    learnt offset set to 0: the prior's surface unshifted and its fill from the unshifted surface,
+    ``meta["surface_offset"]`` 0 at every scale (so the one-number references scored beside it
+    drop the offset too), and ``meta["offset_withheld"] = why``."""
+    prior = predictor.prior
+    meta = dict(predictor.meta, offset_withheld=why,
+                surface_offset={k: 0.0 for k in (predictor.meta.get("surface_offset") or {})})
+    return replace(predictor, prior=None if prior is None else replace(prior, offset=0.0), meta=meta,
+                   nets={k: without_offset(v, why) for k, v in predictor.nets.items()}, _prior_memo=None)
+
+
+def for_calibration(predictor: Any, K: np.ndarray | None) -> Any:
+    """``predictor`` as it applies to frames of rectified intrinsics ``K`` (at its training
+    scale): itself when :func:`offset_carries`, else :func:`without_offset`."""
+    meta = getattr(predictor, "meta", None) or {}
+    if offset_carries(meta, K):
+        return predictor
+    fx = ", ".join(f"{c[0][0]:.4g}" for c in meta["calibrations"])
+    return without_offset(predictor, f"learnt on calibrations of focal length {fx} px at scale "
+                          f"{float(predictor.scale):g}, applied to frames of {float(np.asarray(K)[0, 0]):.4g} px: "
+                          "the learnt offset is not applied (nor by the one-number references)")
 
 
 class OutOfDomain:

@@ -15,6 +15,9 @@
   scale * output; ``relative``: ``model.relative``, scale = the filled inverse depth, else 1);
 - ``scale``: the feature scale it was trained on; ``A``: inverse-depth scale of its data;
 - ``train_sequences``, ``history`` (per-epoch metrics), ``params`` (model/train/data sections);
+- ``calibrations``: the training stores' distinct rectified intrinsics ``K`` at ``scale``
+  (nested lists); the learnt offset is applied only to frames of one of them
+  (:func:`meshedup.learn.domain.for_calibration`; absent in older models: everywhere);
 - ``per_scale``: ``{"s<scale>": the model.pt contents of a network trained at that scale}``
   (``train.per_scale``; empty without), applied to frames of its scale (:meth:`Predictor.at`);
 - ``gate``: with a confidence channel (``spec.confidence``), ``{"k": k, "rows": [...]}``: the
@@ -161,7 +164,7 @@ class Predictor:
         dev = torch.device(device)
         model = serving_model(model, dev, channels_last)
         meta = {k: ckpt.get(k) for k in ("train_sequences", "history", "params", "A", "surface_offset",
-                                         "surface_offset_check", "fallback", "gate")}
+                                         "surface_offset_check", "fallback", "gate", "calibrations")}
         nets = {grp: cls.from_checkpoint(sub, f"{model_pt} [per_scale {grp}]", device, batch, channels_last)
                 for grp, sub in (ckpt.get("per_scale") or {}).items()}
         return cls(model, features, channels, float(ckpt["scale"]), stats, dev,

@@ -60,6 +60,7 @@ from meshedup.depth.shift import held_scales, surface_offset, surface_offsets
 from meshedup.learn.checkpoint import CHECKPOINT_NAME, resume, rng_state, run_fingerprint, save_atomic
 from meshedup.learn.data import (CropDataset, DataError, FrameDataset, SequenceFrames, collate, compute_stats,
                                  expand_features, split_frames)
+from meshedup.learn.domain import store_calibrations
 from meshedup.learn.distributed import Dist, broadcast_buffers, broadcast_object, init_dist, reduce_mean
 from meshedup.learn.losses import berhu, laplace_nll
 from meshedup.learn.model import FCRN, INPUT_CONVS, Ensemble, count_parameters, member_states, model_from_config
@@ -302,7 +303,8 @@ def model_payload(model: FCRN | Ensemble, params: Params, features: Sequence[str
     "rows": the validation scores of every candidate}`` (:func:`meshedup.learn.predict.gate`).
     ``prior``: the network's prior, for a one-number reference's offset and far plane.
     ``scale_nets``: the payloads of the networks trained at other scales, by scale group (its
-    ``per_scale``)."""
+    ``per_scale``). ``calibrations``: the training stores' distinct intrinsics at the training
+    scale (:func:`meshedup.learn.domain.store_calibrations`), where the offset applies."""
     pdict = to_dict(params)
     return {
         "format": MODEL_FORMAT, "state_dict": model.state_dict(), "spec": model.spec.to_dict(),
@@ -312,6 +314,7 @@ def model_payload(model: FCRN | Ensemble, params: Params, features: Sequence[str
         "relative": bool(params.model.relative), **(prior.checkpoint_entries() if prior else {}),
         "scale": float(params.train.scale), "A": float(params.data.A), "infer_batch": int(params.train.infer_batch),
         "train_sequences": [str(p) for p in feature_stores],
+        "calibrations": store_calibrations(feature_stores, float(params.train.scale)),
         "history": json.loads(json.dumps([{k: v for k, v in h.items() if k != "epoch_s"} for h in history])),
         "params": json.loads(json.dumps({k: pdict[k] for k in ("data", "model", "train", "profile")})),
         "init_from": str(init_from) if init_from else None,
