@@ -168,6 +168,26 @@ def _drop_line(src: Path, dst: Path, prefix: str) -> Path:
     return dst
 
 
+def test_on_another_calibration_the_learnt_offset_is_withheld(project: dict, tmp_path: Path, capsys) -> None:
+    """The same held-out scene seen by a rig of 10 % longer focal length: the model's offset is
+    that of its training sequences' calibration, so it is not applied, and correct.json says so."""
+    import json
+
+    K2 = K.copy()
+    K2[0, 0] = K2[1, 1] = 1.1 * FOCAL
+    raw = write_sequence(tmp_path / "raw" / "06", _poses(N, -0.3, -0.8), K2, W, H, seq="06", seed=7)
+    sd = raw / "dataset" / "sequences" / "06"
+    argv = _argv(project, tmp_path / "out", calib=sd / "calib.txt", poses=raw / "dataset" / "poses" / "06.txt",
+                 images=sd / "image_2")
+    assert main(argv) == 0
+    assert "offset is withheld" in capsys.readouterr().err
+    card = json.loads((tmp_path / "out" / "correct.json").read_text())["model"]
+    # focal lengths at the model's scale 0.25: 35 px learnt, 38.5 px here
+    assert "35" in card["offset_withheld"] and "38.5" in card["offset_withheld"] and not card["abstains"]
+    assert main(_argv(project, tmp_path / "own")) == 0  # ... and its own rig: the offset applies
+    assert json.loads((tmp_path / "own" / "correct.json").read_text())["model"]["offset_withheld"] is None
+
+
 @pytest.mark.parametrize("case", ["model", "mesh", "poses", "calib"])
 def test_input_errors_name_the_file_and_leave_nothing(project: dict, tmp_path: Path, capsys, case: str) -> None:
     changed: dict[str, Path] = {}
@@ -266,6 +286,7 @@ def test_real_frames_in_every_camera_format_give_the_same_correction(project: di
     assert not ref["applied"].any() and np.array_equal(ref["invdepth"], ref["camera_invdepth"])
     card = json.loads((tmp_path / "kitti" / "correct.json").read_text())["model"]
     assert card["domain"] == "real" and "synthetic" in card["abstains"]
+    assert card["offset_withheld"]  # KITTI's rectified intrinsics are not the fixture rig's
     for fmt in ("open3d", "colmap"):
         for k, a in outs[fmt].items():
             assert np.abs(a - ref[k]).max() <= 1e-5, (fmt, k)
