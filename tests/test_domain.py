@@ -142,6 +142,7 @@ def test_the_offset_applies_only_on_the_calibrations_it_was_learnt_on(synthetic_
     assert set(q.meta["surface_offset"]) == set(p.meta["surface_offset"]) and not any(q.meta["surface_offset"].values())
     assert "25" in q.meta["offset_withheld"] and "26" in q.meta["offset_withheld"]
     assert p.meta.get("offset_withheld") is None and p.prior.offset == 0.02  # the model itself is unchanged
+    assert for_calibration(q, other) is q  # withheld once: a subclass's own fields survive a second check
     # shipping its prior (no gate): the shifted surface, or with the offset withheld the surface as it is
     shipped, withheld = (replace(m, meta=dict(m.meta, fallback="test")) for m in (p, q))
     x = plane_frames(2, 32, 40, 0.5, 0.5, seed=3, camera_hole=(slice(12, 20), slice(16, 24)))

@@ -31,6 +31,7 @@ from meshedup.core.config import load_params
 from meshedup.depth.shift import learnt_reference
 from meshedup.eval.evaluate import evaluate_fold
 from meshedup.learn.data import split_frames
+from meshedup.learn.domain import for_calibration, store_calibration
 from meshedup.learn.predict import Predictor, load_fold_predictor
 from meshedup.learn.prior import GUIDE_CHANNELS as RGB  # the colour guided reads
 from meshedup.learn.train import fold_stores
@@ -111,6 +112,8 @@ for fold in FOLDS:
         w, rho = best_w(val)
         fst, gst = WS / f"data/features/{fold}.zarr", WS / f"data/gt/{fold}.zarr"
         n = store.open_group(fst)[store.scale_group(p.train.scale)]["features"].shape[0]
+        # on the held-out sequence as the evaluation applies it (its offset withheld on another calibration)
+        pred = for_calibration(pred, store_calibration(fst, float(pred.scale)))
         w_ho, rho_ho = best_w(moments(pred, fst, gst, list(range(n)), p.train.scale))
         with tempfile.TemporaryDirectory() as tmp:
             m0 = evaluate_fold(pred, fold, fst, gst, p, Path(tmp) / "m", ablation=False, outputs=[])

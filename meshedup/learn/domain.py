@@ -127,9 +127,10 @@ def without_offset(predictor: Any, why: str) -> Any:
 
 def for_calibration(predictor: Any, K: np.ndarray | None) -> Any:
     """``predictor`` as it applies to frames of rectified intrinsics ``K`` (at its training
-    scale): itself when :func:`offset_carries`, else :func:`without_offset`."""
+    scale): itself when :func:`offset_carries` (or its offset is already withheld), else
+    :func:`without_offset`."""
     meta = getattr(predictor, "meta", None) or {}
-    if offset_carries(meta, K):
+    if meta.get("offset_withheld") or offset_carries(meta, K):
         return predictor
     fx = ", ".join(f"{c[0][0]:.4g}" for c in meta["calibrations"])
     return without_offset(predictor, f"learnt on calibrations of focal length {fx} px at scale "
