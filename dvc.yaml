@@ -17,6 +17,7 @@ stages:
         - meshedup/core/__init__.py
         - meshedup/core/config.py
         - meshedup/core/errors.py
+        - meshedup/core/exact.py
         - meshedup/core/isa.py
         - meshedup/core/progress.py
         - meshedup/core/store.py
@@ -154,6 +155,7 @@ stages:
         - meshedup/core/__init__.py
         - meshedup/core/config.py
         - meshedup/core/errors.py
+        - meshedup/core/exact.py
         - meshedup/core/isa.py
         - meshedup/core/store.py
         - meshedup/io/__init__.py

@@ -160,7 +160,7 @@ def test_llvmpipe_isa_pin_respects_the_user(monkeypatch: pytest.MonkeyPatch) -> 
 def test_exact_products_match_matmul(shapes: tuple[tuple[int, ...], tuple[int, ...]]) -> None:
     import numpy as np
 
-    from meshedup.synth.exact import mm, norm, rigid_inverse
+    from meshedup.core.exact import mm, norm, rigid_inverse
     from meshedup.synth.trajectory import rotation
 
     rng = np.random.default_rng(0)
@@ -172,6 +172,45 @@ def test_exact_products_match_matmul(shapes: tuple[tuple[int, ...], tuple[int, .
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = rotation(np.array([1.0, 2.0, 3.0]), 30.0), [1.0, -2.0, 3.0]
     assert np.allclose(rigid_inverse(T), np.linalg.inv(T), atol=1e-14)
+
+
+def test_affine_inverse_matches_lapack_where_the_rotation_is_not_orthonormal() -> None:
+    import numpy as np
+
+    from meshedup.core.exact import affine_inverse
+
+    rng = np.random.default_rng(1)
+    T = np.tile(np.eye(4), (3, 1, 1))
+    T[:, :3, :3] += 1e-3 * rng.normal(size=(3, 3, 3))  # a calibration rotation printed to a few digits
+    T[:, :3, 3] = rng.normal(size=(3, 3))
+    assert np.allclose(affine_inverse(T), np.linalg.inv(T), rtol=0, atol=1e-14)
+    assert np.allclose(affine_inverse(T) @ T, np.eye(4), atol=1e-14)
+    with pytest.raises(ValueError, match="affine"):
+        affine_inverse(np.ones((4, 4)))
+
+
+_RAW_POSES = """
+from pathlib import Path
+from meshedup.io.kitti_raw import read_drive
+d = read_drive(Path({drive!r}))
+print(d.poses.tobytes().hex(), d.calib.T_cam0_velo.tobytes().hex())
+"""
+
+
+def test_kitti_raw_poses_are_the_same_bits_on_another_cpu() -> None:
+    """The oxts -> pose conversion of the repository's real snippet as on this CPU and with
+    numpy's SIMD dispatch off and OpenBLAS's Nehalem kernel (the same bits: under the BLAS
+    products it had 23 of 48 pose elements differ by up to 2.2e-16, which reached the
+    rendered features)."""
+    drive = ROOT / "tests/data/kitti_raw/2011_09_26/2011_09_26_drive_0013_sync"
+    out = []
+    for native in (True, False):
+        res = subprocess.run([sys.executable, "-c", _RAW_POSES.format(drive=str(drive))], cwd=ROOT,
+                             env=_isa_env(256 if native else 128, native), capture_output=True, text=True,
+                             timeout=120)
+        assert res.returncode == 0, res.stderr[-2000:]
+        out.append(res.stdout)
+    assert out[0] == out[1], "the real snippet's poses differ between the two simulated CPUs"
 
 
 _TRAIN_SCRIPT = """

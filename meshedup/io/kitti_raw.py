@@ -29,6 +29,7 @@ the file and what is wrong with it.
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 from dataclasses import dataclass
@@ -37,6 +38,7 @@ from typing import Optional
 
 import numpy as np
 
+from meshedup.core.exact import affine_inverse, mm
 from meshedup.io import kitti
 from meshedup.io.kitti import Calib, KittiFormatError, link_or_copy  # noqa: F401 (tests use it from here)
 
@@ -124,12 +126,12 @@ class RawCalib:
     @property
     def T_cam0_velo(self) -> np.ndarray:
         """Velodyne -> rectified cam0: the odometry ``Tr`` (``R_rect_00 · [R|T]``)."""
-        return self.R_rect_00 @ self.T_cam0unrect_velo
+        return mm(self.R_rect_00, self.T_cam0unrect_velo)
 
     @property
     def T_cam0_imu(self) -> np.ndarray:
         """IMU -> rectified cam0: ``R_rect_00 · T_velo_cam · T_imu_velo``."""
-        return self.T_cam0_velo @ self.T_velo_imu
+        return mm(self.T_cam0_velo, self.T_velo_imu)
 
     def odometry(self) -> Calib:
         """The odometry ``calib.txt`` content: P0..P3 = P_rect_00..03, Tr = T_cam0_velo."""
@@ -185,7 +187,7 @@ def read_oxts(path: Path) -> np.ndarray:
 
 def _rot(axis: int, a: float) -> np.ndarray:
     """Rotation by ``a`` radians about x (0), y (1) or z (2): the devkit's rotx/roty/rotz."""
-    c, s = np.cos(a), np.sin(a)
+    c, s = math.cos(a), math.sin(a)
     i, j = [(1, 2), (2, 0), (0, 1)][axis]
     R = np.eye(3)
     R[i, i], R[i, j], R[j, i], R[j, j] = c, -s, s, c
@@ -196,25 +198,30 @@ def oxts_to_T_w_imu(packets: np.ndarray) -> np.ndarray:
     """(N, 4, 4) IMU -> world of oxts ``packets`` (N, 30): the devkit's ``convertOxtsToPose``.
 
     Mercator position at ``scale = cos(lat_0)`` (packet 0), ``R = Rz(yaw) Ry(pitch) Rx(roll)``,
-    packet 0's position subtracted (pykitti), so the numbers stay small."""
+    packet 0's position subtracted (pykitti), so the numbers stay small.
+
+    The same bits on every CPU: cos, sin, tan and log come from the C library one value at a
+    time (``math``; numpy sends float64 ``tan`` and ``log`` to other code on AVX-512 CPUs, and
+    one ulp of the Mercator ``y``, about 5.7e6 m, is 1e-9 m of a pose), the products from
+    :func:`meshedup.core.exact.mm` (not BLAS, whose kernel depends on the CPU)."""
     packets = np.asarray(packets, dtype=np.float64).reshape(-1, OXTS_VALUES)
     lat, lon, alt = packets[:, 0], packets[:, 1], packets[:, 2]
-    scale = np.cos(np.deg2rad(lat[0]))
-    t = np.stack([scale * np.deg2rad(lon) * EARTH_RADIUS,
-                  scale * EARTH_RADIUS * np.log(np.tan(np.deg2rad(90.0 + lat) / 2.0)),
-                  alt], axis=1)
+    scale = math.cos(np.deg2rad(lat[0]))
+    merc = np.array([math.log(math.tan(x)) for x in np.deg2rad(90.0 + lat) / 2.0], dtype=np.float64)
+    t = np.stack([scale * np.deg2rad(lon) * EARTH_RADIUS, scale * EARTH_RADIUS * merc, alt], axis=1)
     T = np.tile(np.eye(4), (len(packets), 1, 1))
     for k, (roll, pitch, yaw) in enumerate(packets[:, 3:6]):
-        T[k, :3, :3] = _rot(2, yaw) @ _rot(1, pitch) @ _rot(0, roll)
+        T[k, :3, :3] = mm(mm(_rot(2, yaw), _rot(1, pitch)), _rot(0, roll))
     T[:, :3, 3] = t - t[0]
     return T
 
 
 def poses_from_oxts(packets: np.ndarray, T_cam0_imu: np.ndarray) -> np.ndarray:
     """(N, 4, 4) cam0 -> world, world = cam0 of packet 0:
-    ``T_cam0_imu · inv(T_w_imu_0) · T_w_imu_k · inv(T_cam0_imu)``."""
+    ``T_cam0_imu · inv(T_w_imu_0) · T_w_imu_k · inv(T_cam0_imu)`` (affine inverses and products
+    of :mod:`meshedup.core.exact`: the same bits on every CPU)."""
     T_w_imu = oxts_to_T_w_imu(packets)
-    return T_cam0_imu @ np.linalg.inv(T_w_imu[0]) @ T_w_imu @ np.linalg.inv(T_cam0_imu)
+    return mm(mm(mm(T_cam0_imu, affine_inverse(T_w_imu[0])), T_w_imu), affine_inverse(T_cam0_imu))
 
 
 # ----------------------------------------------------------------------------- a drive

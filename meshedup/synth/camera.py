@@ -22,7 +22,7 @@ import numpy as np
 from meshedup.core.config import SynthConfig
 from meshedup.io.kitti import Calib
 from meshedup.render.gl import CV_TO_GL, import_pyrender
-from meshedup.synth.exact import mm, norm
+from meshedup.core.exact import mm, norm
 from meshedup.synth.primitives import Part
 from meshedup.synth.scene import Lighting, Scene
 

@@ -6,7 +6,7 @@ cam0 of the first pose, vertex colours) and ``out_dir/meta.json``. Everything fo
 ``params.synth`` and the sequence's seed (:func:`seed_of`: ``synth.seeds[seq]``, else
 ``synth.seed_base + int(seq)``): same params and seed give byte-identical files, on any x86-64
 CPU with SSE4.1 and the same libraries (Mesa/LLVM, numpy, open3d): the geometry is computed
-without BLAS (:mod:`meshedup.synth.exact`), llvmpipe is pinned to one instruction set
+without BLAS (:mod:`meshedup.core.exact`), llvmpipe is pinned to one instruction set
 (:func:`meshedup.render.gl.pin_llvmpipe_isa`), and meta.json describes no machine (the GL
 renderer string and the timings go to the log). tests/test_cross_isa.py checks it.
 
@@ -30,7 +30,7 @@ from meshedup.core.config import Params, SynthConfig, sequence_input, to_dict
 from meshedup.core.errors import InputError
 from meshedup.core.store import write_json
 from meshedup.synth.camera import CameraRig, add_noise, make_calib, to_grey
-from meshedup.synth.exact import mm, rigid_inverse
+from meshedup.core.exact import mm, rigid_inverse
 from meshedup.synth.lidar import Lidar, true_T_cam0_velo, written_T_cam0_velo
 from meshedup.synth.scene import Scene, build_scene, truth_mesh
 from meshedup.synth.trajectory import Trajectory, make_centreline, make_trajectory, rotation, travel

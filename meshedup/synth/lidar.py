@@ -18,7 +18,7 @@ import numpy as np
 
 from meshedup.core.config import SynthConfig
 from meshedup.core.errors import InputError
-from meshedup.synth.exact import mm
+from meshedup.core.exact import mm
 from meshedup.synth.primitives import Part
 from meshedup.synth.scene import Scene
 from meshedup.synth.trajectory import R_BODY_CAM, rotation

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from meshedup.synth.exact import mm, norm
+from meshedup.core.exact import mm, norm
 
 UP = np.array([0.0, 0.0, 1.0])
 

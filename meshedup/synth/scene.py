@@ -16,7 +16,7 @@ import numpy as np
 from meshedup.core.config import SynthConfig
 from meshedup.core.errors import InputError
 from meshedup.synth import textures as tx
-from meshedup.synth.exact import mm, norm
+from meshedup.core.exact import mm, norm
 from meshedup.synth.primitives import UP, Part, blob, box, concat, cylinder, frame_from_x, quad
 from meshedup.synth.trajectory import Centreline, lane_centre, uniform
 

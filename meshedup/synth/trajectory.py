@@ -14,7 +14,7 @@ import numpy as np
 
 from meshedup.core.config import SynthConfig
 from meshedup.core.errors import InputError
-from meshedup.synth.exact import mm, norm, rigid_inverse
+from meshedup.core.exact import mm, norm, rigid_inverse
 
 R_BODY_CAM = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 """Camera axes (x right, y down, z forward) in the body frame (x forward, y left, z up)."""

@@ -65,3 +65,28 @@ def rigid_inverse(T: np.ndarray) -> np.ndarray:
     out[..., :3, 3] = -mm(Rt, t[..., None])[..., 0]
     out[..., 3, 3] = 1.0
     return out
+
+
+def affine_inverse(T: np.ndarray) -> np.ndarray:
+    """Inverse of affine 4x4 transform(s) ``T`` (..., 4, 4; last row ``0 0 0 1``), for a linear
+    part that need not be orthonormal (a calibration's rotations, printed to a few digits):
+    ``[A^-1 | -A^-1 t]`` with ``A^-1`` the adjugate over the determinant, each cofactor a
+    difference of two products (no LAPACK)."""
+    T = _float(T)
+    if T.shape[-2:] != (4, 4) or np.any(T[..., 3, :] != np.array([0.0, 0.0, 0.0, 1.0])):
+        raise ValueError(f"affine_inverse: not affine 4x4 transform(s), shape {T.shape}")
+    A, t = T[..., :3, :3], T[..., :3, 3]
+    a, b, c = A[..., 0, 0], A[..., 0, 1], A[..., 0, 2]
+    d, e, f = A[..., 1, 0], A[..., 1, 1], A[..., 1, 2]
+    g, h, i = A[..., 2, 0], A[..., 2, 1], A[..., 2, 2]
+    cof = [[e * i - f * h, f * g - d * i, d * h - e * g],
+           [c * h - b * i, a * i - c * g, b * g - a * h],
+           [b * f - c * e, c * d - a * f, a * e - b * d]]
+    det = a * cof[0][0] + b * cof[0][1] + c * cof[0][2]
+    out = np.zeros_like(T)
+    for r in range(3):
+        for col in range(3):
+            out[..., r, col] = cof[col][r] / det  # the adjugate is the cofactors transposed
+    out[..., :3, 3] = -mm(out[..., :3, :3], t[..., None])[..., 0]
+    out[..., 3, 3] = 1.0
+    return out
