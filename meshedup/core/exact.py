@@ -4,8 +4,9 @@
 kernel for the CPU it runs on (Haswell, SkylakeX, Zen, Neoverse...); the kernels sum in different
 orders and some fuse multiply-adds, so the last bit of a product depends on the machine
 (measured: ``OPENBLAS_CORETYPE=Nehalem`` vs the default Haswell kernel changed meta.json's moving-car
-poses and truth.ply's vertices). The synthetic geometry is written to files that DVC hashes
-(poses, calib.txt, meta.json, truth.ply), so it is computed here instead as sums of elementwise
+poses and truth.ply's vertices, and the KITTI raw reader's poses). The synthetic geometry and the
+poses converted from KITTI raw drives are written to files that DVC hashes (poses, calib.txt,
+meta.json, truth.ply), so they are computed here instead as sums of elementwise
 products in a fixed order: numpy's ``multiply`` and ``add`` round every element exactly (IEEE
 754) whatever SIMD width they run with, and are never fused. Inner dimensions are 3 or 4: a few
 elementwise passes per product.
