@@ -19,9 +19,9 @@ answer and choose nothing).
 """
 from __future__ import annotations
 
-import copy
 import sys
 import tempfile
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -52,8 +52,10 @@ def guided_delta(pred: Predictor, features: np.ndarray, channels, scale: float) 
     return (inv_c - learnt_reference("guided", inv_c, rgb, off, p.references, A, MIN_INV)).astype(np.float32)
 
 
+@dataclass
 class Blended(Predictor):
-    """A Predictor whose shipped Δ is ``w Δ + (1 - w) Δ_guided``."""
+    """A Predictor whose shipped Δ is ``w Δ + (1 - w) Δ_guided`` (a dataclass field, so
+    ``dataclasses.replace``, as the calibration rule uses it, keeps ``w``)."""
 
     w: float = 1.0
 
@@ -65,10 +67,7 @@ class Blended(Predictor):
 
 
 def blended(pred: Predictor, w: float) -> Blended:
-    b = copy.copy(pred)
-    b.__class__ = Blended
-    b.w = w
-    return b
+    return Blended(**{f.name: getattr(pred, f.name) for f in fields(pred) if f.init}, w=w)
 
 
 def moments(pred: Predictor, fstore: Path, gstore: Path, frames, scale: float) -> np.ndarray:
